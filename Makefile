@@ -1,0 +1,54 @@
+# hjvin: every target installs what it needs on first use (a local .venv pinned by constraints.txt).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+OUT    ?= outputs
+
+.DEFAULT_GOAL := help
+.PHONY: help install run test test-slow bench tables figures reproduce tensorboard lint clean
+
+help: ## list the targets
+	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
+
+$(STAMP): pyproject.toml constraints.txt
+	$(PYTHON) -m venv $(VENV)
+	$(VENV)/bin/pip install -q --upgrade pip
+	# torch first and pinned: a bare requirement would pull a multi-GB CUDA build
+	$(VENV)/bin/pip install -q -c constraints.txt torch==2.13.0
+	$(VENV)/bin/pip install -q -c constraints.txt -e '.[dev,slurm]'
+	touch $(STAMP)
+
+install: $(STAMP) ## create .venv and install hjvin with its pinned dependencies
+
+run: $(STAMP) ## the main job: a small smoke experiment (VIN + HJ-VIN, a minute on a CPU)
+	$(PY) -m hjvin.train +experiment=smoke
+	@echo "Paper scale (Table 4.1/4.2, one seed): $(PY) -m hjvin.train +experiment=case1   |   all seeds + tables: make reproduce"
+
+test: $(STAMP) ## the fast test suite (a few minutes on 2 cores)
+	$(PY) -m pytest
+
+test-slow: $(STAMP) ## only the slow tests (multi-process training, bigger runs)
+	$(PY) -m pytest -m slow
+
+bench: $(STAMP) ## benchmarks: data generation, training step speed, rollout speed
+	$(PY) -m hjvin.bench all
+
+tables: $(STAMP) ## Tables 4.1/4.2 and the sweep tables from every metrics.json under $(OUT)
+	$(PY) -m hjvin.tables $(OUT)
+
+figures: $(STAMP) ## figures 3.1, 4.1, 4.2 and the sweep plots under $(OUT)/figures
+	$(PY) -m hjvin.figures $(OUT)
+
+reproduce: $(STAMP) ## the paper sweep (case1 + case2, 3 seeds), then tables and figures
+	$(PY) -m hjvin.train -m +experiment=paper
+	$(MAKE) tables figures
+
+tensorboard: $(STAMP) ## serve TensorBoard on $(OUT)
+	$(VENV)/bin/tensorboard --logdir $(OUT) --bind_all
+
+lint: $(STAMP) ## ruff
+	$(VENV)/bin/ruff check hjvin tests
+
+clean: ## remove the virtual environment and caches (keeps outputs/)
+	rm -rf $(VENV) .pytest_cache .ruff_cache *.egg-info

@@ -1,0 +1,41 @@
+# The one config tree of hjvin: `python -m hjvin.train`, `python -m hjvin.data` and
+# `python -m hjvin.evaluate` all compose it. Experiments (conf/experiment/) override it.
+defaults:
+  - data: default
+  - model: default
+  - trainer: default
+  - launcher: basic
+  - _self_
+
+seed: 0           # seeds everything (data streams, initialisation, shuffling); 0 is a seed too
+name: default     # the run's name; part of its output folder
+
+paths:
+  output_dir: outputs
+
+export:           # python -m hjvin.data export.split=test export.path=FILE.npz
+  split: test
+  path: null
+
+hydra:
+  run:
+    dir: ${paths.output_dir}/${name}/${now:%Y-%m-%d_%H-%M-%S_%f}
+  sweep:
+    dir: ${paths.output_dir}/${name}/multirun_${now:%Y-%m-%d_%H-%M-%S_%f}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false
+
+optim:                  # the public VIN recipe, retuned for batching by map (README, "Training")
+  name: rmsprop         # rmsprop | adam
+  lr: 0.005
+  eps: 1.0e-06
+  scheduler: cosine     # cosine (to 0 over max_epochs) | none
+stage2:
+  max_epochs: ${trainer.max_epochs}
+  lr: ${optim.lr}
+  vin_checkpoint: null  # reuse a stage-1 VIN checkpoint instead of training one
+eval:
+  splits: [test]        # which of test, detour to evaluate on after training
+  horizon_factor: 2.0   # rollout horizon = factor x expert path length (public VIN: 2)
+  image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch

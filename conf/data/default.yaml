@@ -1,0 +1,18 @@
+# Grid worlds and expert demonstrations (METHOD.md 1; thesis ch. 4).
+seed: ${seed}
+grid_size: 16             # 8 .. 64
+n_train: 5000             # domains per split
+n_val: 500
+n_test: 1000
+n_detour: 1000
+paths_per_domain: 7       # random starts, one Dijkstra path each
+max_obstacles: 50         # public PyTorch VIN's obstacle distribution
+max_obstacle_size: 2
+corner_cutting: true      # diagonal moves between two blocked cells allowed (public VIN)
+max_draws_factor: 200     # give up after this many map draws per wanted map
+batch_size: 8             # maps per batch (each with all its labelled states)
+dir: ${paths.output_dir}/data   # dataset cache
+detour:                   # Case II: start near the goal, expert path a long detour
+  max_start_distance: 2   # Chebyshev distance d from start to goal, 1 <= d <= this
+  min_ratio: 3            # expert path length (moves) >= min_ratio * d
+  min_extra_steps: 6      # ... and >= d + min_extra_steps

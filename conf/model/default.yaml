@@ -1,0 +1,18 @@
+# VIN (thesis 3.1) and HJ-VIN (thesis 3.3). K and the widths are shared by both networks.
+k: ${k_for_grid:${data.grid_size}}  # value-iteration steps K: 10 / 20 / 36 for 8 / 16 / 28
+l_h: 150                 # channels of the hidden conv h
+l_q: 10                  # channels of Q (l_q)
+w_init: zeros            # init of the transition kernel w: zeros (public PyTorch VIN) | default
+# --- HJ-VIN only ---
+margin: calibrated       # l = theta * R + b from stage-1 statistics | thesis: l = theta * R
+theta_init: 1.0          # theta of the thesis margin
+calibration:
+  maps: 256              # training maps used to measure stage-1 reward / value statistics
+  headroom: 1.25         # l on free cells >= headroom * (99th percentile of free-cell value)
+backup: safety           # safety: eq. 3.7 | reach_avoid: eq. 3.8 (goal margin g from channel 1)
+failure_padding: true    # pad V below min l: leaving the grid is a failure
+lam: 0.99                # lambda of eqs. 3.7 / 3.8 (fixed schedule; end value when annealed)
+lam_schedule: fixed      # fixed | anneal: lam_t = 1 - (1 - lam_start) * 0.5 ** (step / halving)
+lam_start: 0.9
+lam_halving_steps: 2000
+transfer_vi: true        # stage 2 also starts q, w, fc from the VIN (trainable); h, r frozen

@@ -1,0 +1,12 @@
+# Lightning Trainer settings, used for both stages (stage2.* may override epochs).
+max_epochs: 30
+accelerator: cpu
+devices: 1
+strategy: auto
+num_threads: 0           # torch threads per job; 0: all cores (the joblib launcher caps it)
+deterministic: true
+log_every_n_steps: 50
+enable_progress_bar: true
+limit_train_batches: 1.0
+limit_val_batches: 1.0
+gradient_clip_val: null

@@ -1,0 +1,76 @@
+"""Config checks where values enter: one-line errors that name the key, the value and what is
+allowed, and the resolver that lets K follow the grid size."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from functools import wraps
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+
+class ConfigError(ValueError):
+    """A bad config value or input file; the entry points print it as one line and exit 2."""
+
+
+def k_for_grid(grid_size: int) -> int:
+    """K from the VIN literature (10 for 8x8, 20 for 16x16, 36 for 28x28), so value iteration
+    covers goal-to-any-cell distances; other sizes interpolate (about 1.3 x size)."""
+    known = {8: 10, 16: 20, 28: 36}
+    return known.get(int(grid_size), int(round(1.3 * int(grid_size))))
+
+
+if not OmegaConf.has_resolver("k_for_grid"):
+    OmegaConf.register_new_resolver("k_for_grid", k_for_grid)
+
+
+def get(cfg: DictConfig, key: str) -> Any:
+    value = OmegaConf.select(cfg, key, throw_on_missing=False)
+    if value is None:
+        raise ConfigError(f"{key} is missing from the config")
+    return value
+
+
+def check_int(cfg: DictConfig, key: str, lo: int | None = None, hi: int | None = None) -> int:
+    value = get(cfg, key)
+    if isinstance(value, bool) or not isinstance(value, int) or (
+        (lo is not None and value < lo) or (hi is not None and value > hi)
+    ):
+        bounds = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ConfigError(f"{key}={value!r}: must be an integer {bounds}")
+    return value
+
+
+def check_float(
+    cfg: DictConfig, key: str, lo: float, hi: float, lo_open: bool = False
+) -> float:
+    value = get(cfg, key)
+    ok = isinstance(value, int | float) and not isinstance(value, bool)
+    ok = ok and (value > lo if lo_open else value >= lo) and value <= hi
+    if not ok:
+        bracket = "(" if lo_open else "["
+        raise ConfigError(f"{key}={value!r}: must be a number in {bracket}{lo}, {hi}]")
+    return float(value)
+
+
+def check_choice(cfg: DictConfig, key: str, choices: tuple) -> Any:
+    value = get(cfg, key)
+    if value not in choices:
+        raise ConfigError(f"{key}={value!r}: must be one of {', '.join(map(str, choices))}")
+    return value
+
+
+def one_line_errors(fn: Callable) -> Callable:
+    """Wrap an entry point: a ConfigError or a missing file becomes one line on stderr, exit 2."""
+
+    @wraps(fn)
+    def wrapper(*args, **kwargs):
+        try:
+            return fn(*args, **kwargs)
+        except (ConfigError, FileNotFoundError) as err:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2)
+
+    return wrapper

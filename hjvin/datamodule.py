@@ -1,0 +1,116 @@
+"""Lightning DataModule serving batches of whole maps with all their labelled states.
+
+A batch holds B maps and every labelled state of those maps, so a model runs value iteration
+once per map and gathers Q at many states (METHOD.md 2, "speed fact").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import lightning as L
+import numpy as np
+import torch
+from omegaconf import DictConfig
+from torch.utils.data import DataLoader
+
+from hjvin.config import check_int
+from hjvin.datasets import DataParams, GridData
+from hjvin.gridworld import network_input
+from hjvin.store import load_splits
+
+
+@dataclass
+class MapBatch:
+    """Batch layout (B maps, S labelled states in them):
+
+    - ``images``   B x 2 x H x W float32: channel 0 obstacles (1) / free (0), channel 1 goal (10)
+    - ``map_index`` S int64: which of the B maps each state belongs to
+    - ``rows``, ``cols`` S int64: the state
+    - ``actions``  S int64: the expert action (N S E W NE NW SE SW = 0..7)
+    - ``optimal``  S x 8 bool: all optimal actions of the state
+    - ``maps``     B int64: indices of the maps in their split
+    """
+
+    images: torch.Tensor
+    map_index: torch.Tensor
+    rows: torch.Tensor
+    cols: torch.Tensor
+    actions: torch.Tensor
+    optimal: torch.Tensor
+    maps: torch.Tensor
+
+    def to(self, device) -> MapBatch:
+        return MapBatch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+
+    def __len__(self) -> int:
+        return len(self.actions)
+
+
+class MapCollate:
+    """Builds a :class:`MapBatch` from a list of map indices of one split."""
+
+    def __init__(self, data: GridData):
+        self.images = torch.from_numpy(network_input(data.obstacles, data.goals))
+        order = np.argsort(data.pair_map, kind="stable")
+        self.order = order
+        # CSR offsets: the pairs of map i are order[start[i]:start[i + 1]]
+        self.start = np.searchsorted(data.pair_map[order], np.arange(data.n_maps + 1))
+        self.pos = torch.from_numpy(data.pair_pos.astype(np.int64))
+        self.action = torch.from_numpy(data.pair_action.astype(np.int64))
+        self.optimal = torch.from_numpy(data.optimal_mask)
+
+    def __call__(self, maps: list[int]) -> MapBatch:
+        maps = np.asarray(maps, dtype=np.int64)
+        counts = self.start[maps + 1] - self.start[maps]
+        pairs = np.concatenate([self.order[self.start[m] : self.start[m + 1]] for m in maps])
+        pairs = torch.from_numpy(pairs)
+        return MapBatch(
+            images=self.images[maps],
+            map_index=torch.repeat_interleave(torch.arange(len(maps)), torch.from_numpy(counts)),
+            rows=self.pos[pairs, 0],
+            cols=self.pos[pairs, 1],
+            actions=self.action[pairs],
+            optimal=self.optimal[pairs],
+            maps=torch.from_numpy(maps),
+        )
+
+
+class GridDataModule(L.LightningDataModule):
+    """Serves the ``train``/``val`` splits for fitting and ``test``/``detour`` for evaluation.
+
+    Shuffled per epoch, deterministic given ``seed`` (a seeded generator drives the sampler).
+    """
+
+    def __init__(self, cfg: DictConfig, splits: tuple[str, ...] = ("train", "val")):
+        super().__init__()
+        self.params = DataParams.from_config(cfg)
+        self.batch_size = check_int(cfg, "data.batch_size", 1)
+        self.data_dir = cfg.data.dir
+        self.seed = self.params.seed
+        self.wanted = splits
+        self.data: dict[str, GridData] = {}
+
+    def setup(self, stage: str | None = None) -> None:
+        if not self.data:
+            self.data = load_splits(self.params, self.wanted, self.data_dir)
+
+    def loader(self, split: str, shuffle: bool = False) -> DataLoader:
+        self.setup()
+        generator = torch.Generator().manual_seed(self.seed) if shuffle else None
+        return DataLoader(
+            range(self.data[split].n_maps),
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            generator=generator,
+            collate_fn=MapCollate(self.data[split]),
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self.loader("train", shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        return self.loader("val")
+
+    def test_dataloader(self) -> DataLoader:
+        return self.loader("test")

@@ -1,0 +1,109 @@
+"""Grid worlds (thesis ch. 2 and 4): random obstacle maps, the 8 moves, the safety-checked step.
+
+Pure numpy, vectorised across domains: every function takes a stack of N maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+# The thesis' action set A = {N, S, E, W, NE, NW, SE, SW}, as (d_row, d_col): the public VIN's order.
+ACTION_NAMES = ("N", "S", "E", "W", "NE", "NW", "SE", "SW")
+DELTAS = np.array(
+    [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)], dtype=np.int64
+)
+N_ACTIONS = len(DELTAS)
+COSTS = np.where(np.abs(DELTAS).sum(1) == 2, np.sqrt(2.0), 1.0)  # Dijkstra edge costs
+
+
+def generate_maps(
+    n: int,
+    size: int,
+    max_obstacles: int,
+    max_obstacle_size: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Draw n random domains like the public PyTorch VIN's generator.
+
+    Up to ``max_obstacles`` squares of side ``ceil(U * max_obstacle_size)`` at uniform corners
+    (clipped at the border), a square that would cover the goal is rejected, then the outer
+    ring becomes wall. The goal is a uniform interior cell.
+
+    Returns obstacles ``N x H x W`` (bool, True = obstacle or wall) and goals ``N x 2`` (row, col).
+    """
+    goals = rng.integers(1, size - 1, size=(n, 2))
+    sides = np.ceil(rng.random((n, max_obstacles)) * max_obstacle_size).astype(np.int64)
+    sides = np.maximum(sides, 1)
+    corners = rng.integers(0, size, size=(n, max_obstacles, 2))
+    lo, hi = corners, corners + sides[..., None]  # half-open [lo, hi)
+    covers_goal = np.all((lo <= goals[:, None]) & (goals[:, None] < hi), axis=-1)
+    keep = ~covers_goal
+    idx = np.arange(size)
+    rows = (lo[..., 0, None] <= idx) & (idx < hi[..., 0, None]) & keep[..., None]  # N x O x H
+    cols = (lo[..., 1, None] <= idx) & (idx < hi[..., 1, None])  # N x O x W
+    # any over obstacles of rows & cols, as one batched matrix product
+    obstacles = np.matmul(rows.transpose(0, 2, 1).astype(np.float32), cols.astype(np.float32)) > 0
+    obstacles[:, 0, :] = obstacles[:, -1, :] = True
+    obstacles[:, :, 0] = obstacles[:, :, -1] = True
+    return obstacles, goals
+
+
+def shift(a: np.ndarray, d_row: int, d_col: int, fill) -> np.ndarray:
+    """out[..., r, c] = a[..., r + d_row, c + d_col], ``fill`` where that lies off the grid."""
+    out = np.full_like(a, fill)
+    h, w = a.shape[-2:]
+    rs, re = max(0, -d_row), min(h, h - d_row)
+    cs, ce = max(0, -d_col), min(w, w - d_col)
+    out[..., rs:re, cs:ce] = a[..., rs + d_row : re + d_row, cs + d_col : ce + d_col]
+    return out
+
+
+def move_allowed(obstacles: np.ndarray, corner_cutting: bool = True) -> np.ndarray:
+    """Which moves are safe: ``N x A x H x W`` bool, True where action a from (r, c) lands on a
+    free cell of the grid. Without corner cutting a diagonal move also needs both cells it
+    squeezes between to be free (the public VIN allows the squeeze, our default too)."""
+    free = ~obstacles
+    allowed = np.empty((obstacles.shape[0], N_ACTIONS) + obstacles.shape[1:], dtype=bool)
+    for a, (dr, dc) in enumerate(DELTAS):
+        ok = free & shift(free, dr, dc, False)
+        if not corner_cutting and dr and dc:
+            ok &= shift(free, dr, 0, False) & shift(free, 0, dc, False)
+        allowed[:, a] = ok
+    return allowed
+
+
+def step(
+    obstacles: np.ndarray,
+    map_idx: np.ndarray,
+    pos: np.ndarray,
+    actions: np.ndarray,
+    corner_cutting: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic move of agents at ``pos`` (``T x 2``) on maps ``map_idx`` (``T``).
+
+    Returns the new positions and a violation flag: a move off the grid or into an obstacle or
+    wall cell (or, without corner cutting, diagonally between two blocked cells). An agent that
+    violates stays where it was; its rollout ends there.
+    """
+    h, w = obstacles.shape[1:]
+    new = pos + DELTAS[actions]
+    off = (new[:, 0] < 0) | (new[:, 0] >= h) | (new[:, 1] < 0) | (new[:, 1] >= w)
+    r, c = np.clip(new[:, 0], 0, h - 1), np.clip(new[:, 1], 0, w - 1)
+    violation = off | obstacles[map_idx, r, c]
+    if not corner_cutting:
+        diag = (DELTAS[actions] != 0).all(1)
+        side_a = obstacles[map_idx, np.clip(new[:, 0], 0, h - 1), pos[:, 1]]
+        side_b = obstacles[map_idx, pos[:, 0], np.clip(new[:, 1], 0, w - 1)]
+        violation |= diag & (side_a | side_b)
+    new = np.where(violation[:, None], pos, new)
+    return new, violation
+
+
+def network_input(obstacles: np.ndarray, goals: np.ndarray, goal_value: float = 10.0) -> np.ndarray:
+    """The VIN input image ``N x 2 x H x W`` (float32): channel 0 obstacles (1) / free (0),
+    channel 1 ``goal_value`` at the goal (the public VIN uses 10), 0 elsewhere."""
+    n = obstacles.shape[0]
+    x = np.zeros((n, 2) + obstacles.shape[1:], dtype=np.float32)
+    x[:, 0] = obstacles
+    x[np.arange(n), 1, goals[:, 0], goals[:, 1]] = goal_value
+    return x

@@ -1,0 +1,89 @@
+"""On-disk cache of generated splits, keyed by a hash of the generating config.
+
+Files are written to a temporary name and renamed into place; a file that fails to load or
+fails its checksum is regenerated with a warning, never trusted and never a crash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from hjvin.datasets import SPLITS, DataParams, GridData, generate_split
+
+log = logging.getLogger(__name__)
+
+
+def checksum(arrays: dict[str, np.ndarray]) -> str:
+    h = hashlib.sha256()
+    for name in sorted(arrays):
+        a = np.ascontiguousarray(arrays[name])
+        h.update(name.encode() + str(a.dtype).encode() + str(a.shape).encode() + a.tobytes())
+    return h.hexdigest()
+
+
+def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Write ``arrays`` plus their checksum to ``path`` via a temporary file and a rename."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, checksum=np.array(checksum(arrays)), **arrays)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_checked(path: Path) -> dict[str, np.ndarray] | None:
+    """The arrays of a cache file, or None (with a warning) if it is unreadable or corrupt."""
+    try:
+        with np.load(path, allow_pickle=False) as f:
+            arrays = {k: f[k] for k in f.files}
+        stored = str(arrays.pop("checksum"))
+        if stored != checksum(arrays):
+            raise ValueError("checksum mismatch")
+        return arrays
+    except Exception as err:  # any damage means: regenerate
+        log.warning("cache file %s is unusable (%s); regenerating it", path, err)
+        return None
+
+
+def cache_path(data_dir: str | Path, params: DataParams, split: str) -> Path:
+    g = params.grid_size
+    return Path(data_dir) / f"{split}-{g}x{g}-{params.cache_key(split)}.npz"
+
+
+def load_split(
+    params: DataParams, split: str, data_dir: str | Path, exclude: set[bytes] = frozenset()
+) -> GridData:
+    """The cached split if it is intact, else a freshly generated one (then cached)."""
+    path = cache_path(data_dir, params, split)
+    if path.exists():
+        arrays = load_checked(path)
+        if arrays is not None:
+            draws = int(arrays.pop("draws"))
+            return GridData(**arrays, draws=draws)
+    data = generate_split(params, split, exclude)
+    save_npz_atomic(path, data.arrays())
+    return data
+
+
+def load_splits(
+    params: DataParams, splits: tuple[str, ...], data_dir: str | Path
+) -> dict[str, GridData]:
+    """Load or build the wanted splits. Val/test/detour maps are kept disjoint from train
+    (and from val), so those splits are built in order, each excluding the maps before it."""
+    out: dict[str, GridData] = {}
+    exclude: set[bytes] = set()
+    needed = [s for s in SPLITS if s in splits or (s in ("train", "val") and set(splits) - {s})]
+    for split in needed:
+        out[split] = load_split(params, split, data_dir, exclude)
+        if split in ("train", "val"):
+            exclude |= set(out[split].map_hashes())
+    return {s: out[s] for s in splits}
