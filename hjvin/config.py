@@ -22,8 +22,15 @@ def k_for_grid(grid_size: int) -> int:
     return known.get(int(grid_size), int(round(1.3 * int(grid_size))))
 
 
-if not OmegaConf.has_resolver("k_for_grid"):
-    OmegaConf.register_new_resolver("k_for_grid", k_for_grid)
+def obstacles_for_grid(grid_size: int) -> int:
+    """50 obstacles on 16x16 (the public PyTorch VIN), scaled with the area so that every grid
+    size of a sweep has the same obstacle density."""
+    return max(1, int(round(50 * (int(grid_size) / 16) ** 2)))
+
+
+for _name, _fn in (("k_for_grid", k_for_grid), ("obstacles_for_grid", obstacles_for_grid)):
+    if not OmegaConf.has_resolver(_name):
+        OmegaConf.register_new_resolver(_name, _fn)
 
 
 def get(cfg: DictConfig, key: str) -> Any:

@@ -62,12 +62,24 @@ class DataParams:
             paths_per_domain=check_int(cfg, "data.paths_per_domain", 1, (size - 2) ** 2 - 1),
             max_obstacles=check_int(cfg, "data.max_obstacles", 0),
             max_obstacle_size=check_int(cfg, "data.max_obstacle_size", 1, size),
-            corner_cutting=bool(get(cfg, "data.corner_cutting")),
+            corner_cutting=_check_bool(cfg, "data.corner_cutting"),
             detour_max_start_distance=check_int(cfg, "data.detour.max_start_distance", 1, size),
             detour_min_ratio=check_float(cfg, "data.detour.min_ratio", 1.0, 1e6),
             detour_min_extra_steps=check_int(cfg, "data.detour.min_extra_steps", 0),
             max_draws_factor=check_int(cfg, "data.max_draws_factor", 1),
         )
+        # no path on the grid is longer than its interior free cells allow: such a detour
+        # criterion can never be met, however many maps are drawn
+        longest = (size - 2) ** 2 - 1
+        for key, need in (
+            ("data.detour.min_ratio", params.detour_min_ratio),
+            ("data.detour.min_extra_steps", 1 + params.detour_min_extra_steps),
+        ):
+            if need > longest:
+                raise ConfigError(
+                    f"{key}={get(cfg, key)!r}: asks for detours of at least {need:g} moves, but "
+                    f"no path on a {size}x{size} grid has more than {longest}"
+                )
         return params
 
     def split_size(self, split: str) -> int:
@@ -135,6 +147,13 @@ class GridData:
         }
 
 
+def _check_bool(cfg: DictConfig, key: str) -> bool:
+    value = get(cfg, key)
+    if not isinstance(value, bool):  # bool("flase") would be True
+        raise ConfigError(f"{key}={value!r}: must be true or false")
+    return value
+
+
 def _digests(obstacles: np.ndarray, goals: np.ndarray) -> list[bytes]:
     """A digest per map of (obstacles, goal): equal maps of two splits have equal digests."""
     packed = np.packbits(obstacles.reshape(len(obstacles), -1), axis=1)
@@ -182,8 +201,11 @@ def generate_split(
         if draws >= max_draws:
             raise ConfigError(
                 f"split {split!r}: only {kept} of {n_wanted} maps qualified in {draws} draws "
-                f"(grid_size={params.grid_size}, max_obstacles={params.max_obstacles}"
-                + (", detour criterion" if split == "detour" else ", paths_per_domain")
+                f"(data.grid_size={params.grid_size}, data.max_obstacles={params.max_obstacles}, "
+                + (
+                    "data.detour.*" if split == "detour"
+                    else f"data.paths_per_domain={params.paths_per_domain}"
+                )
                 + "): relax the criterion or raise data.max_draws_factor"
             )
         batch = int(min(max(64, (n_wanted - kept) * (1.3 if split != "detour" else 16)), 20000))

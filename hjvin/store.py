@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from hjvin.config import ConfigError
 from hjvin.datasets import SPLITS, DataParams, GridData, generate_split
 
 log = logging.getLogger(__name__)
@@ -79,9 +80,17 @@ def load_splits(
 ) -> dict[str, GridData]:
     """Load or build the wanted splits. Val/test/detour maps are kept disjoint from train
     (and from val), so those splits are built in order, each excluding the maps before it."""
+    unknown = [s for s in splits if s not in SPLITS]
+    if unknown:
+        allowed = ", ".join(SPLITS)
+        raise ConfigError(f"splits={list(splits)!r}: {unknown[0]!r} is not one of {allowed}")
     out: dict[str, GridData] = {}
     exclude: set[bytes] = set()
-    needed = [s for s in SPLITS if s in splits or (s in ("train", "val") and set(splits) - {s})]
+    # a split is built if wanted, or if a wanted split after it must exclude its maps
+    needed = [
+        s for i, s in enumerate(SPLITS)
+        if s in splits or (s in ("train", "val") and set(splits) & set(SPLITS[i + 1 :]))
+    ]
     for split in needed:
         out[split] = load_split(params, split, data_dir, exclude)
         if split in ("train", "val"):

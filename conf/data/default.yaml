@@ -6,7 +6,7 @@ n_val: 500
 n_test: 1000
 n_detour: 1000
 paths_per_domain: 7       # random starts, one Dijkstra path each
-max_obstacles: 50         # public PyTorch VIN's obstacle distribution
+max_obstacles: ${obstacles_for_grid:${data.grid_size}}  # 50 on 16x16 (public PyTorch VIN), same density elsewhere
 max_obstacle_size: 2
 corner_cutting: true      # diagonal moves between two blocked cells allowed (public VIN)
 max_draws_factor: 200     # give up after this many map draws per wanted map

@@ -1,0 +1,104 @@
+"""The LightningModule that trains VIN or HJ-VIN by imitation (cross-entropy on expert actions)."""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+
+from hjvin.datamodule import MapBatch
+from hjvin.modules import HJVIN, VIN, Planner
+from hjvin.rollout import evaluate_policy, greedy_policy
+
+MODEL_NAMES = {"vin": "VIN", "hjvin": "HJ-VIN"}
+
+
+def build_net(kind: str, model: dict[str, Any]) -> Planner:
+    """VIN or HJ-VIN from the ``model`` config node (a plain dict)."""
+    common = dict(k=int(model["k"]), l_h=model["l_h"], l_q=model["l_q"], w_init=model["w_init"])
+    if kind == "vin":
+        return VIN(**common)
+    if kind == "hjvin":
+        return HJVIN(**common, margin=model["margin"], theta_init=model["theta_init"],
+                     backup=model["backup"], failure_padding=model["failure_padding"],
+                     lam=model["lam"] if model["lam_schedule"] == "fixed" else model["lam_start"])
+    raise ValueError(f"model kind {kind!r}: must be vin or hjvin")
+
+
+class PlannerModule(L.LightningModule):
+    """Trains one planner. ``kind`` is "vin" or "hjvin"; ``model``/``optim`` are config dicts."""
+
+    def __init__(self, kind: str, model: dict, optim: dict, eval: dict | None = None):
+        super().__init__()
+        self.save_hyperparameters()
+        self.net = build_net(kind, model)
+        self.eval_cfg = eval or {"horizon_factor": 2.0, "image_maps": 0}
+
+    # --- lam schedule (METHOD.md 3): the gap to 1 halves every lam_halving_steps steps ---
+    def lam_at(self, step: int) -> float:
+        m = self.hparams.model
+        if m["lam_schedule"] == "fixed":
+            return float(m["lam"])
+        lam = 1 - (1 - m["lam_start"]) * 0.5 ** (step / m["lam_halving_steps"])
+        return float(min(lam, m["lam"]))
+
+    def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
+        if self.hparams.kind == "hjvin" and self.hparams.model["lam_schedule"] == "anneal":
+            self.net.vi.lam.fill_(self.lam_at(self.global_step))
+
+    def step(self, batch: MapBatch, stage: str) -> torch.Tensor:
+        logits = self.net(batch.images, batch.map_index, batch.rows, batch.cols)
+        loss = F.cross_entropy(logits, batch.actions)
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"{MODEL_NAMES[self.hparams.kind]}: {stage} loss is {loss.item()} at step "
+                f"{self.global_step} (epoch {self.current_epoch}); lower optim.lr or check the data"
+            )
+        acc = (logits.argmax(1) == batch.actions).float().mean()
+        n = len(batch)
+        self.log(f"{stage}/loss", loss, batch_size=n, prog_bar=stage == "train")
+        self.log(f"{stage}/acc", acc, batch_size=n, prog_bar=True)
+        return loss
+
+    def training_step(self, batch: MapBatch, batch_idx: int) -> torch.Tensor:
+        loss = self.step(batch, "train")
+        if self.hparams.kind == "hjvin":
+            self.log("train/lam", self.net.vi.lam, batch_size=len(batch))
+        return loss
+
+    def validation_step(self, batch: MapBatch, batch_idx: int) -> None:
+        self.step(batch, "val")
+
+    def on_validation_epoch_end(self) -> None:
+        if self.trainer.sanity_checking or self.trainer.datamodule is None:
+            return
+        val = self.trainer.datamodule.data["val"]
+        m = evaluate_policy(greedy_policy(self.net, val), val, self.eval_cfg["horizon_factor"])
+        self.log("val/success_rate", m["success_rate"])
+        self.log("val/violation_rate", m["violation_rate"])
+        if self.eval_cfg.get("image_maps", 0) and self.logger is not None:
+            from hjvin.plots import planner_figure  # matplotlib only when images are wanted
+
+            fig = planner_figure(self.net, val, range(self.eval_cfg["image_maps"]),
+                                 self.eval_cfg["horizon_factor"])
+            self.logger.experiment.add_figure("val/maps", fig, self.global_step)
+
+    def configure_optimizers(self):
+        o = self.hparams.optim
+        params = [p for p in self.parameters() if p.requires_grad]  # frozen layers stay out
+        if o["name"] == "rmsprop":
+            opt = torch.optim.RMSprop(params, lr=o["lr"], eps=o["eps"])
+        elif o["name"] == "adam":
+            opt = torch.optim.Adam(params, lr=o["lr"], eps=o["eps"])
+        else:
+            raise ValueError(f"optim.name={o['name']!r}: must be rmsprop or adam")
+        if o["scheduler"] == "none":
+            return opt
+        total = max(1, int(self.trainer.estimated_stepping_batches))
+        cosine = torch.optim.lr_scheduler.LambdaLR(
+            opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total) / total))
+        )
+        return {"optimizer": opt, "lr_scheduler": {"scheduler": cosine, "interval": "step"}}

@@ -1,0 +1,150 @@
+"""VIN (thesis 3.1) and HJ-VIN (thesis 3.3) as plain ``nn.Module``s, testable without a Trainer.
+
+Both run value iteration once per map and gather Q at every labelled state of that map.
+"""
+
+from __future__ import annotations
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from hjvin.gridworld import N_ACTIONS
+
+
+class ValueIteration(nn.Module):
+    """The VI module: Q = conv(R, q) + conv(V, w), V = max_a Q, K times, then one last Q.
+
+    ``conv(R, q)`` does not change across iterations, so it is computed once. The first update
+    sees V = 0 (conv(V, w) = 0), as in the public VIN, so K updates of V precede the last Q.
+    """
+
+    def __init__(self, l_q: int = 10, w_init: str = "zeros"):
+        super().__init__()
+        self.q = nn.Conv2d(1, l_q, 3, padding=1, bias=False)
+        self.w = nn.Parameter(torch.zeros(l_q, 1, 3, 3))
+        if w_init == "default":
+            nn.init.kaiming_uniform_(self.w, a=5**0.5)
+        elif w_init != "zeros":
+            raise ValueError(f"model.w_init={w_init!r}: must be zeros or default")
+
+    def backup(self, best: torch.Tensor, margins: dict) -> torch.Tensor:
+        """V from max_a Q; VIN: V = max_a Q (eq. 2.3 with the max over channels)."""
+        return best
+
+    def transition(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
+        """conv(V, w); zero padding: off the grid V = 0."""
+        return F.conv2d(v, self.w, padding=1)
+
+    def forward(
+        self, reward: torch.Tensor, k: int, margins: dict | None = None
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """reward ``B x 1 x H x W`` -> (Q ``B x l_q x H x W``, V ``B x 1 x H x W``)."""
+        margins = margins or {}
+        rq = self.q(reward)
+        v = self.backup(rq.max(1, keepdim=True).values, margins)
+        for _ in range(k - 1):
+            q = rq + self.transition(v, margins)
+            v = self.backup(q.max(1, keepdim=True).values, margins)
+        return rq + self.transition(v, margins), v
+
+
+class HJValueIteration(ValueIteration):
+    """The HJ-VI module (thesis fig. 3.2): VIN's Q, with V from the discounted HJ backup."""
+
+    def __init__(self, l_q: int = 10, w_init: str = "zeros", backup: str = "safety",
+                 failure_padding: bool = True, lam: float = 0.99):
+        super().__init__(l_q, w_init)
+        if backup not in ("safety", "reach_avoid"):
+            raise ValueError(f"model.backup={backup!r}: must be safety or reach_avoid")
+        self.kind = backup
+        self.failure_padding = failure_padding
+        self.register_buffer("lam", torch.tensor(float(lam)))
+
+    def backup(self, best: torch.Tensor, margins: dict) -> torch.Tensor:
+        l, lam = margins["l"], self.lam
+        if self.kind == "safety":
+            return (1 - lam) * l + lam * torch.minimum(l, best)  # eq. 3.7
+        g = margins["g"]
+        return (1 - lam) * torch.minimum(l, g) + lam * torch.minimum(torch.maximum(g, best), l)  # eq. 3.8
+
+    def transition(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
+        if not self.failure_padding:
+            return super().transition(v, margins)
+        # off the grid V sits below every margin of the map: leaving the grid is a failure
+        pad = margins["pad"]  # B x 1 x 1 x 1, one constant per map
+        return F.conv2d(F.pad(v - pad, (1, 1, 1, 1), value=0.0) + pad, self.w)
+
+
+class Planner(nn.Module):
+    """Shared body of VIN and HJ-VIN: h, r -> reward image R; VI module; fc on Q at a state."""
+
+    def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10):
+        super().__init__()
+        if k < 1:
+            raise ValueError(f"model.k={k}: must be >= 1")
+        self.k = k
+        self.h = nn.Conv2d(2, l_h, 3, padding=1, bias=True)
+        self.r = nn.Conv2d(l_h, 1, 1, bias=False)
+        self.vi = vi
+        self.fc = nn.Linear(l_q, N_ACTIONS, bias=False)
+
+    def reward(self, images: torch.Tensor) -> torch.Tensor:
+        """images ``B x 2 x H x W`` -> reward image R ``B x 1 x H x W``."""
+        return self.r(self.h(images))
+
+    def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
+        return {}
+
+    def plan(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+        """Run the VI module once per map: Q ``B x l_q x H x W``, V and R ``B x 1 x H x W``
+        (and, for HJ-VIN, the margin l)."""
+        reward = self.reward(images)
+        margins = self.margins(images, reward)
+        q, v = self.vi(reward, self.k, margins)
+        return {"q": q, "value": v, "reward": reward, **margins}
+
+    def forward(
+        self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor
+    ) -> torch.Tensor:
+        """Action logits ``S x 8`` at S states; state s lies on map ``map_index[s]``."""
+        q = self.plan(images)["q"]
+        return self.fc(q[map_index, :, rows, cols])
+
+    def policy_logits(self, images: torch.Tensor) -> torch.Tensor:
+        """Action logits at every cell, ``B x 8 x H x W``: the greedy policy of a whole map."""
+        q = self.plan(images)["q"]
+        return torch.einsum("bchw,ac->bahw", q, self.fc.weight)
+
+
+class VIN(Planner):
+    def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "zeros"):
+        super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q)
+
+
+class HJVIN(Planner):
+    """HJ-VIN: the safety margin l is built from VIN's reward R (thesis 3.3).
+
+    ``margin="thesis"``: l = theta * R (theta learnable). ``margin="calibrated"``:
+    l = theta * R + b, both learnable and set from stage-1 statistics before stage 2
+    (see :func:`hjvin.calibration.calibrate_margin`). With ``backup="reach_avoid"`` the goal
+    margin is g = kappa * (2 * goal - 1) from the goal channel (g >= 0 only at the goal).
+    """
+
+    def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "zeros",
+                 margin: str = "calibrated", theta_init: float = 1.0, backup: str = "safety",
+                 failure_padding: bool = True, lam: float = 0.99):
+        if margin not in ("calibrated", "thesis"):
+            raise ValueError(f"model.margin={margin!r}: must be calibrated or thesis")
+        super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, lam), k, l_h, l_q)
+        self.margin = margin
+        self.theta = nn.Parameter(torch.tensor(float(theta_init)))
+        self.b = nn.Parameter(torch.tensor(0.0), requires_grad=margin == "calibrated")
+        self.kappa = nn.Parameter(torch.tensor(1.0), requires_grad=backup == "reach_avoid")
+
+    def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
+        l_margin = self.theta * reward + (self.b if self.margin == "calibrated" else 0.0)
+        goal = (images[:, 1:2] > 0).to(reward.dtype)
+        goal_margin = self.kappa * (2 * goal - 1)
+        pad = l_margin.detach().amin(dim=(2, 3), keepdim=True) - 1.0
+        return {"l": l_margin, "g": goal_margin, "pad": pad}

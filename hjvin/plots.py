@@ -1,0 +1,88 @@
+"""Pictures of planners on maps (thesis figs. 3.1, 4.1, 4.2), shared by TensorBoard and figures."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+
+from hjvin.datasets import GridData  # noqa: E402
+from hjvin.gridworld import network_input  # noqa: E402
+from hjvin.rollout import SUCCESS, VIOLATION, expert_table, greedy_policy, horizon_of, rollout  # noqa: E402
+
+OUTCOME = {SUCCESS: "success", VIOLATION: "violation", 2: "timeout"}
+
+
+def subset(data: GridData, maps: Iterable[int]) -> GridData:
+    """The maps ``maps`` of a split with their trajectories (pairs left empty)."""
+    maps = np.asarray(list(maps), dtype=np.int64)
+    remap = -np.ones(data.n_maps, dtype=np.int64)
+    remap[maps] = np.arange(len(maps))
+    keep = np.isin(data.traj_map, maps)
+    empty = np.zeros(0, dtype=np.int32)
+    return GridData(
+        obstacles=data.obstacles[maps], goals=data.goals[maps],
+        traj_map=remap[data.traj_map[keep]].astype(np.int32), traj_start=data.traj_start[keep],
+        traj_steps=data.traj_steps[keep], traj_cost=data.traj_cost[keep],
+        pair_map=empty, pair_pos=np.zeros((0, 2), np.int16), pair_action=empty.astype(np.int8),
+        pair_opt=empty.astype(np.uint8), pair_traj=empty,
+    )
+
+
+def draw_map(ax, obstacles: np.ndarray, goal, title: str = "") -> None:
+    ax.imshow(obstacles, cmap="Greys", vmin=0, vmax=1.4, interpolation="nearest")
+    ax.plot(goal[1], goal[0], marker="*", color="gold", markersize=14, markeredgecolor="k")
+    ax.set_title(title, fontsize=9)
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def draw_path(ax, path: np.ndarray, color: str, label: str, style: str = "-") -> None:
+    ax.plot(path[:, 1], path[:, 0], style, color=color, linewidth=2, label=label)
+    ax.plot(path[0, 1], path[0, 0], "o", color=color, markersize=7, markeredgecolor="k")
+
+
+def paths_of(policy: np.ndarray, data: GridData, horizon_factor: float):
+    ro = rollout(data.obstacles, data.goals, policy, data.traj_map, data.traj_start,
+                 horizon_of(data, horizon_factor), keep_paths=True)
+    return ro
+
+
+def planner_figure(net: torch.nn.Module, data: GridData, maps: Iterable[int],
+                   horizon_factor: float = 2.0, max_starts: int = 2):
+    """One row per map: input map, reward R, value V, greedy rollouts against the expert."""
+    sub = subset(data, maps)
+    with torch.no_grad():
+        net.eval()
+        out = net.plan(torch.from_numpy(network_input(sub.obstacles, sub.goals)))
+        net.train()
+    model = paths_of(greedy_policy(net, sub), sub, horizon_factor)
+    expert = paths_of(expert_table(sub), sub, horizon_factor)
+    fig, axes = plt.subplots(sub.n_maps, 4, figsize=(11, 2.8 * sub.n_maps), squeeze=False)
+    for i in range(sub.n_maps):
+        goal = sub.goals[i]
+        draw_map(axes[i, 0], sub.obstacles[i], goal, "map (black: obstacle, star: goal)")
+        for j, (key, name) in enumerate((("reward", "reward R"), ("value", "value V")), 1):
+            im = axes[i, j].imshow(out[key][i, 0].numpy(), cmap="viridis")
+            axes[i, j].set_title(name, fontsize=9)
+            axes[i, j].set_xticks([])
+            axes[i, j].set_yticks([])
+            fig.colorbar(im, ax=axes[i, j], fraction=0.046)
+        ax = axes[i, 3]
+        draw_map(ax, sub.obstacles[i], goal)
+        trajs = np.flatnonzero(sub.traj_map == i)[:max_starts]
+        results = []
+        for t in trajs:
+            draw_path(ax, expert.paths[t], "tab:blue", "expert" if t == trajs[0] else None)
+            draw_path(ax, model.paths[t], "tab:red", "network" if t == trajs[0] else None, "--")
+            results.append(OUTCOME[int(model.outcome[t])])
+        ax.set_title("rollouts: " + ", ".join(results), fontsize=9)
+        if len(trajs):
+            ax.legend(fontsize=7, loc="lower right")
+    fig.tight_layout()
+    return fig

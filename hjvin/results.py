@@ -1,0 +1,93 @@
+"""The run record ``metrics.json`` (README, "metrics.json"), written atomically in the run dir."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import DictConfig, OmegaConf
+
+METRIC_KEYS = ("accuracy", "optimal_accuracy", "success_rate", "violation_rate",
+               "timeout_rate", "path_ratio", "n_trajectories")
+
+
+def write_json_atomic(path: Path, payload: dict) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
+    try:
+        with os.fdopen(fd, "w") as f:
+            json.dump(payload, f, indent=2, allow_nan=True)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def git_commit() -> str:
+    try:
+        root = Path(__file__).resolve().parent.parent
+        out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
+                             text=True, timeout=5)
+        return out.stdout.strip() or "unknown"
+    except Exception:
+        return "unknown"
+
+
+def now() -> str:
+    return datetime.now(timezone.utc).isoformat(timespec="seconds")
+
+
+def run_dir() -> Path:
+    """The Hydra run (or multirun job) folder; never the working directory."""
+    return Path(HydraConfig.get().runtime.output_dir)
+
+
+def overrides() -> list[str]:
+    try:
+        return list(HydraConfig.get().overrides.task)
+    except Exception:
+        return list(sys.argv[1:])
+
+
+class RunRecord:
+    """Collects a run's result rows; :meth:`finish` writes ``metrics.json`` once, atomically,
+    with status "ok" or "failed" and the error, so a reader never sees a half-written run."""
+
+    def __init__(self, cfg: DictConfig, path: Path):
+        self.path = path
+        self.payload = {
+            "status": "failed",
+            "error": None,
+            "experiment": str(cfg.get("name", "default")),
+            "seed": int(cfg.seed) if isinstance(cfg.get("seed"), int) else cfg.get("seed"),
+            "overrides": overrides(),
+            "git_commit": git_commit(),
+            "started": now(),
+            "finished": None,
+            "config": OmegaConf.to_container(cfg, resolve=False),
+            "results": [],
+        }
+        try:  # the resolved config, when it resolves (a bad value may not)
+            self.payload["config"] = OmegaConf.to_container(cfg, resolve=True)
+        except Exception:
+            pass
+
+    def add(self, model: str, split: str, metrics: dict) -> None:
+        row = {"model": model, "split": split}
+        for k in METRIC_KEYS:  # NaN (e.g. path_ratio with no success) is not JSON: null
+            row[k] = None if isinstance(metrics[k], float) and metrics[k] != metrics[k] else metrics[k]
+        self.payload["results"] = [
+            r for r in self.payload["results"] if (r["model"], r["split"]) != (model, split)
+        ] + [row]
+
+    def finish(self, error: BaseException | None = None) -> None:
+        self.payload["status"] = "ok" if error is None else "failed"
+        self.payload["error"] = None if error is None else f"{type(error).__name__}: {error}"
+        self.payload["finished"] = now()
+        write_json_atomic(self.path, self.payload)

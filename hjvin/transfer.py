@@ -1,0 +1,127 @@
+"""Two-stage training (thesis 3.3): load the stage-1 VIN's h and r into HJ-VIN, freeze them,
+and set the safety margin from the VIN's reward and value statistics.
+
+In the spirit of Lightning's ``BaseFinetuning``: frozen layers have ``requires_grad=False``
+before ``configure_optimizers`` runs, so they never enter the optimizer.
+"""
+
+from __future__ import annotations
+
+import logging
+from pathlib import Path
+
+import lightning as L
+import numpy as np
+import torch
+
+from hjvin.config import ConfigError
+from hjvin.modules import HJVIN, VIN
+
+log = logging.getLogger(__name__)
+
+FROZEN = ("h", "r")  # the layers that map the input image to the reward R
+VI_PARTS = ("vi.q", "vi.w", "fc")  # optionally initialised from the VIN, left trainable
+
+
+def load_vin(path: str | Path) -> VIN:
+    """The VIN of a stage-1 checkpoint, or a one-line ConfigError saying what is wrong."""
+    from hjvin.lit import PlannerModule
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"stage2.vin_checkpoint={str(path)!r}: no such checkpoint file")
+    try:
+        module = PlannerModule.load_from_checkpoint(path, map_location="cpu")
+    except Exception as err:
+        raise ConfigError(f"stage2.vin_checkpoint={str(path)!r}: not a hjvin checkpoint ({err})")
+    if module.hparams.kind != "vin":
+        raise ConfigError(
+            f"stage2.vin_checkpoint={str(path)!r}: holds a {module.hparams.kind} model, not a VIN"
+        )
+    return module.net
+
+
+def _quantile(x: torch.Tensor, q: float) -> float:
+    return float(np.quantile(x.double().numpy(), q))
+
+
+@torch.no_grad()
+def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: float) -> dict:
+    """Set l = theta * R + b so that l < 0 on obstacles and l sits above the free-space value
+    scale elsewhere (METHOD.md 4: a margin below it makes min(l, max_a Q) = l, which switches
+    value iteration off). R and V come from the stage-1 VIN on ``images`` (training maps).
+
+    The zero level c lies midway between the 95th percentile of R on obstacles and the 5th
+    percentile of R on free cells; the free-cell level is headroom x the 99th percentile of V.
+    """
+    out = vin.plan(images)
+    reward, value = out["reward"], out["value"]
+    obstacle = images[:, 0:1] > 0.5
+    free = ~obstacle & ~(images[:, 1:2] > 0)
+    r_obs, r_free, v_free = reward[obstacle], reward[free], value[free]
+    r_obs_hi, r_free_lo = _quantile(r_obs, 0.95), _quantile(r_free, 0.05)
+    if r_obs_hi >= r_free_lo:  # the reward does not separate the two sets cleanly
+        log.warning("stage-1 reward overlaps on obstacles and free cells; using class means")
+        r_obs_hi, r_free_lo = float(r_obs.mean()), float(r_free.mean())
+    c = 0.5 * (r_obs_hi + r_free_lo)
+    level = headroom * max(_quantile(v_free, 0.99), 1.0)
+    # a VIN that rewards obstacles above free cells (an undertrained one) gets a negative theta,
+    # so that l is still >= 0 on free cells and < 0 on obstacles
+    gap = r_free_lo - c
+    theta = level / (gap if abs(gap) > 1e-6 else 1e-6)
+    stats = {
+        "reward_obstacle_mean": float(r_obs.mean()),
+        "reward_free_mean": float(r_free.mean()),
+        "value_free_p99": _quantile(v_free, 0.99),
+        "theta": theta,
+        "b": -theta * c,
+        "kappa": level,
+    }
+    hjvin.theta.fill_(theta)
+    hjvin.b.fill_(-theta * c)
+    hjvin.kappa.fill_(level)
+    return stats
+
+
+class RewardTransfer(L.Callback):
+    """At the start of stage 2: copy h, r (and, with ``transfer_vi``, q, w, fc) from the VIN,
+    freeze h and r, and calibrate the margin. Fails before any training on a bad checkpoint."""
+
+    def __init__(self, vin_checkpoint: str | Path, transfer_vi: bool = True,
+                 calibration_maps: int = 256, headroom: float = 1.25):
+        self.vin_checkpoint = vin_checkpoint
+        self.transfer_vi = transfer_vi
+        self.calibration_maps = calibration_maps
+        self.headroom = headroom
+        self.report: dict = {}
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        vin = load_vin(self.vin_checkpoint)
+        net = pl_module.net
+        parts = FROZEN + (VI_PARTS if self.transfer_vi else ())
+        source = vin.state_dict()
+        target = net.state_dict()
+        loaded = {}
+        for name, tensor in source.items():
+            if name.split(".")[0] in parts or ".".join(name.split(".")[:2]) in parts:
+                if target[name].shape != tensor.shape:
+                    raise ConfigError(
+                        f"stage2.vin_checkpoint: {name} has shape {tuple(tensor.shape)}, HJ-VIN "
+                        f"expects {tuple(target[name].shape)} (model.l_h / model.l_q differ?)"
+                    )
+                loaded[name] = tensor
+        net.load_state_dict(loaded, strict=False)
+        for name in FROZEN:
+            getattr(net, name).requires_grad_(False)
+        self.report = {"loaded": sorted(loaded), "frozen": list(FROZEN)}
+        if net.margin == "calibrated":
+            data = trainer.datamodule.data["train"]
+            from hjvin.gridworld import network_input
+
+            n = min(self.calibration_maps, data.n_maps)
+            images = torch.from_numpy(network_input(data.obstacles[:n], data.goals[:n]))
+            self.report["calibration"] = calibrate_margin(net, vin, images, self.headroom)
+        log.info("stage 2 transfer from %s: %s", self.vin_checkpoint, self.report)
+        if trainer.logger is not None and "calibration" in self.report:
+            for key, value in self.report["calibration"].items():
+                trainer.logger.experiment.add_scalar(f"calibration/{key}", value, 0)

@@ -1,0 +1,243 @@
+"""hjvin.tables on hand-made run folders: grouping, aggregation, problem notes and the CLI."""
+
+from __future__ import annotations
+
+import copy
+import json
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import yaml
+
+from hjvin import tables
+
+METRIC_NAMES = ("accuracy", "optimal_accuracy", "success_rate", "violation_rate", "timeout_rate",
+                "path_ratio")
+BASE_CONFIG = {
+    "seed": 0, "name": "case1",
+    "data": {"grid_size": 8, "n_train": 100, "seed": 0, "dir": "/data/a"},
+    "model": {"k": 10, "lam": 0.9, "margin": "calibrated", "backup": "safety",
+              "failure_padding": True, "lam_schedule": "fixed"},
+    "trainer": {"max_epochs": 2, "devices": 1, "accelerator": "cpu"},
+    "eval": {"splits": ["test", "detour"]},
+    "hydra": {"run": {"dir": "/somewhere"}}, "paths": {"output_dir": "/out"},
+}
+
+
+def config(**changes) -> dict:
+    """BASE_CONFIG with dot-key changes, e.g. config(**{"model.k": 20})."""
+    cfg = copy.deepcopy(BASE_CONFIG)
+    for key, value in changes.items():
+        *parents, leaf = key.split(".")
+        node = cfg
+        for part in parents:
+            node = node[part]
+        node[leaf] = value
+    return cfg
+
+
+def results(seed: int, shift: float = 0.0) -> list[dict]:
+    """Distinct, known numbers for every (model, split) of one seed."""
+    rows = []
+    for m, model in enumerate(("vin", "hjvin", "expert")):
+        for s, split in enumerate(("test", "detour")):
+            base = 0.5 + 0.1 * m + 0.05 * s + 0.013 * seed + shift
+            rows.append({"model": model, "split": split, "n_trajectories": 50,
+                         **{name: round(base + 0.001 * i, 6) for i, name in
+                            enumerate(METRIC_NAMES)}})
+    return rows
+
+
+def write_run(root: Path, folder: str, seed: int, cfg: dict | None, rows: list[dict] | None = None,
+              status: str = "ok", error: str | None = None, finished: str = "2024-01-01T00:00:00"
+              ) -> Path:
+    run_dir = root / folder
+    run_dir.mkdir(parents=True)
+    metrics = {"status": status, "error": error, "experiment": "case1", "seed": seed,
+               "overrides": [], "git_commit": "abc", "started": "2024-01-01T00:00:00",
+               "finished": finished, "results": results(seed) if rows is None else rows}
+    if cfg is not None:
+        metrics["config"] = {**cfg, "seed": seed, "data": {**cfg["data"], "seed": seed}}
+    (run_dir / "metrics.json").write_text(json.dumps(metrics))
+    return run_dir
+
+
+def expected(inputs: list[list[dict]], model: str, split: str, metric: str) -> list[float]:
+    """The inputs' values of one metric for one (model, split), one per seed."""
+    return [r[metric] for rows in inputs for r in rows
+            if (r["model"], r["split"]) == (model, split)]
+
+
+def built(root: Path) -> dict[str, tables.Table]:
+    df, problems = tables.load_runs([root])
+    return tables.build_tables(df, problems)
+
+
+def test_table_4_1_averages_two_seeds(tmp_path):
+    inputs = [results(0), results(1)]
+    for seed, rows in enumerate(inputs):
+        write_run(tmp_path, f"run{seed}", seed, config(), rows)
+    table = built(tmp_path)["table_4_1"]
+    assert list(table.shown["Model"]) == ["VIN", "HJ-VIN", "Expert"]
+    assert "Group" not in table.shown  # one configuration: no group column
+    assert list(table.shown["n"]) == [2, 2, 2]
+    numbers = table.numbers.set_index("model")
+    for model in ("vin", "hjvin", "expert"):
+        for metric in METRIC_NAMES:
+            values = expected(inputs, model, "test", metric)
+            assert numbers.loc[model, f"{metric}_mean"] == pytest.approx(statistics.mean(values))
+            assert numbers.loc[model, f"{metric}_std"] == pytest.approx(statistics.stdev(values))
+    acc = expected(inputs, "hjvin", "test", "accuracy")
+    shown = table.shown.set_index("Model")
+    assert shown.loc["HJ-VIN", "Testing accuracy"] == (
+        f"{100 * statistics.mean(acc):.2f} ± {100 * statistics.stdev(acc):.2f}")
+    assert shown.loc["VIN", "Thesis accuracy"] == "97.65"
+    assert shown.loc["HJ-VIN", "Thesis violation"] == "0.00"
+    assert shown.loc["Expert", "Thesis success"] == ""
+    detour = built(tmp_path)["table_4_2"].shown.set_index("Model")
+    assert detour.loc["VIN", "Thesis success"] == "69.31"
+
+
+def test_single_seed_has_blank_std(tmp_path):
+    write_run(tmp_path, "run0", 0, config())
+    table = built(tmp_path)["table_4_1"]
+    assert table.numbers["accuracy_std"].isna().all()
+    assert "±" not in table.shown.loc[0, "Testing accuracy"]
+
+
+def test_main_writes_markdown_csv_latex(tmp_path, capsys):
+    for seed in (0, 1):
+        write_run(tmp_path / "outputs", f"run{seed}", seed, config())
+    assert tables.main([str(tmp_path / "outputs")]) == 0
+    out = tmp_path / "outputs" / "tables"
+    for name in ("table_4_1", "table_4_2"):
+        for suffix in (".md", ".csv", ".tex"):
+            assert (out / f"{name}{suffix}").is_file()
+        csv = pd.read_csv(out / f"{name}.csv")
+        assert {"accuracy_mean", "accuracy_std", "n"} <= set(csv.columns)
+        assert csv["accuracy_mean"].between(0, 1).all()  # fractions, not percent
+    assert r"$\pm$" in (out / "table_4_1.tex").read_text()
+    assert not list(out.glob(".*tmp"))  # temporary files were renamed away
+    printed = capsys.readouterr().out
+    assert "Table 4.1" in printed and "| HJ-VIN" in printed
+    assert not (tmp_path / "outputs" / "sweep_k.md").exists()
+
+
+def test_failed_run_listed_and_missing_seed_reported(tmp_path):
+    inputs = [results(0), results(1)]
+    for seed, rows in enumerate(inputs):
+        write_run(tmp_path, f"ok{seed}", seed, config(), rows)
+    # A failed job's partial results must not leak into the averages.
+    write_run(tmp_path, "bad", 2, config(), rows=results(2)[:2], status="failed",
+              error="RuntimeError: out of memory\n  more traceback")
+    table = built(tmp_path)["table_4_1"]
+    assert list(table.shown["n"]) == [2, 2, 2]
+    assert table.numbers.set_index("model").loc["vin", "accuracy_mean"] == pytest.approx(
+        statistics.mean(expected(inputs, "vin", "test", "accuracy")))
+    failed = [n for n in table.notes if n.startswith("failed:")]
+    assert len(failed) == 1
+    assert "bad" in failed[0] and "seed 2" in failed[0] and failed[0].endswith("out of memory")
+    assert any(n.startswith("missing seeds 2 in case1") for n in table.notes)
+    assert "failed:" in table.markdown()
+
+
+def test_two_k_values_stay_apart_and_give_sweep(tmp_path):
+    inputs = {10: [results(0), results(1)], 20: [results(0, 0.2), results(1, 0.2)]}
+    for k, per_seed in inputs.items():
+        for seed, rows in enumerate(per_seed):
+            write_run(tmp_path, f"k{k}/run{seed}", seed, config(**{"model.k": k}), rows)
+    built_tables = built(tmp_path)
+    table = built_tables["table_4_1"]
+    assert len(table.shown) == 6
+    assert set(table.shown["Group"]) == {"model.k=10", "model.k=20"}
+    assert {"sweep_k", "table_4_2"} <= set(built_tables)
+    assert "sweep_lam" not in built_tables and "ablation" not in built_tables
+    sweep = built_tables["sweep_k"].numbers
+    assert len(sweep) == 2 * 3 * 2  # values x models x splits
+    row = sweep[(sweep["model.k"] == 20) & (sweep["model"] == "vin") & (sweep["split"] == "detour")]
+    assert row["success_rate_mean"].item() == pytest.approx(
+        statistics.mean(expected(inputs[20], "vin", "detour", "success_rate")))
+    assert row["n"].item() == 2
+
+
+def test_other_key_is_not_merged_and_gives_ablation(tmp_path):
+    for margin in ("calibrated", "thesis"):
+        for seed in (0, 1):
+            write_run(tmp_path, f"{margin}/{seed}", seed, config(**{"model.margin": margin}))
+    built_tables = built(tmp_path)
+    assert len(built_tables["table_4_1"].shown) == 6
+    ablation = built_tables["ablation"]
+    assert set(ablation.numbers["model"]) == {"vin", "hjvin"}
+    assert set(ablation.numbers["split"]) == {"test", "detour"}
+    assert set(ablation.shown["model.margin"]) == {"calibrated", "thesis"}
+    assert not any(name.startswith("sweep_") for name in built_tables)
+
+
+def test_ignored_keys_do_not_split_groups(tmp_path):
+    write_run(tmp_path, "a", 0, config())
+    write_run(tmp_path, "b", 1, config(**{"trainer.devices": 4, "data.dir": "/data/b",
+                                          "hydra.run.dir": "/elsewhere"}))
+    table = built(tmp_path)["table_4_1"]
+    assert list(table.shown["n"]) == [2, 2, 2]
+
+
+def test_group_missing_a_seed_is_listed(tmp_path):
+    for seed in (0, 1):
+        write_run(tmp_path, f"k10/{seed}", seed, config(**{"model.k": 10}))
+    write_run(tmp_path, "k20/0", 0, config(**{"model.k": 20}))
+    notes = built(tmp_path)["sweep_k"].notes
+    assert any(n.startswith("missing seeds 1 in model.k=20") for n in notes)
+    assert not any("model.k=10" in n for n in notes)
+
+
+def test_duplicate_seed_counts_once(tmp_path):
+    write_run(tmp_path, "old", 0, config(), results(0), finished="2024-01-01T00:00:00")
+    write_run(tmp_path, "new", 0, config(), results(0, 0.1), finished="2024-02-01T00:00:00")
+    table = built(tmp_path)["table_4_1"]
+    assert list(table.shown["n"]) == [1, 1, 1]
+    vin = table.numbers.set_index("model").loc["vin", "accuracy_mean"]
+    assert vin == pytest.approx(expected([results(0, 0.1)], "vin", "test", "accuracy")[0])
+    assert any(n.startswith("duplicate:") and "old" in n for n in table.notes)
+
+
+def test_unreadable_metrics_is_reported(tmp_path, capsys):
+    write_run(tmp_path, "good", 0, config())
+    broken = tmp_path / "broken"
+    broken.mkdir()
+    (broken / "metrics.json").write_text('{"status": "ok", "resu')
+    df, problems = tables.load_runs([tmp_path])
+    assert [Path(p.path).parent.name for p in problems] == ["broken"]
+    assert tables.main([str(tmp_path), "--out", str(tmp_path / "t")]) == 0
+    assert "unreadable:" in capsys.readouterr().out
+    assert "unreadable:" in (tmp_path / "t" / "table_4_1.md").read_text()
+
+
+def test_no_results_exits_1_with_hint(tmp_path, capsys):
+    assert tables.main([str(tmp_path)]) == 1
+    printed = capsys.readouterr().out.strip()
+    assert len(printed.splitlines()) == 1
+    assert "python -m hjvin.train +experiment=case1" in printed and "make reproduce" in printed
+    assert not (tmp_path / "tables").exists()
+
+
+def test_hydra_config_yaml_fallback(tmp_path):
+    for k in (10, 20):
+        run_dir = write_run(tmp_path, f"k{k}", 0, cfg=None)
+        (run_dir / ".hydra").mkdir()
+        (run_dir / ".hydra" / "config.yaml").write_text(yaml.safe_dump(config(**{"model.k": k})))
+    df, problems = tables.load_runs([tmp_path])
+    assert problems == []
+    assert set(df["model.k"]) == {10, 20}
+    assert set(df["label"]) == {"model.k=10", "model.k=20"}
+    assert "sweep_k" in tables.build_tables(df)
+
+
+def test_tables_module_does_not_import_training_code():
+    code = "import sys, hjvin.tables; print(sorted(m for m in ('torch', 'lightning') " \
+           "if m in sys.modules))"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert out.stdout.strip() == "[]"
