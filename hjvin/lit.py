@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 import math
 from typing import Any
 
@@ -13,6 +14,7 @@ from hjvin.datamodule import MapBatch
 from hjvin.modules import HJVIN, VIN, Planner
 from hjvin.rollout import evaluate_policy, greedy_policy
 
+log = logging.getLogger(__name__)
 MODEL_NAMES = {"vin": "VIN", "hjvin": "HJ-VIN"}
 
 
@@ -102,3 +104,27 @@ class PlannerModule(L.LightningModule):
             opt, lambda s: 0.5 * (1 + math.cos(math.pi * min(s, total) / total))
         )
         return {"optimizer": opt, "lr_scheduler": {"scheduler": cosine, "interval": "step"}}
+
+
+class EpochSummary(L.Callback):
+    """One log line per epoch (progress without a progress bar, e.g. in sweeps and CI logs)."""
+
+    def __init__(self, kind: str):
+        self.kind = kind
+        self.started = 0.0
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        import time
+
+        self.started = time.perf_counter()
+
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        import time
+
+        if trainer.sanity_checking:
+            return
+        m = trainer.callback_metrics
+        shown = " ".join(f"{k}={float(m[k]):.4f}" for k in
+                         ("train/loss", "val/acc", "val/success_rate", "val/violation_rate") if k in m)
+        log.info("%s epoch %d/%d: %s (%.1f s)", MODEL_NAMES[self.kind], trainer.current_epoch + 1,
+                 trainer.max_epochs, shown, time.perf_counter() - self.started)

@@ -23,7 +23,7 @@ from omegaconf import DictConfig, OmegaConf
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
 from hjvin.datasets import DataParams
-from hjvin.lit import PlannerModule
+from hjvin.lit import EpochSummary, PlannerModule
 from hjvin.results import RunRecord, run_dir, write_json_atomic
 from hjvin.rollout import evaluate_policy, expert_table, greedy_policy
 from hjvin.transfer import RewardTransfer, load_vin
@@ -75,7 +75,7 @@ def stage_trainer(cfg: DictConfig, out: Path, kind: str, max_epochs: int, callba
         enable_progress_bar=t.enable_progress_bar, limit_train_batches=t.limit_train_batches,
         limit_val_batches=t.limit_val_batches, gradient_clip_val=t.gradient_clip_val,
         logger=TensorBoardLogger(save_dir=str(out), name="tb", version=kind),
-        callbacks=[checkpoints, *callbacks], default_root_dir=str(out / kind),
+        callbacks=[checkpoints, EpochSummary(kind), *callbacks], default_root_dir=str(out / kind),
         enable_model_summary=False, num_sanity_val_steps=0,
     )
     return trainer, checkpoints

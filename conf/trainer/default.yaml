@@ -3,7 +3,8 @@ max_epochs: 30
 accelerator: cpu
 devices: 1
 strategy: auto
-num_threads: 0           # torch threads per job; 0: all cores (the joblib launcher caps it)
+num_threads: 1           # torch threads per job (0: torch default). Small convs gain nothing from more,
+                         # and oversubscribed cores slow torch down 100x: run jobs in parallel instead
 deterministic: true
 log_every_n_steps: 50
 enable_progress_bar: true

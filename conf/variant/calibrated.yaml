@@ -1,0 +1,4 @@
+# @package _global_
+# The default HJ-VIN: calibrated margin l = theta * R + b, eq. 3.7, failure padding, fixed lam.
+model:
+  margin: calibrated

@@ -1,0 +1,81 @@
+"""`python -m hjvin.data`: build (or load from the cache) the configured splits, print their
+statistics, and with ``export.path=FILE.npz`` write one split in the public VIN's format.
+
+Which splits: ``+data.splits=[train,test]`` (default: all four). Which one to export:
+``export.split=test|val|detour|train`` (written beside train, as the public files hold both).
+"""
+
+from __future__ import annotations
+
+import hydra
+from omegaconf import DictConfig, ListConfig, OmegaConf
+
+import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
+from hjvin.config import ConfigError, check_choice, one_line_errors
+from hjvin.datasets import SPLITS, DataParams, GridData
+from hjvin.store import load_splits
+from hjvin.vin_format import export_vin
+
+STATS = (  # (row label, GridData.stats() key, format)
+    ("domains", "domains", "d"),
+    ("labelled pairs", "labelled_pairs", "d"),
+    ("trajectories", "trajectories", "d"),
+    ("mean path length", "mean_path_length", ".2f"),
+    ("max path length", "max_path_length", "d"),
+    ("obstacle density", "obstacle_density", ".3f"),
+    ("mean detour ratio", "mean_detour_ratio", ".2f"),
+    ("optimal actions/state", "mean_optimal_actions", ".2f"),
+    ("draws needed", "draws", "d"),
+)
+
+
+def check_splits(cfg: DictConfig) -> tuple[str, ...]:
+    """``data.splits`` (a list, or one name), in SPLITS order; all four when it is absent."""
+    value = OmegaConf.select(cfg, "data.splits", default=None)
+    if value is None:
+        return SPLITS
+    names = list(value) if isinstance(value, ListConfig | list | tuple) else [value]
+    if not names or any(n not in SPLITS for n in names):
+        shown = OmegaConf.to_container(value) if isinstance(value, ListConfig) else value
+        raise ConfigError(f"data.splits={shown!r}: must be a non-empty list of "
+                          f"{', '.join(SPLITS)}")
+    return tuple(s for s in SPLITS if s in names)
+
+
+def stats_table(data: dict[str, GridData]) -> str:
+    """One column per split, one row per statistic."""
+    stats = {split: d.stats() for split, d in data.items()}
+    grid = next(iter(stats.values()))["grid"]
+    width = max(len(label) for label, _, _ in STATS)
+    lines = [f"{'split (' + grid + ')':<{width}}" + "".join(f"{s:>10}" for s in data)]
+    for label, key, fmt in STATS:
+        lines.append(f"{label:<{width}}" + "".join(f"{stats[s][key]:>10{fmt}}" for s in data))
+    return "\n".join(lines)
+
+
+def run(cfg: DictConfig) -> dict[str, GridData]:
+    params = DataParams.from_config(cfg)
+    shown = check_splits(cfg)
+    export_path = OmegaConf.select(cfg, "export.path", default=None)
+    wanted = set(shown)
+    if export_path is not None:
+        export_split = check_choice(cfg, "export.split", SPLITS)
+        wanted |= {"train", export_split}
+    data = load_splits(params, tuple(s for s in SPLITS if s in wanted), cfg.data.dir)
+    print(stats_table({s: data[s] for s in shown}))
+    if export_path is not None:
+        export_vin(export_path, data["train"], data[export_split])
+        print(f"exported train ({len(data['train'].pair_map)} samples, arr_0..3) and "
+              f"{export_split} ({len(data[export_split].pair_map)} samples, arr_4..7) "
+              f"to {export_path}")
+    return data
+
+
+@hydra.main(config_path="../conf", config_name="config", version_base="1.3")
+@one_line_errors
+def main(cfg: DictConfig) -> None:
+    run(cfg)
+
+
+if __name__ == "__main__":
+    main()

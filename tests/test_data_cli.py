@@ -1,0 +1,59 @@
+"""`python -m hjvin.data` end to end, in a subprocess: statistics, export, one-line errors."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from hjvin.vin_format import import_vin
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def run_data(*overrides):
+    return subprocess.run(
+        [sys.executable, "-m", "hjvin.data", *overrides],
+        cwd=ROOT, capture_output=True, text=True, timeout=120,
+    )
+
+
+def test_builds_prints_stats_and_exports(tmp_path):
+    out = run_data(
+        "data.grid_size=8", "data.n_train=20", "data.n_val=5", "data.n_test=5",
+        "data.n_detour=5", "data.max_obstacles=10", "data.detour.min_extra_steps=4",
+        f"data.dir={tmp_path / 'data'}", f"hydra.run.dir={tmp_path / 'run'}",
+        f"export.path={tmp_path / 'x.npz'}", "export.split=detour",
+    )
+    assert out.returncode == 0, out.stderr
+    lines = out.stdout.splitlines()
+    assert lines[0].split() == ["split", "(8x8)", "train", "val", "test", "detour"]
+    domains = next(line for line in lines if line.startswith("domains")).split()
+    assert domains[1:] == ["20", "5", "5", "5"]
+    for row in ("labelled pairs", "trajectories", "mean path length", "obstacle density",
+                "mean detour ratio", "draws needed"):
+        assert any(line.startswith(row) for line in lines), row
+    detour = import_vin(tmp_path / "x.npz", "test")
+    train = import_vin(tmp_path / "x.npz", "train")
+    assert (detour.n_maps, train.n_maps) == (5, 20)
+    pairs = next(line for line in lines if line.startswith("labelled pairs")).split()
+    assert len(train.pair_map) == int(pairs[2]) and len(detour.pair_map) == int(pairs[5])
+    assert (detour.traj_steps >= 1 + 4).all()  # d >= 1, plus min_extra_steps
+    assert len(list((tmp_path / "data").glob("*.npz"))) == 4  # the cache
+
+
+def test_bad_grid_size_is_one_line_and_exit_2(tmp_path):
+    out = run_data("data.grid_size=5", f"data.dir={tmp_path / 'data'}",
+                   f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "data.grid_size" in lines[0], out.stderr
+    assert not (tmp_path / "data").exists()
+
+
+def test_unknown_split_names_data_splits(tmp_path):
+    out = run_data("+data.splits=[test,bogus]", f"data.dir={tmp_path / 'data'}",
+                   f"hydra.run.dir={tmp_path / 'run'}")
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "data.splits" in lines[0], out.stderr
