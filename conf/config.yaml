@@ -39,3 +39,6 @@ eval:
   splits: [test]        # which of test, detour to evaluate on after training
   horizon_factor: 2.0   # rollout horizon = factor x expert path length (public VIN: 2)
   image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch
+  checkpoint: null      # python -m hjvin.evaluate eval.checkpoint=PATH (a vin/ or hjvin/ *.ckpt)
+  npz: null             # ... eval.npz=FILE.npz evaluates on a VIN-format file instead of a split
+  npz_part: test        # which half of the .npz: test (arr_4..7) or train (arr_0..3)

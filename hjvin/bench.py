@@ -1,4 +1,4 @@
-"""`python -m hjvin.bench data|all`: benchmarks that print numbers against their targets.
+"""`python -m hjvin.bench data|train|eval|all`: benchmarks that print numbers against their targets.
 
 Each subcommand is a function registered in ``BENCHES`` (``train`` and ``eval`` can join the
 same way); ``all`` runs every registered one. Not tests: nothing here fails a build.
@@ -12,10 +12,19 @@ import resource
 import statistics
 import time
 import tracemalloc
+from pathlib import Path
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
 
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from hjvin.datamodule import MapCollate
 from hjvin.datasets import DataParams, generate_split
+from hjvin.modules import VIN
+from hjvin.rollout import evaluate_policy, greedy_policy
+from hjvin.store import load_splits
 
 BENCHES: dict[str, Callable[[argparse.Namespace], None]] = {}
 
@@ -92,9 +101,185 @@ def bench_data(args: argparse.Namespace) -> None:
           f"{(detour['median'] / detour['domains']) / (train['median'] / train['domains']):.1f}x")
 
 
+class PerSampleVIN(torch.nn.Module):
+    """The public PyTorch VIN's formulation, as the baseline: every (state, action) sample
+    carries its own image copy and runs its own value iteration, and each iteration convolves
+    cat([R, V]) with cat([q, w]). Same architecture and parameter count as ``modules.VIN``."""
+
+    def __init__(self, net: VIN):
+        super().__init__()
+        self.net = net
+
+    def forward(self, images, rows, cols):
+        n, vi = self.net, self.net.vi
+        r = n.r(n.h(images))
+        q = vi.q(r)
+        v = q.max(1, keepdim=True).values
+        kernel = torch.cat([vi.q.weight, vi.w], 1)
+        for _ in range(n.k - 1):
+            q = F.conv2d(torch.cat([r, v], 1), kernel, padding=1)
+            v = q.max(1, keepdim=True).values
+        q = F.conv2d(torch.cat([r, v], 1), kernel, padding=1)
+        return n.fc(q[torch.arange(len(rows)), :, rows, cols])
+
+
+def time_steps(step: Callable[[int], int], steps: int, repeats: int) -> float:
+    """Median over ``repeats`` of samples/s of ``steps`` optimizer steps (after 3 warm-up)."""
+    for i in range(3):
+        step(i)
+    rates = []
+    for _ in range(repeats):
+        start, n = time.perf_counter(), 0
+        for i in range(steps):
+            n += step(i)
+        rates.append(n / (time.perf_counter() - start))
+    return statistics.median(rates)
+
+
+@bench("train")
+def bench_train(args: argparse.Namespace) -> None:
+    """Training-step throughput: batching by map against the public per-sample VIN step."""
+    torch.set_num_threads(args.threads)
+    data = load_splits(DataParams(), ("train",), args.data_dir)["train"]
+    collate = MapCollate(data)
+    print(f"VIN training step, 16x16, K=20, l_h=150, RMSprop; {args.threads} torch thread(s); "
+          f"median of {args.repeats} runs; {len(data.pair_map)} training pairs in {data.n_maps} maps")
+    rng = np.random.default_rng(0)
+    rows = []
+
+    def ours(maps_per_batch: int):
+        net = VIN(20)
+        opt = torch.optim.RMSprop(net.parameters(), lr=0.002, eps=1e-6)
+        batches = [collate(rng.choice(data.n_maps, maps_per_batch, replace=False))
+                   for _ in range(8)]
+
+        def step(i: int) -> int:
+            b = batches[i % len(batches)]
+            loss = F.cross_entropy(net(b.images, b.map_index, b.rows, b.cols), b.actions)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            return len(b)
+        return step
+
+    def per_sample(batch: int = 128):
+        model = PerSampleVIN(VIN(20))
+        opt = torch.optim.RMSprop(model.parameters(), lr=0.002, eps=1e-6)
+        picks = [rng.choice(len(data.pair_map), batch, replace=False) for _ in range(8)]
+        images = collate.images  # one copy per sample, as the public VIN's dataset holds them
+        samples = [(images[data.pair_map[p]].clone(),
+                    torch.from_numpy(data.pair_pos[p, 0].astype(np.int64)),
+                    torch.from_numpy(data.pair_pos[p, 1].astype(np.int64)),
+                    torch.from_numpy(data.pair_action[p].astype(np.int64))) for p in picks]
+
+        def step(i: int) -> int:
+            x, r, c, y = samples[i % len(samples)]
+            loss = F.cross_entropy(model(x, r, c), y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            return len(y)
+        return step
+
+    baseline = time_steps(per_sample(), args.steps, args.repeats)
+    rows.append(("per-sample (public VIN), batch 128 samples", baseline))
+    for maps in (4, 8, 16, 32):
+        rows.append((f"ours, {maps} maps per batch", time_steps(ours(maps), args.steps, args.repeats)))
+    print(f"{'variant':<46}{'samples/s':>12}{'vs per-sample':>15}")
+    for name, rate in rows:
+        print(f"{name:<46}{rate:>12,.0f}{rate / baseline:>14.1f}x")
+    print("target: >= 50x the per-sample step")
+
+
+@bench("eval")
+def bench_eval(args: argparse.Namespace) -> None:
+    """Rollout evaluation of 1000 16x16 test maps x 7 starts, after one forward pass per map."""
+    torch.set_num_threads(args.threads)
+    data = load_splits(DataParams(), ("test",), args.data_dir)["test"]
+    net = VIN(20)
+    start = time.perf_counter()
+    policy = greedy_policy(net, data)
+    forward = time.perf_counter() - start
+    times = []
+    for _ in range(args.repeats):
+        start = time.perf_counter()
+        metrics = evaluate_policy(policy, data)
+        times.append(time.perf_counter() - start)
+    print(f"evaluation of {data.n_maps} maps x {len(data.traj_map) // data.n_maps} starts "
+          f"({metrics['n_trajectories']} rollouts, {len(data.pair_map)} labelled pairs)")
+    print(f"forward pass (Q at every cell of every map): {forward:.2f} s")
+    print(f"rollouts + metrics after it: median {statistics.median(times) * 1000:.1f} ms "
+          f"(target <= 1000 ms {'ok' if statistics.median(times) <= 1 else 'OVER'})")
+
+
+def recipe_run(maps: int, lr: float, epochs: int, budget_s: float, data_dir: str) -> dict:
+    """Train a VIN with the real LightningModule; test accuracy and wall time after each epoch."""
+    import lightning as L
+    from hydra import compose, initialize_config_dir
+
+    import hjvin.config  # noqa: F401  (resolvers)
+    from hjvin.datamodule import GridDataModule
+    from hjvin.lit import PlannerModule
+
+    torch.set_num_threads(1)
+    conf = str(Path(__file__).resolve().parent.parent / "conf")
+    with initialize_config_dir(config_dir=conf, version_base="1.3"):
+        cfg = compose("config", overrides=[f"data.batch_size={maps}", f"data.dir={data_dir}"])
+    dm = GridDataModule(cfg, ("train", "val", "test"))
+    dm.setup()
+    test = dm.data["test"]
+    log = []
+    start = time.perf_counter()
+
+    class Clock(L.Callback):
+        def on_train_epoch_end(self, trainer, module):
+            acc = evaluate_policy(greedy_policy(module.net, test), test)["accuracy"]
+            log.append((time.perf_counter() - start, acc))
+            if log[-1][0] > budget_s:
+                trainer.should_stop = True
+
+    L.seed_everything(0, verbose=False)
+    optim = {"name": "rmsprop", "lr": lr, "eps": 1e-6, "scheduler": "cosine"}
+    model = {k: v for k, v in dict(cfg.model).items() if k != "calibration"}
+    module = PlannerModule("vin", model, optim, {"horizon_factor": 2.0, "image_maps": 0})
+    trainer = L.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False,
+                        enable_progress_bar=False, enable_model_summary=False,
+                        limit_val_batches=0, callbacks=[Clock()], accelerator="cpu")
+    trainer.fit(module, datamodule=dm)
+    hit = next((t for t, a in log if a >= 0.95), None)
+    return {"maps": maps, "lr": lr, "epochs": len(log), "final_acc": log[-1][1],
+            "best_acc": max(a for _, a in log), "time_to_95": hit, "seconds": log[-1][0],
+            "s_per_epoch": log[-1][0] / len(log)}
+
+
+@bench("recipe")
+def bench_recipe(args: argparse.Namespace) -> None:
+    """Training recipe: maps per batch x lr against time to 95 % test accuracy (16x16 VIN)."""
+    settings = [(4, 0.002), (8, 0.005), (16, 0.01), (32, 0.01)]
+    print(f"VIN stage-1 recipes, 16x16, {args.epochs} epochs cosine-decayed, 1 torch thread per "
+          f"run, {args.jobs} runs in parallel, test accuracy after every epoch")
+    with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
+        runs = [pool.submit(recipe_run, m, lr, args.epochs, args.budget, args.data_dir)
+                for m, lr in settings]
+        rows = [r.result() for r in runs]
+    print(f"{'maps/batch':>10}{'lr':>8}{'epochs':>8}{'s/epoch':>9}{'final acc':>11}"
+          f"{'best acc':>10}{'time to 95 %':>14}")
+    for r in rows:
+        hit = f"{r['time_to_95']:.0f} s" if r["time_to_95"] is not None else "not reached"
+        print(f"{r['maps']:>10}{r['lr']:>8g}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
+              f"{r['final_acc']:>11.4f}{r['best_acc']:>10.4f}{hit:>14}")
+    print("target: 95 % test accuracy within 180 s")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m hjvin.bench", description=__doc__)
     parser.add_argument("--repeats", type=int, default=3, help="timed runs (median reported)")
+    parser.add_argument("--steps", type=int, default=20, help="optimizer steps per timed run")
+    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--data-dir", default="outputs/data", help="dataset cache folder")
+    parser.add_argument("--epochs", type=int, default=30, help="recipe: epochs per run")
+    parser.add_argument("--budget", type=float, default=600, help="recipe: seconds per run")
+    parser.add_argument("--jobs", type=int, default=2, help="recipe: runs in parallel")
     sub = parser.add_subparsers(dest="which", required=True)
     for name, fn in BENCHES.items():
         sub.add_parser(name, help=(fn.__doc__ or "").splitlines()[0])

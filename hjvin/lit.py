@@ -128,3 +128,19 @@ class EpochSummary(L.Callback):
                          ("train/loss", "val/acc", "val/success_rate", "val/violation_rate") if k in m)
         log.info("%s epoch %d/%d: %s (%.1f s)", MODEL_NAMES[self.kind], trainer.current_epoch + 1,
                  trainer.max_epochs, shown, time.perf_counter() - self.started)
+
+
+def load_module(path, key: str = "eval.checkpoint") -> PlannerModule:
+    """A trained planner from a checkpoint, or a one-line ConfigError naming ``key``."""
+    from pathlib import Path
+
+    from hjvin.config import ConfigError
+
+    path = Path(path)
+    if not path.is_file():
+        raise ConfigError(f"{key}={str(path)!r}: no such checkpoint file")
+    try:
+        return PlannerModule.load_from_checkpoint(path, map_location="cpu")
+    except Exception as err:
+        first = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise ConfigError(f"{key}={str(path)!r}: not a hjvin checkpoint ({first})") from None

@@ -12,6 +12,15 @@ from torch import nn
 from hjvin.gridworld import N_ACTIONS
 
 
+def shift_conv(v_padded: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
+    """conv2d of a padded ``B x 1 x (H+2) x (W+2)`` image with ``l_q x 1 x 3 x 3`` kernels, as
+    one matmul over the 9 shifted copies: the same numbers as ``F.conv2d`` (cross-correlation),
+    faster on the CPU for one input channel (``make bench``)."""
+    b, _, hp, wp = v_padded.shape
+    taps = F.unfold(v_padded, 3)  # B x 9 x (H * W)
+    return (w.view(w.shape[0], 9) @ taps).view(b, w.shape[0], hp - 2, wp - 2)
+
+
 class ValueIteration(nn.Module):
     """The VI module: Q = conv(R, q) + conv(V, w), V = max_a Q, K times, then one last Q.
 
@@ -34,7 +43,7 @@ class ValueIteration(nn.Module):
 
     def transition(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
         """conv(V, w); zero padding: off the grid V = 0."""
-        return F.conv2d(v, self.w, padding=1)
+        return shift_conv(F.pad(v, (1, 1, 1, 1)), self.w)
 
     def forward(
         self, reward: torch.Tensor, k: int, margins: dict | None = None
@@ -73,7 +82,7 @@ class HJValueIteration(ValueIteration):
             return super().transition(v, margins)
         # off the grid V sits below every margin of the map: leaving the grid is a failure
         pad = margins["pad"]  # B x 1 x 1 x 1, one constant per map
-        return F.conv2d(F.pad(v - pad, (1, 1, 1, 1), value=0.0) + pad, self.w)
+        return shift_conv(F.pad(v - pad, (1, 1, 1, 1), value=0.0) + pad, self.w)
 
 
 class Planner(nn.Module):
@@ -90,8 +99,15 @@ class Planner(nn.Module):
         self.fc = nn.Linear(l_q, N_ACTIONS, bias=False)
 
     def reward(self, images: torch.Tensor) -> torch.Tensor:
-        """images ``B x 2 x H x W`` -> reward image R ``B x 1 x H x W``."""
-        return self.r(self.h(images))
+        """images ``B x 2 x H x W`` -> reward image R = r(h(X)) ``B x 1 x H x W``.
+
+        VIN has no nonlinearity between h and r, so r(h(X)) is one 3x3 conv with kernel
+        r . h and bias r . b_h: the same function and, through autograd, the same gradients
+        for h and r, without materialising the 150-channel feature map.
+        """
+        r = self.r.weight[:, :, 0, 0]  # 1 x l_h
+        kernel = torch.einsum("oc,cikl->oikl", r, self.h.weight)
+        return F.conv2d(images, kernel, r @ self.h.bias, padding=1)
 
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
         return {}
@@ -146,5 +162,6 @@ class HJVIN(Planner):
         l_margin = self.theta * reward + (self.b if self.margin == "calibrated" else 0.0)
         goal = (images[:, 1:2] > 0).to(reward.dtype)
         goal_margin = self.kappa * (2 * goal - 1)
-        pad = l_margin.detach().amin(dim=(2, 3), keepdim=True) - 1.0
+        # below every margin of the map and below 0, so that leaving the grid is a failure
+        pad = l_margin.detach().amin(dim=(2, 3), keepdim=True).clamp(max=0.0) - 1.0
         return {"l": l_margin, "g": goal_margin, "pad": pad}

@@ -42,8 +42,9 @@ def draw_map(ax, obstacles: np.ndarray, goal, title: str = "") -> None:
     ax.set_yticks([])
 
 
-def draw_path(ax, path: np.ndarray, color: str, label: str, style: str = "-") -> None:
-    ax.plot(path[:, 1], path[:, 0], style, color=color, linewidth=2, label=label)
+def draw_path(ax, path: np.ndarray, color: str, label: str, style: str = "-", **line) -> None:
+    """``line``: more Line2D settings (e.g. linewidth, alpha) for the path, not its start dot."""
+    ax.plot(path[:, 1], path[:, 0], style, color=color, label=label, **{"linewidth": 2, **line})
     ax.plot(path[0, 1], path[0, 0], "o", color=color, markersize=7, markeredgecolor="k")
 
 

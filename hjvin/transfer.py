@@ -25,15 +25,9 @@ VI_PARTS = ("vi.q", "vi.w", "fc")  # optionally initialised from the VIN, left t
 
 def load_vin(path: str | Path) -> VIN:
     """The VIN of a stage-1 checkpoint, or a one-line ConfigError saying what is wrong."""
-    from hjvin.lit import PlannerModule
+    from hjvin.lit import load_module
 
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"stage2.vin_checkpoint={str(path)!r}: no such checkpoint file")
-    try:
-        module = PlannerModule.load_from_checkpoint(path, map_location="cpu")
-    except Exception as err:
-        raise ConfigError(f"stage2.vin_checkpoint={str(path)!r}: not a hjvin checkpoint ({err})")
+    module = load_module(path, "stage2.vin_checkpoint")
     if module.hparams.kind != "vin":
         raise ConfigError(
             f"stage2.vin_checkpoint={str(path)!r}: holds a {module.hparams.kind} model, not a VIN"
@@ -52,15 +46,20 @@ def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: flo
     value iteration off). R and V come from the stage-1 VIN on ``images`` (training maps).
 
     The zero level c lies midway between the 95th percentile of R on obstacles and the 5th
-    percentile of R on free cells; the free-cell level is headroom x the 99th percentile of V.
+    percentile of R on free cells (mirrored, 5th and 95th, when obstacles are rewarded above
+    free cells); the free-cell level is headroom x the 99th percentile of V.
     """
     out = vin.plan(images)
     reward, value = out["reward"], out["value"]
     obstacle = images[:, 0:1] > 0.5
     free = ~obstacle & ~(images[:, 1:2] > 0)
     r_obs, r_free, v_free = reward[obstacle], reward[free], value[free]
-    r_obs_hi, r_free_lo = _quantile(r_obs, 0.95), _quantile(r_free, 0.05)
-    if r_obs_hi >= r_free_lo:  # the reward does not separate the two sets cleanly
+    # an undertrained VIN may reward obstacles above free cells: take the percentiles on the
+    # sides that face each other (sign -1: 5th of obstacles, 95th of free cells)
+    sign = 1.0 if float(r_free.mean()) >= float(r_obs.mean()) else -1.0
+    r_obs_hi = sign * _quantile(sign * r_obs, 0.95)
+    r_free_lo = sign * _quantile(sign * r_free, 0.05)
+    if sign * r_obs_hi >= sign * r_free_lo:  # the reward does not separate the two sets cleanly
         log.warning("stage-1 reward overlaps on obstacles and free cells; using class means")
         r_obs_hi, r_free_lo = float(r_obs.mean()), float(r_free.mean())
     c = 0.5 * (r_obs_hi + r_free_lo)

@@ -8,11 +8,11 @@ data:
   n_test: 32
   n_detour: 16
   batch_size: 8
+  detour:               # 8x8 is too small for the 16x16 criterion
+    min_ratio: 2
+    min_extra_steps: 3
 trainer:
   max_epochs: 4
 eval:
   splits: [test, detour]
   image_maps: 2
-  detour:               # 8x8 is too small for the 16x16 criterion
-    min_ratio: 2
-    min_extra_steps: 3
