@@ -212,7 +212,8 @@ def bench_eval(args: argparse.Namespace) -> None:
           f"(target <= 1000 ms {'ok' if statistics.median(times) <= 1 else 'OVER'})")
 
 
-def recipe_run(maps: int, lr: float, epochs: int, budget_s: float, data_dir: str) -> dict:
+def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float,
+               data_dir: str) -> dict:
     """Train a VIN with the real LightningModule; test accuracy and wall time after each epoch."""
     import lightning as L
     from hydra import compose, initialize_config_dir
@@ -239,7 +240,7 @@ def recipe_run(maps: int, lr: float, epochs: int, budget_s: float, data_dir: str
                 trainer.should_stop = True
 
     L.seed_everything(0, verbose=False)
-    optim = {"name": "rmsprop", "lr": lr, "eps": 1e-6, "scheduler": "cosine"}
+    optim = {"name": opt_name, "lr": lr, "eps": 1e-6, "scheduler": "cosine"}
     model = {k: v for k, v in dict(cfg.model).items() if k != "calibration"}
     module = PlannerModule("vin", model, optim, {"horizon_factor": 2.0, "image_maps": 0})
     trainer = L.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False,
@@ -247,7 +248,7 @@ def recipe_run(maps: int, lr: float, epochs: int, budget_s: float, data_dir: str
                         limit_val_batches=0, callbacks=[Clock()], accelerator="cpu")
     trainer.fit(module, datamodule=dm)
     hit = next((t for t, a in log if a >= 0.95), None)
-    return {"maps": maps, "lr": lr, "epochs": len(log), "final_acc": log[-1][1],
+    return {"maps": maps, "lr": lr, "optim": opt_name, "epochs": len(log), "log": log, "final_acc": log[-1][1],
             "best_acc": max(a for _, a in log), "time_to_95": hit, "seconds": log[-1][0],
             "s_per_epoch": log[-1][0] / len(log)}
 
@@ -255,19 +256,22 @@ def recipe_run(maps: int, lr: float, epochs: int, budget_s: float, data_dir: str
 @bench("recipe")
 def bench_recipe(args: argparse.Namespace) -> None:
     """Training recipe: maps per batch x lr against time to 95 % test accuracy (16x16 VIN)."""
-    settings = [(4, 0.002), (8, 0.005), (16, 0.01), (32, 0.01)]
+    settings = [(int(m), float(lr), name) for m, lr, name in
+                (item.split(":") for item in args.settings.split(","))]
     print(f"VIN stage-1 recipes, 16x16, {args.epochs} epochs cosine-decayed, 1 torch thread per "
           f"run, {args.jobs} runs in parallel, test accuracy after every epoch")
     with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
-        runs = [pool.submit(recipe_run, m, lr, args.epochs, args.budget, args.data_dir)
-                for m, lr in settings]
+        runs = [pool.submit(recipe_run, m, lr, name, args.epochs, args.budget, args.data_dir)
+                for m, lr, name in settings]
         rows = [r.result() for r in runs]
-    print(f"{'maps/batch':>10}{'lr':>8}{'epochs':>8}{'s/epoch':>9}{'final acc':>11}"
+    print(f"{'maps/batch':>10}{'optim':>8}{'lr':>8}{'epochs':>8}{'s/epoch':>9}{'final acc':>11}"
           f"{'best acc':>10}{'time to 95 %':>14}")
     for r in rows:
         hit = f"{r['time_to_95']:.0f} s" if r["time_to_95"] is not None else "not reached"
-        print(f"{r['maps']:>10}{r['lr']:>8g}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
+        print(f"{r['maps']:>10}{r['optim']:>8}{r['lr']:>8g}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
               f"{r['final_acc']:>11.4f}{r['best_acc']:>10.4f}{hit:>14}")
+        print("           accuracy by epoch: "
+              + " ".join(f"{a:.3f}@{t:.0f}s" for t, a in r["log"]))
     print("target: 95 % test accuracy within 180 s")
 
 
@@ -280,6 +284,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--epochs", type=int, default=30, help="recipe: epochs per run")
     parser.add_argument("--budget", type=float, default=600, help="recipe: seconds per run")
     parser.add_argument("--jobs", type=int, default=2, help="recipe: runs in parallel")
+    parser.add_argument("--settings", default="4:0.002:rmsprop,8:0.005:rmsprop,16:0.01:rmsprop,"
+                        "32:0.01:rmsprop", help="recipe: maps:lr:optimizer,...")
     sub = parser.add_subparsers(dest="which", required=True)
     for name, fn in BENCHES.items():
         sub.add_parser(name, help=(fn.__doc__ or "").splitlines()[0])

@@ -22,16 +22,19 @@ from omegaconf import OmegaConf
 
 import hjvin.config  # noqa: F401  (registers the resolvers a saved config may name)
 from hjvin import tables
+from hjvin.datasets import GridData
 from hjvin.gridworld import DELTAS, network_input
 from hjvin.plots import OUTCOME, draw_map, draw_path, expert_table, paths_of, plt, subset
 from hjvin.rollout import SUCCESS, VIOLATION, greedy_policy
 
-SEARCHED_MAPS = 200  # instances for figs. 4.1/4.2 are chosen among the first maps of a split
+SEARCHED_MAPS = 200  # figs. 4.1/4.2 choose their instances among the first maps of a split
 COLORS = {"expert": "tab:blue", "hjvin": "tab:green", "vin": "tab:orange"}
+EXPERT_LINE = {"linewidth": 6, "alpha": 0.45}  # wide and pale: a network path on top stays visible
 SPLIT_STYLE = {"test": "-", "detour": "--"}
 SWEEP_METRICS = (("accuracy", "Testing accuracy"), ("success_rate", "Success rate"),
                  ("violation_rate", "Safety violation rate"))
 TRAIN_HINT = "python -m hjvin.train +experiment=case1"
+CKPT = "checkpoints/best.ckpt"
 
 
 def save(fig, path: Path) -> Path:
@@ -51,32 +54,31 @@ def save(fig, path: Path) -> Path:
     return path
 
 
-# ---------------------------------------------------------------- which run, its nets and data
+# ---------------------------------------------------------------- the run behind figs. 3.1-4.2
 
 def run_problem(run_dir: Path) -> str | None:
     """Why `run_dir` cannot provide figs. 3.1/4.1/4.2, or None if it can."""
     try:
         metrics = json.loads((run_dir / "metrics.json").read_text())
     except (OSError, ValueError) as err:
-        return f"no readable metrics.json ({err.__class__.__name__})"
+        return f"no readable metrics.json ({type(err).__name__})"
     models = {row.get("model") for row in metrics.get("results") or []}
     if metrics.get("status") != "ok" or not {"vin", "hjvin"} <= models:
         return "not an ok run with both vin and hjvin results"
-    missing = [k for k in ("vin", "hjvin") if not (run_dir / k / "checkpoints/best.ckpt").is_file()]
-    return f"no {' or '.join(missing)}/checkpoints/best.ckpt" if missing else None
+    missing = [k for k in ("vin", "hjvin") if not (run_dir / k / CKPT).is_file()]
+    return f"no {' or '.join(f'{k}/{CKPT}' for k in missing)}" if missing else None
 
 
 def pick_run(roots: Sequence[str]) -> Path | None:
     """The newest usable run below `roots` ("finished" in metrics.json), 16x16 ones first."""
-    best, best_key = None, None
-    for path in tables.find_metrics(roots):
-        if run_problem(path.parent) is not None:
-            continue
-        metrics = json.loads(path.read_text())
-        key = (metrics["config"].get("data", {}).get("grid_size") == 16, metrics.get("finished") or "")
-        if best_key is None or key > best_key:
-            best, best_key = path.parent, key
-    return best
+    usable = [p.parent for p in tables.find_metrics(roots) if run_problem(p.parent) is None]
+
+    def rank(run_dir: Path) -> tuple:
+        metrics = json.loads((run_dir / "metrics.json").read_text())
+        grid = (metrics.get("config") or {}).get("data", {}).get("grid_size")
+        return grid == 16, metrics.get("finished") or ""
+
+    return max(usable, key=rank, default=None)
 
 
 def load_run(run_dir: Path, data_dir: str | None = None):
@@ -87,7 +89,7 @@ def load_run(run_dir: Path, data_dir: str | None = None):
     cfg = OmegaConf.create(json.loads((run_dir / "metrics.json").read_text())["config"])
     if data_dir:
         cfg.data.dir = data_dir
-    nets = {k: load_module(run_dir / k / "checkpoints/best.ckpt").net.eval() for k in ("vin", "hjvin")}
+    nets = {k: load_module(run_dir / k / CKPT).net.eval() for k in ("vin", "hjvin")}
     dm = GridDataModule(cfg, splits=("test", "detour"))
     dm.setup()
     return cfg, nets, dm.data
@@ -95,7 +97,8 @@ def load_run(run_dir: Path, data_dir: str | None = None):
 
 # ---------------------------------------------------------------- fig. 3.1: R and l on one map
 
-def fig_reward(nets: dict, data, map_index: int, start) -> plt.Figure:
+def fig_reward(nets: dict, data: GridData, map_index: int, start) -> plt.Figure:
+    """The map, stage-1 VIN's reward image R and HJ-VIN's margin l (sign-centred colours)."""
     sub = subset(data, [map_index])
     images = torch.from_numpy(network_input(sub.obstacles, sub.goals))
     with torch.no_grad():
@@ -105,7 +108,7 @@ def fig_reward(nets: dict, data, map_index: int, start) -> plt.Figure:
     fig, axes = plt.subplots(1, 3, figsize=(12, 4))
     draw_map(axes[0], obstacles, goal, f"grid world (test map {map_index})")
     axes[0].plot(start[1], start[0], "o", color="white", markersize=9, markeredgecolor="k")
-    axes[0].legend(handles=_markers(violation=False), fontsize=8, loc="upper left",
+    axes[0].legend(handles=markers(violation=False), fontsize=8, loc="upper left",
                    bbox_to_anchor=(0, -0.02), ncol=3, frameon=False)
     low, high = min(l_margin.min(), -1e-6), max(l_margin.max(), 1e-6)
     panels = ((reward, "viridis", None, None, "stage-1 VIN: learned reward R"),
@@ -126,13 +129,14 @@ def fig_reward(nets: dict, data, map_index: int, start) -> plt.Figure:
 def draw_outlines(ax, obstacles: np.ndarray, upsample: int = 8) -> None:
     """Obstacle borders along cell edges (a contour of the upsampled map keeps the corners)."""
     fine = np.kron(obstacles.astype(float), np.ones((upsample, upsample)))
-    grid = (np.arange(fine.shape[0]) + 0.5) / upsample - 0.5, (np.arange(fine.shape[1]) + 0.5) / upsample - 0.5
-    ax.contour(grid[1], grid[0], fine, levels=[0.5], colors="k", linewidths=0.8)
+    rows, cols = ((np.arange(n) + 0.5) / upsample - 0.5 for n in fine.shape)
+    ax.contour(cols, rows, fine, levels=[0.5], colors="k", linewidths=0.8)
 
 
 # ---------------------------------------------------------------- figs. 4.1 / 4.2: rollouts
 
-def _markers(violation: bool = True) -> list[Line2D]:
+def markers(violation: bool = True) -> list[Line2D]:
+    """Legend entries for the map symbols (and the violation cross)."""
     marks = [Line2D([], [], ls="", marker="o", color="white", mec="k", ms=8, label="start"),
              Line2D([], [], ls="", marker="*", color="gold", mec="k", ms=12, label="goal"),
              Line2D([], [], ls="", marker="s", color="dimgray", ms=9, label="obstacle")]
@@ -142,7 +146,14 @@ def _markers(violation: bool = True) -> list[Line2D]:
     return marks
 
 
-def rollouts(nets: dict, data, horizon_factor: float):
+def violation_cell(policy: np.ndarray, path: np.ndarray) -> tuple[int, int]:
+    """The cell a violating rollout tried to enter: the greedy move (policy ``H x W``) from
+    where it stopped (a violating move is not made, so that is the path's last cell)."""
+    (r, c), (dr, dc) = path[-1], DELTAS[policy[tuple(path[-1])]]
+    return int(r + dr), int(c + dc)
+
+
+def rollouts(nets: dict, data: GridData, horizon_factor: float):
     """Greedy and expert rollouts with paths on the first SEARCHED_MAPS maps of a split."""
     sub = subset(data, range(min(SEARCHED_MAPS, data.n_maps)))
     policies = {k: greedy_policy(net, sub) for k, net in nets.items()}
@@ -151,109 +162,113 @@ def rollouts(nets: dict, data, horizon_factor: float):
     return sub, policies, runs
 
 
-def first_per_map(sub, candidates: np.ndarray, wanted: int = 2) -> list[int]:
-    """The first trajectory of each of the first `wanted` maps among `candidates`."""
-    chosen, maps = [], set()
+def first_per_map(sub: GridData, candidates: np.ndarray, wanted: int = 2) -> list[int]:
+    """In order, the first candidate trajectory of each map, until `wanted` maps are found."""
+    chosen: dict[int, int] = {}
     for t in candidates:
-        if int(sub.traj_map[t]) not in maps:
-            chosen.append(int(t))
-            maps.add(int(sub.traj_map[t]))
+        chosen.setdefault(int(sub.traj_map[t]), int(t))
         if len(chosen) == wanted:
             break
-    return chosen
+    return list(chosen.values())
 
 
-def fig_rollouts(sub, policies: dict, runs: dict, trajs: list[int], title: str) -> plt.Figure:
+def fig_rollouts(sub: GridData, policies: dict, runs: dict, trajs: list[int], title: str):
     """Top row HJ-VIN, bottom row VIN, one column per trajectory, against the expert path."""
     fig, axes = plt.subplots(2, len(trajs), figsize=(4.2 * len(trajs), 8.4), squeeze=False)
     for row, kind in enumerate(("hjvin", "vin")):
-        name = tables.MODELS[kind]
-        for col, t in enumerate(trajs):
-            ax, m = axes[row, col], int(sub.traj_map[t])
-            ro = runs[kind]
-            outcome = OUTCOME[int(ro.outcome[t])]
-            draw_map(ax, sub.obstacles[m], sub.goals[m],
-                     f"{name}: {outcome} ({int(ro.steps[t])} moves, expert {int(sub.traj_steps[t])})")
-            # the expert wide and pale underneath, so a network path on top of it stays visible
-            draw_path(ax, runs["expert"].paths[t], COLORS["expert"], "expert", linewidth=6, alpha=0.45)
+        name, ro = tables.MODELS[kind], runs[kind]
+        for ax, t in zip(axes[row], trajs, strict=True):
+            m, moves = int(sub.traj_map[t]), int(ro.steps[t])
+            draw_map(ax, sub.obstacles[m], sub.goals[m], f"{name}: {OUTCOME[int(ro.outcome[t])]} "
+                     f"({moves} move{'s' * (moves != 1)}, expert {int(sub.traj_steps[t])})")
+            draw_path(ax, runs["expert"].paths[t], COLORS["expert"], "expert", **EXPERT_LINE)
             draw_path(ax, ro.paths[t], COLORS[kind], name, "--")
             if ro.outcome[t] == VIOLATION:
-                r, c = ro.paths[t][-1]
-                dr, dc = DELTAS[policies[kind][m, r, c]]
-                ax.plot(c + dc, r + dr, "X", color="red", markersize=16, markeredgecolor="k")
+                r, c = violation_cell(policies[kind][m], ro.paths[t])
+                ax.plot(c, r, "X", color="red", markersize=16, markeredgecolor="k")
             (r, c), (gr, gc) = sub.traj_start[t], sub.goals[m]  # both again, above the paths
             ax.plot(c, r, "o", color="white", markersize=9, markeredgecolor="k")
             ax.plot(gc, gr, "*", color="gold", markersize=14, markeredgecolor="k")
         axes[row, 0].set_ylabel(name, fontsize=12)
-    paths = [Line2D([], [], color=COLORS[k], ls=ls, lw=w, alpha=a, label=tables.MODELS[k] + s)
-             for k, ls, w, a, s in (("expert", "-", 6, 0.45, " path"), ("hjvin", "--", 2, 1, " greedy"),
-                                    ("vin", "--", 2, 1, " greedy"))]
-    shown_violation = any(runs[k].outcome[t] == VIOLATION for k in ("hjvin", "vin") for t in trajs)
-    fig.legend(handles=paths + _markers(shown_violation), loc="lower center", ncol=4, fontsize=9,
+    lines = [Line2D([], [], color=COLORS["expert"], label="Expert path", **EXPERT_LINE)]
+    lines += [Line2D([], [], color=COLORS[k], ls="--", lw=2, label=f"{tables.MODELS[k]} greedy")
+              for k in ("hjvin", "vin")]
+    violated = any(runs[k].outcome[t] == VIOLATION for k in ("hjvin", "vin") for t in trajs)
+    fig.legend(handles=lines + markers(violated), loc="lower center", ncol=4, fontsize=9,
                frameon=False)
     fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.07, 1, 0.97))
     return fig
 
 
-def trajectory_figures(run_dir: Path, out: Path, data_dir: str | None) -> list[Path]:
+def trajectory_figures(run_dir: Path, out: Path, data_dir: str | None = None) -> list[Path]:
+    """Figs. 3.1, 4.1 and 4.2 from the run's checkpoints, on its test and detour splits."""
     cfg, nets, data = load_run(run_dir, data_dir)
-    factor = float(cfg.eval.horizon_factor)
-    size = int(cfg.data.grid_size)
+    factor, size = float(cfg.eval.horizon_factor), int(cfg.data.grid_size)
     written = []
-
     sub, policies, runs = rollouts(nets, data["test"], factor)
     long_enough = np.flatnonzero(sub.traj_steps >= 3 * size // 4)  # a path worth looking at
-    trajs = first_per_map(sub, long_enough) or first_per_map(sub, np.arange(len(sub.traj_map)))
-    fig = fig_reward(nets, data["test"], int(sub.traj_map[trajs[0]]), sub.traj_start[trajs[0]])
-    written.append(save(fig, out / "fig_3_1_reward.png"))
-    maps = ", ".join(str(int(sub.traj_map[t])) for t in trajs)
-    title = (f"Fig. 4.1: general case, {size}x{size} test maps {maps}\n(the first with an expert "
-             f"path of at least {3 * size // 4} moves; run {run_dir.name})")
-    written.append(save(fig_rollouts(sub, policies, runs, trajs, title), out / "fig_4_1_general.png"))
-
+    trajs = first_per_map(sub, np.concatenate([long_enough, np.arange(len(sub.traj_map))]))
+    if trajs:
+        fig = fig_reward(nets, data["test"], int(sub.traj_map[trajs[0]]), sub.traj_start[trajs[0]])
+        written.append(save(fig, out / "fig_3_1_reward.png"))
+        title = (f"Fig. 4.1: general case, {size}x{size} test maps {_maps(sub, trajs)}\n(the first "
+                 f"with an expert path of at least {3 * size // 4} moves; run {run_dir.name})")
+        fig = fig_rollouts(sub, policies, runs, trajs, title)
+        written.append(save(fig, out / "fig_4_1_general.png"))
     sub, policies, runs = rollouts(nets, data["detour"], factor)
-    vin, hj = runs["vin"].outcome, runs["hjvin"].outcome
-    wanted = np.flatnonzero((vin == VIOLATION) & (hj == SUCCESS))
-    trajs = first_per_map(sub, wanted)
+    wanted = np.flatnonzero((runs["vin"].outcome == VIOLATION) & (runs["hjvin"].outcome == SUCCESS))
+    trajs = first_per_map(sub, np.concatenate([wanted, np.arange(len(sub.traj_map))]))
+    n_wanted = len(set(sub.traj_map[wanted].tolist()))
     why = f"the first where VIN violates and HJ-VIN succeeds, among the first {sub.n_maps}"
-    if len(trajs) < 2:  # fewer such cases: fill with the first detour maps
-        trajs = first_per_map(sub, np.concatenate([wanted, np.arange(len(sub.traj_map))]))
-        why = (f"{len(wanted)} trajectories of the first {sub.n_maps} maps have VIN violate and "
-               "HJ-VIN succeed; the rest are the first detour maps")
-    maps = ", ".join(str(int(sub.traj_map[t])) for t in trajs)
-    title = f"Fig. 4.2: detour case, {size}x{size} detour maps {maps}\n({why}; run {run_dir.name})"
-    written.append(save(fig_rollouts(sub, policies, runs, trajs, title), out / "fig_4_2_detour.png"))
+    if n_wanted < len(trajs):
+        why = (f"VIN violates and HJ-VIN succeeds on {n_wanted} of the first {sub.n_maps} maps; "
+               "filled up with the first detour maps")
+    if trajs:
+        title = (f"Fig. 4.2: detour case, {size}x{size} detour maps {_maps(sub, trajs)}\n({why}; "
+                 f"run {run_dir.name})")
+        fig = fig_rollouts(sub, policies, runs, trajs, title)
+        written.append(save(fig, out / "fig_4_2_detour.png"))
+    for split, name in (("test", "3.1 and 4.1"), ("detour", "4.2")):
+        if not len(data[split].traj_map):
+            print(f"The {split} split of {run_dir} has no trajectories: no fig. {name}.")
     return written
+
+
+def _maps(sub: GridData, trajs: list[int]) -> str:
+    return ", ".join(str(int(sub.traj_map[t])) for t in trajs)
 
 
 # ---------------------------------------------------------------- sweep plots
 
 def sweep_figures(roots: Sequence[str], out: Path) -> list[Path]:
     """sweep_<key>.png for every SWEEP_KEY with several values among ok runs that agree on
-    every other varying config key (so a grid sweep, where K follows the size, makes no K plot)."""
+    every other varying config key (so a grid sweep, where K follows the size, makes no K plot).
+    Where several such sets of runs exist, the one with the most values of the key is drawn."""
     df, _ = tables.load_runs(roots)
     ok = df[(df["status"] == "ok") & df["model"].isin(["vin", "hjvin"])]
     if ok.empty:
         return []
     config_keys = [c for c in ok.columns if c not in (*tables.RUN_COLUMNS, *tables.RESULT_COLUMNS)]
     varying = tables.varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
-    stats = tables.aggregate(ok, varying)
+    stats = tables.aggregate(ok, varying)  # mean and std over seeds per config, model and split
     written = []
     for key in (k for k in tables.SWEEP_KEYS if k in varying):
         others = [k for k in varying if k != key]
-        context = stats[others].apply(lambda r: ", ".join(f"{k}={tables._text(v)}"
-                                                          for k, v in r.items()), axis=1)
+        context = [", ".join(f"{k}={tables._text(row[k])}" for k in others)
+                   for _, row in stats.iterrows()]
         stats = stats.assign(_context=context, _x=pd.to_numeric(stats[key], errors="coerce"))
         spread = stats.groupby("_context")["_x"].agg(["nunique", "size"])
         best = spread.sort_values(["nunique", "size"], ascending=False).index[0]
         rows = stats[stats["_context"] == best].sort_values("_x")
         if rows["_x"].nunique() > 1:
-            written.append(save(sweep_figure(rows, key, best), out / f"sweep_{key.split('.')[-1]}.png"))
+            path = out / f"sweep_{key.split('.')[-1]}.png"
+            written.append(save(sweep_figure(rows, key, best), path))
     return written
 
 
 def sweep_figure(rows: pd.DataFrame, key: str, context: str) -> plt.Figure:
+    """One panel per metric, one line per (model, split), error bars = std over seeds."""
     fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(4.2 * len(SWEEP_METRICS), 3.6))
     for (model, split), line in rows.groupby(["model", "split"], sort=False):
         for ax, (metric, _) in zip(axes, SWEEP_METRICS, strict=True):
@@ -262,9 +277,10 @@ def sweep_figure(rows: pd.DataFrame, key: str, context: str) -> plt.Figure:
                         ls=SPLIT_STYLE.get(split, ":"), marker="o", capsize=3,
                         label=f"{tables.MODELS[model]}, {split}")
     for ax, (_, label) in zip(axes, SWEEP_METRICS, strict=True):
-        ax.set(xlabel=key, ylabel=f"{label} (%)", title=label, xticks=sorted(rows["_x"].unique()))
+        ax.set(xlabel=key, ylabel="%", title=label, xticks=sorted(rows["_x"].unique()))
         ax.grid(alpha=0.3)
-    seeds = f"n = {int(rows['n'].min())}-{int(rows['n'].max())} seeds"
+    low, high = int(rows["n"].min()), int(rows["n"].max())
+    seeds = f"n = {low} seeds" if low == high else f"n = {low} to {high} seeds per point"
     fig.suptitle(f"Sweep over {key}: mean ± std over seeds ({seeds})"
                  + (f"; fixed {context}" if context else ""), fontsize=10)
     handles, labels = axes[0].get_legend_handles_labels()
@@ -279,7 +295,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("roots", nargs="*", default=["outputs"], metavar="ROOT",
                         help="folders searched recursively for metrics.json (default: outputs)")
     parser.add_argument("--out", help="output folder (default: <first ROOT>/figures)")
-    parser.add_argument("--run", help="the run folder for figs. 3.1/4.1/4.2 (default: newest)")
+    parser.add_argument("--run", help="the run folder for figs. 3.1/4.1/4.2 (default: the newest "
+                        "usable one below the roots, 16x16 preferred)")
     parser.add_argument("--data-dir", help="data cache folder (default: the run's data.dir)")
     args = parser.parse_args(argv)
     out = Path(args.out) if args.out else Path(args.roots[0]) / "figures"

@@ -61,8 +61,9 @@ class PlannerModule(L.LightningModule):
             )
         acc = (logits.argmax(1) == batch.actions).float().mean()
         n = len(batch)
-        self.log(f"{stage}/loss", loss, batch_size=n, prog_bar=stage == "train")
-        self.log(f"{stage}/acc", acc, batch_size=n, prog_bar=True)
+        sync = stage == "val"  # epoch-level: averaged over DDP ranks (no-op on one device)
+        self.log(f"{stage}/loss", loss, batch_size=n, prog_bar=stage == "train", sync_dist=sync)
+        self.log(f"{stage}/acc", acc, batch_size=n, prog_bar=True, sync_dist=sync)
         return loss
 
     def training_step(self, batch: MapBatch, batch_idx: int) -> torch.Tensor:
@@ -79,8 +80,8 @@ class PlannerModule(L.LightningModule):
             return
         val = self.trainer.datamodule.data["val"]
         m = evaluate_policy(greedy_policy(self.net, val), val, self.eval_cfg["horizon_factor"])
-        self.log("val/success_rate", m["success_rate"])
-        self.log("val/violation_rate", m["violation_rate"])
+        self.log("val/success_rate", m["success_rate"], sync_dist=True)
+        self.log("val/violation_rate", m["violation_rate"], sync_dist=True)
         if self.eval_cfg.get("image_maps", 0) and self.logger is not None:
             from hjvin.plots import planner_figure  # matplotlib only when images are wanted
 

@@ -101,6 +101,8 @@ def fit_stage(cfg: DictConfig, dm: GridDataModule, out: Path, kind: str) -> Path
     trainer, checkpoints = stage_trainer(cfg, out, kind, max_epochs, callbacks)
     last = out / kind / "checkpoints" / "last.ckpt"
     trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None)
+    if trainer.interrupted:  # Ctrl-C: Lightning returns normally; the stage is not done
+        raise KeyboardInterrupt(f"{kind} stage interrupted; rerun in {out} to resume")
     best = Path(checkpoints.best_model_path or last)
     if callbacks:
         write_json_atomic(out / kind / "transfer.json", callbacks[0].report)

@@ -1,0 +1,160 @@
+"""hjvin.figures on a real smoke run (trained once per module) and on hand-made metrics.json."""
+
+from __future__ import annotations
+
+import copy
+import json
+import shutil
+import statistics
+import subprocess
+import sys
+from pathlib import Path
+
+import matplotlib.image as mpimg
+import numpy as np
+import pytest
+
+from hjvin import figures
+from hjvin.gridworld import DELTAS
+from hjvin.rollout import VIOLATION, rollout
+
+ROOT = Path(__file__).resolve().parents[1]
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+TRAJECTORY_PNGS = ("fig_3_1_reward.png", "fig_4_1_general.png", "fig_4_2_detour.png")
+
+
+@pytest.fixture(scope="module")
+def smoke_run(tmp_path_factory) -> Path:
+    """<tmp>/runs/r0: the smoke experiment (VIN + HJ-VIN, 8x8), trained in a subprocess."""
+    tmp = tmp_path_factory.mktemp("figures")
+    cmd = [sys.executable, "-m", "hjvin.train", "+experiment=smoke", f"data.dir={tmp / 'data'}",
+           f"hydra.run.dir={tmp / 'runs' / 'r0'}", "trainer.enable_progress_bar=false"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    return tmp / "runs" / "r0"
+
+
+def assert_png(path: Path) -> None:
+    assert path.read_bytes()[:8] == PNG_MAGIC, path
+    image = mpimg.imread(path)
+    assert image.ndim == 3 and image.shape[0] > 300 and image.shape[1] > 300, image.shape
+    assert image[..., :3].std() > 0.05  # not a blank canvas
+
+
+def with_k(metrics: dict, k: int, shift: float) -> dict:
+    """A copy of `metrics` as if trained with model.k = k, every rate moved by `shift`."""
+    new = copy.deepcopy(metrics)
+    new["config"]["model"]["k"] = k
+    for row in new["results"]:
+        for name in ("accuracy", "success_rate", "violation_rate"):
+            row[name] = min(1.0, max(0.0, row[name] + shift))
+    return new
+
+
+def test_trajectory_figures_from_the_newest_run(smoke_run, capsys):
+    out = smoke_run.parent.parent / "fig"
+    assert figures.main([str(smoke_run.parent), "--out", str(out)]) == 0
+    printed = capsys.readouterr().out.splitlines()
+    for name in TRAJECTORY_PNGS:
+        assert_png(out / name)
+        assert str(out / name) in printed
+    assert not list(out.glob("sweep_*.png"))  # one run: nothing varies
+    assert not list(out.glob(".*.tmp"))  # temporary files were renamed into place
+
+
+def test_sweep_plot_only_when_k_varies(smoke_run, tmp_path):
+    metrics = json.loads((smoke_run / "metrics.json").read_text())
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "metrics.json").write_text(json.dumps(metrics))
+    assert figures.main([str(tmp_path), "--out", str(tmp_path / "fig")]) == 1  # no ckpts, no sweep
+    assert not (tmp_path / "fig").exists() or not list((tmp_path / "fig").iterdir())
+
+    (tmp_path / "b").mkdir()
+    (tmp_path / "b" / "metrics.json").write_text(json.dumps(with_k(metrics, 3, -0.1)))
+    assert figures.main([str(tmp_path), "--out", str(tmp_path / "fig")]) == 0
+    assert_png(tmp_path / "fig" / "sweep_k.png")
+    assert not (tmp_path / "fig" / "sweep_lam.png").exists()
+    assert not (tmp_path / "fig" / "sweep_grid_size.png").exists()
+    assert not (tmp_path / "fig" / "fig_4_1_general.png").exists()  # those runs have no ckpts
+
+
+def test_sweep_points_are_means_over_seeds(tmp_path, monkeypatch):
+    base = {"status": "ok", "finished": "2024-01-01T00:00:00", "config": {
+        "seed": 0, "name": "x", "data": {"grid_size": 8, "seed": 0},
+        "model": {"k": 10, "lam": 0.9}}}
+    accuracy = {}
+    for k in (5, 10):
+        for seed in (0, 1):
+            acc = 0.5 + 0.03 * k + 0.1 * seed
+            accuracy.setdefault(k, []).append(acc)
+            metrics = copy.deepcopy(base)
+            metrics["config"]["model"]["k"], metrics["seed"] = k, seed
+            metrics["results"] = [{"model": m, "split": "test", "accuracy": acc,
+                                   "success_rate": 0.5, "violation_rate": 0.1}
+                                  for m in ("vin", "hjvin")]
+            (tmp_path / f"k{k}s{seed}").mkdir()
+            (tmp_path / f"k{k}s{seed}" / "metrics.json").write_text(json.dumps(metrics))
+    shown = []
+    monkeypatch.setattr(figures, "save", lambda fig, path: shown.append((fig, path)) or path)
+    figures.sweep_figures([tmp_path], tmp_path / "fig")
+    assert [path.name for _, path in shown] == ["sweep_k.png"]
+    panel = shown[0][0].axes[0]  # accuracy
+    lines = {c.get_label(): c for c in panel.containers}
+    assert set(lines) == {"VIN, test", "HJ-VIN, test"}
+    data_line, _, (bars,) = lines["VIN, test"]
+    assert list(data_line.get_xdata()) == [5, 10]
+    expected = [100 * statistics.mean(accuracy[k]) for k in (5, 10)]
+    assert np.allclose(data_line.get_ydata(), expected)
+    half_heights = [(seg[1, 1] - seg[0, 1]) / 2 for seg in bars.get_segments()]
+    assert np.allclose(half_heights, [100 * statistics.stdev(accuracy[k]) for k in (5, 10)])
+
+
+def test_empty_root_writes_nothing_and_returns_1(tmp_path, capsys):
+    (tmp_path / "empty").mkdir()
+    assert figures.main([str(tmp_path / "empty"), "--out", str(tmp_path / "fig")]) == 1
+    assert "python -m hjvin.train +experiment=case1" in capsys.readouterr().out
+    assert not (tmp_path / "fig").exists()
+
+
+def test_run_without_checkpoints_is_refused_in_one_line(smoke_run, tmp_path, capsys):
+    copy_dir = tmp_path / "run"
+    copy_dir.mkdir()
+    shutil.copy(smoke_run / "metrics.json", copy_dir / "metrics.json")
+    assert figures.main([str(tmp_path), "--run", str(copy_dir), "--out", str(tmp_path / "f")]) == 2
+    printed = capsys.readouterr().out.strip().splitlines()
+    assert len(printed) == 1 and "checkpoints/best.ckpt" in printed[0]
+
+
+def test_violation_cell_is_the_obstacle_the_agent_ran_into():
+    # 5x5, walls around, one obstacle at (2, 3); the policy goes east (E) everywhere
+    obstacles = np.zeros((1, 5, 5), bool)
+    obstacles[0, [0, -1], :] = obstacles[0, :, [0, -1]] = True
+    obstacles[0, 2, 3] = True
+    east = int(np.flatnonzero((DELTAS == (0, 1)).all(1))[0])
+    policy = np.full((1, 5, 5), east)
+    ro = rollout(obstacles, np.array([[3, 3]]), policy, np.zeros(1, np.int32),
+                 np.array([[2, 1]]), np.array([10]), keep_paths=True)
+    assert ro.outcome[0] == VIOLATION and ro.paths[0][-1].tolist() == [2, 2]
+    assert figures.violation_cell(policy[0], ro.paths[0]) == (2, 3)
+
+
+def test_pick_run_prefers_16x16_then_newest(tmp_path):
+    def make(name: str, grid: int, finished: str, ckpts: bool = True) -> Path:
+        run = tmp_path / name
+        for kind in ("vin", "hjvin"):
+            (run / kind / "checkpoints").mkdir(parents=True)
+            if ckpts:
+                (run / kind / "checkpoints" / "best.ckpt").write_bytes(b"")
+        rows = [{"model": m, "split": "test"} for m in ("vin", "hjvin")]
+        (run / "metrics.json").write_text(json.dumps(
+            {"status": "ok", "finished": finished, "results": rows,
+             "config": {"data": {"grid_size": grid}}}))
+        return run
+
+    make("old16", 16, "2024-01-01T00:00:00")
+    new16 = make("new16", 16, "2024-02-01T00:00:00")
+    make("newest8", 8, "2024-03-01T00:00:00")
+    make("broken16", 16, "2024-04-01T00:00:00", ckpts=False)
+    assert figures.pick_run([tmp_path]) == new16
+    assert figures.pick_run([tmp_path / "newest8"]) == tmp_path / "newest8"
+    assert figures.pick_run([tmp_path / "broken16"]) is None
