@@ -4,6 +4,7 @@ defaults:
   - data: default
   - model: default
   - trainer: default
+  - optim: adam
   - launcher: basic
   - _self_
 
@@ -26,11 +27,6 @@ hydra:
   job:
     chdir: false
 
-optim:                  # the public VIN recipe, retuned for batching by map (README, "Training")
-  name: rmsprop         # rmsprop | adam
-  lr: 0.005
-  eps: 1.0e-06
-  scheduler: cosine     # cosine (to 0 over max_epochs) | none
 stage2:
   max_epochs: ${trainer.max_epochs}
   lr: ${optim.lr}

@@ -12,9 +12,9 @@ import resource
 import statistics
 import time
 import tracemalloc
-from pathlib import Path
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
 
 import numpy as np
 import torch

@@ -237,7 +237,7 @@ def generate_split(
 
 
 def _label(params, parts, draws, rng, detour: bool) -> GridData:
-    obstacles, goals, dist, opt, policy, candidates = (np.concatenate(p) for p in zip(*parts))
+    obstacles, goals, dist, opt, policy, candidates = (np.concatenate(p) for p in zip(*parts, strict=True))
     n, k = len(obstacles), params.paths_per_domain
     if detour:  # up to k distinct detour starts per map
         n_cand = candidates.reshape(n, -1).sum(1)

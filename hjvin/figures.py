@@ -7,9 +7,7 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
-import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -22,6 +20,7 @@ from omegaconf import OmegaConf
 
 import hjvin.config  # noqa: F401  (registers the resolvers a saved config may name)
 from hjvin import tables
+from hjvin.atomic import atomic_path
 from hjvin.datasets import GridData
 from hjvin.gridworld import DELTAS, network_input
 from hjvin.plots import OUTCOME, draw_map, draw_path, expert_table, paths_of, plt, subset
@@ -39,15 +38,9 @@ CKPT = "checkpoints/best.ckpt"
 
 def save(fig, path: Path) -> Path:
     """PNG beside the target, then renamed: a reader never sees half an image."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    os.close(fd)
     try:
-        fig.savefig(tmp, format="png", dpi=150, bbox_inches="tight")
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=150, bbox_inches="tight")
     finally:
         plt.close(fig)
     print(path)

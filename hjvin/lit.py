@@ -119,11 +119,9 @@ class EpochSummary(L.Callback):
 
         self.started = time.perf_counter()
 
-    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        import time
+    def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        import time  # runs after the epoch's validation, so its metrics are this epoch's
 
-        if trainer.sanity_checking:
-            return
         m = trainer.callback_metrics
         shown = " ".join(f"{k}={float(m[k]):.4f}" for k in
                          ("train/loss", "val/acc", "val/success_rate", "val/violation_rate") if k in m)

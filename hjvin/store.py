@@ -8,12 +8,11 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from hjvin.atomic import atomic_path
 from hjvin.config import ConfigError
 from hjvin.datasets import SPLITS, DataParams, GridData, generate_split
 
@@ -30,15 +29,8 @@ def checksum(arrays: dict[str, np.ndarray]) -> str:
 
 def save_npz_atomic(path: Path, arrays: dict[str, np.ndarray]) -> None:
     """Write ``arrays`` plus their checksum to ``path`` via a temporary file and a rename."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez(f, checksum=np.array(checksum(arrays)), **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:  # a file object: savez adds no suffix
+        np.savez(f, checksum=np.array(checksum(arrays)), **arrays)
 
 
 def load_checked(path: Path) -> dict[str, np.ndarray] | None:

@@ -10,15 +10,15 @@ import argparse
 import hashlib
 import json
 import math
-import os
 import sys
-import tempfile
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import pandas as pd
 from omegaconf import OmegaConf
+
+from hjvin.atomic import write_text_atomic
 
 # Config keys that describe where or how a job ran, not what was trained: runs differing only
 # in these (and the seed) are repeats of one experiment. Prefixes match whole dot-components.
@@ -333,18 +333,6 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
     return tables
 
 
-def _write_atomic(path: Path, text: str) -> None:
-    """Write beside the target, then rename: a reader never sees half a table."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as handle:
-            handle.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        os.unlink(tmp)
-        raise
-
-
 def write_tables(tables: dict[str, Table], out_dir: str | Path) -> list[Path]:
     """<name>.md, <name>.csv and <name>.tex for every table; returns the paths written."""
     Path(out_dir).mkdir(parents=True, exist_ok=True)
@@ -353,7 +341,7 @@ def write_tables(tables: dict[str, Table], out_dir: str | Path) -> list[Path]:
         for suffix, text in ((".md", table.markdown()), (".csv", table.numbers.to_csv(index=False)),
                              (".tex", table.latex())):
             written.append(Path(out_dir) / f"{name}{suffix}")
-            _write_atomic(written[-1], text)
+            write_text_atomic(written[-1], text)
     return written
 
 

@@ -81,6 +81,11 @@ def stage_trainer(cfg: DictConfig, out: Path, kind: str, max_epochs: int, callba
     return trainer, checkpoints
 
 
+def stage1_checkpoint(cfg: DictConfig, out: Path) -> str:
+    """The VIN that stage 2 starts from: ``stage2.vin_checkpoint``, else this run's stage 1."""
+    return cfg.stage2.vin_checkpoint or json.loads((out / "vin" / "done.json").read_text())["best"]
+
+
 def fit_stage(cfg: DictConfig, dm: GridDataModule, out: Path, kind: str) -> Path:
     """Train one stage (resuming from ``last.ckpt`` if present); return the best checkpoint."""
     done = out / kind / "done.json"
@@ -92,7 +97,7 @@ def fit_stage(cfg: DictConfig, dm: GridDataModule, out: Path, kind: str) -> Path
     if kind == "hjvin":
         optim["lr"] = cfg.stage2.lr
         max_epochs = cfg.stage2.max_epochs
-        vin_ckpt = cfg.stage2.vin_checkpoint or json.loads((out / "vin" / "done.json").read_text())["best"]
+        vin_ckpt = stage1_checkpoint(cfg, out)
         load_vin(vin_ckpt)  # a bad checkpoint fails here, before any training
         callbacks.append(RewardTransfer(vin_ckpt, cfg.model.transfer_vi,
                                         cfg.model.calibration.maps, cfg.model.calibration.headroom))
@@ -106,7 +111,8 @@ def fit_stage(cfg: DictConfig, dm: GridDataModule, out: Path, kind: str) -> Path
     best = Path(checkpoints.best_model_path or last)
     if callbacks:
         write_json_atomic(out / kind / "transfer.json", callbacks[0].report)
-    write_json_atomic(done, {"best": str(best), "best_val_acc": float(checkpoints.best_model_score or math.nan)})
+    score = float(checkpoints.best_model_score or math.nan)
+    write_json_atomic(done, {"best": str(best), "best_val_acc": score})
     return best
 
 
@@ -150,9 +156,8 @@ def run(cfg: DictConfig) -> float:
         dm.setup()
         if cfg.stage2.vin_checkpoint is None:
             fit_stage(cfg, dm, out, "vin")
-        vin_best = cfg.stage2.vin_checkpoint or json.loads((out / "vin" / "done.json").read_text())["best"]
         hj_best = fit_stage(cfg, dm, out, "hjvin")
-        nets = {"vin": load_vin(vin_best),
+        nets = {"vin": load_vin(stage1_checkpoint(cfg, out)),
                 "hjvin": PlannerModule.load_from_checkpoint(hj_best, map_location="cpu").net}
         evaluate_all(cfg, dm, record, nets)
         record.finish()

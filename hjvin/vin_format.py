@@ -10,12 +10,11 @@ elsewhere); S1 = row, S2 = col and labels = action index (N S E W NE NW SE SW), 
 from __future__ import annotations
 
 import logging
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from hjvin.atomic import atomic_path
 from hjvin.config import ConfigError
 from hjvin.datasets import GridData
 from hjvin.experts import (
@@ -45,15 +44,8 @@ def export_vin(path: str | Path, train: GridData, other: GridData) -> None:
     through a temporary file renamed into place."""
     path = Path(path)
     arrays = {f"arr_{i}": a for i, a in enumerate(vin_arrays(train) + vin_arrays(other))}
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=path.name, suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            np.savez_compressed(f, **arrays)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_path(path) as tmp, open(tmp, "wb") as f:
+        np.savez_compressed(f, **arrays)
 
 
 def import_vin(path: str | Path, part: str = "test", corner_cutting: bool = True) -> GridData:

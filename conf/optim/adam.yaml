@@ -1,0 +1,7 @@
+# The recipe retuned for batching by map (README, "Training recipe"): Adam, lr 0.005 decayed to 0
+# by a cosine over the run. With 8 maps per batch (~625 steps per epoch) it reaches 95 % test
+# accuracy on 16x16 within 10 epochs.
+name: adam
+lr: 0.005
+eps: 1.0e-06
+scheduler: cosine     # cosine (per step, to 0 at the end) | none

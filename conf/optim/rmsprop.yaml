@@ -1,0 +1,6 @@
+# The public PyTorch VIN's recipe (RMSprop, lr 0.002, eps 1e-6, constant). Tuned for 128-sample
+# batches; with batches of whole maps it takes far longer to converge (README, "Training recipe").
+name: rmsprop
+lr: 0.002
+eps: 1.0e-06
+scheduler: none
