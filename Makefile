@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= outputs
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow bench tables figures reproduce tensorboard lint clean
+.PHONY: help install run test test-slow bench bench-recipe tables figures reproduce tensorboard lint clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -31,8 +31,11 @@ test: $(STAMP) ## the fast test suite (a few minutes on 2 cores)
 test-slow: $(STAMP) ## only the slow tests (multi-process training, bigger runs)
 	$(PY) -m pytest -m slow
 
-bench: $(STAMP) ## benchmarks: data generation, training step speed, rollout speed
+bench: $(STAMP) ## benchmarks: data generation, training step speed, rollout speed (a few minutes)
 	$(PY) -m hjvin.bench all
+
+bench-recipe: $(STAMP) ## training recipes: maps per batch x lr x optimizer vs time to 95 % (~15 min)
+	$(PY) -m hjvin.bench --epochs 30 --settings 8:0.005:rmsprop,8:0.002:adam,8:0.005:adam,32:0.01:adam recipe
 
 tables: $(STAMP) ## Tables 4.1/4.2 and the sweep tables from every metrics.json under $(OUT)
 	$(PY) -m hjvin.tables $(OUT)

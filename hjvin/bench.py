@@ -213,7 +213,8 @@ def bench_eval(args: argparse.Namespace) -> None:
 
 
 def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float,
-               data_dir: str) -> dict:
+               data_dir: str, seed: int = 0, clip: float | None = None,
+               w_init: str = "zeros") -> dict:
     """Train a VIN with the real LightningModule; test accuracy and wall time after each epoch."""
     import lightning as L
     from hydra import compose, initialize_config_dir
@@ -239,36 +240,49 @@ def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float
             if log[-1][0] > budget_s:
                 trainer.should_stop = True
 
-    L.seed_everything(0, verbose=False)
+    L.seed_everything(seed, verbose=False)
     optim = {"name": opt_name, "lr": lr, "eps": 1e-6, "scheduler": "cosine"}
     model = {k: v for k, v in dict(cfg.model).items() if k != "calibration"}
+    model["w_init"] = w_init
     module = PlannerModule("vin", model, optim, {"horizon_factor": 2.0, "image_maps": 0})
     trainer = L.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False,
-                        limit_val_batches=0, callbacks=[Clock()], accelerator="cpu")
+                        limit_val_batches=0, callbacks=[Clock()], accelerator="cpu",
+                        gradient_clip_val=clip)
     trainer.fit(module, datamodule=dm)
     hit = next((t for t, a in log if a >= 0.95), None)
-    return {"maps": maps, "lr": lr, "optim": opt_name, "epochs": len(log), "log": log, "final_acc": log[-1][1],
+    return {"maps": maps, "lr": lr, "optim": opt_name, "seed": seed, "clip": clip, "w_init": w_init,
+            "epochs": len(log), "log": log, "final_acc": log[-1][1],
             "best_acc": max(a for _, a in log), "time_to_95": hit, "seconds": log[-1][0],
             "s_per_epoch": log[-1][0] / len(log)}
+
+
+def parse_setting(item: str) -> tuple:
+    """``maps:lr:optimizer[:seed[:clip[:w_init]]]``, e.g. ``8:0.005:adam:1:1.0:zeros``."""
+    parts = item.split(":")
+    maps, lr, name = int(parts[0]), float(parts[1]), parts[2]
+    seed = int(parts[3]) if len(parts) > 3 else 0
+    clip = float(parts[4]) if len(parts) > 4 and parts[4] not in ("", "none") else None
+    w_init = parts[5] if len(parts) > 5 else "zeros"
+    return maps, lr, name, seed, clip, w_init
 
 
 @bench("recipe")
 def bench_recipe(args: argparse.Namespace) -> None:
     """Training recipe: maps per batch x lr against time to 95 % test accuracy (16x16 VIN)."""
-    settings = [(int(m), float(lr), name) for m, lr, name in
-                (item.split(":") for item in args.settings.split(","))]
+    settings = [parse_setting(item) for item in args.settings.split(",")]
     print(f"VIN stage-1 recipes, 16x16, {args.epochs} epochs cosine-decayed, 1 torch thread per "
           f"run, {args.jobs} runs in parallel, test accuracy after every epoch")
     with ProcessPoolExecutor(args.jobs, mp_context=mp.get_context("spawn")) as pool:
-        runs = [pool.submit(recipe_run, m, lr, name, args.epochs, args.budget, args.data_dir)
-                for m, lr, name in settings]
+        runs = [pool.submit(recipe_run, m, lr, name, args.epochs, args.budget, args.data_dir, *rest)
+                for m, lr, name, *rest in settings]
         rows = [r.result() for r in runs]
-    print(f"{'maps/batch':>10}{'optim':>8}{'lr':>8}{'epochs':>8}{'s/epoch':>9}{'final acc':>11}"
-          f"{'best acc':>10}{'time to 95 %':>14}")
+    print(f"{'maps/batch':>10}{'optim':>8}{'lr':>8}{'seed':>5}{'clip':>6}{'w_init':>8}{'epochs':>8}"
+          f"{'s/epoch':>9}{'final acc':>11}{'best acc':>10}{'time to 95 %':>14}")
     for r in rows:
         hit = f"{r['time_to_95']:.0f} s" if r["time_to_95"] is not None else "not reached"
-        print(f"{r['maps']:>10}{r['optim']:>8}{r['lr']:>8g}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
+        print(f"{r['maps']:>10}{r['optim']:>8}{r['lr']:>8g}{r['seed']:>5}{str(r['clip']):>6}"
+              f"{r['w_init']:>8}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
               f"{r['final_acc']:>11.4f}{r['best_acc']:>10.4f}{hit:>14}")
         print("           accuracy by epoch: "
               + " ".join(f"{a:.3f}@{t:.0f}s" for t, a in r["log"]))
@@ -285,13 +299,14 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--budget", type=float, default=600, help="recipe: seconds per run")
     parser.add_argument("--jobs", type=int, default=2, help="recipe: runs in parallel")
     parser.add_argument("--settings", default="4:0.002:rmsprop,8:0.005:rmsprop,16:0.01:rmsprop,"
-                        "32:0.01:rmsprop", help="recipe: maps:lr:optimizer,...")
+                        "32:0.01:rmsprop", help="recipe: maps:lr:optimizer[:seed[:clip[:w_init]]],...")
     sub = parser.add_subparsers(dest="which", required=True)
     for name, fn in BENCHES.items():
         sub.add_parser(name, help=(fn.__doc__ or "").splitlines()[0])
-    sub.add_parser("all", help="every benchmark above, in turn")
+    sub.add_parser("all", help="every benchmark above but recipe, in turn")
     args = parser.parse_args(argv)
-    for name in BENCHES if args.which == "all" else [args.which]:
+    quick = [name for name in BENCHES if name != "recipe"]  # recipe trains for minutes
+    for name in quick if args.which == "all" else [args.which]:
         BENCHES[name](args)
 
 

@@ -66,3 +66,25 @@ def test_finished_stages_are_not_trained_again(tmp_path, caplog):
         second = run_in(out, "trainer.max_epochs=1")
     assert not [r for r in caplog.records if r.name == "hjvin.lit"]
     assert first["results"] == second["results"]
+
+
+def test_non_finite_loss_names_the_model_and_step():
+    import pytest
+    import torch
+
+    from hjvin.datamodule import MapCollate
+    from hjvin.datasets import DataParams, generate_split
+    from hjvin.lit import PlannerModule
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=TINY)
+    from omegaconf import OmegaConf
+
+    module = PlannerModule("hjvin", OmegaConf.to_container(cfg.model, resolve=True),
+                           OmegaConf.to_container(cfg.optim, resolve=True))
+    data = generate_split(DataParams(grid_size=8, n_train=4, max_obstacles=10), "train")
+    batch = MapCollate(data)([0, 1])
+    with torch.no_grad():
+        module.net.fc.weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match=r"HJ-VIN: train loss is nan at step 0"):
+        module.step(batch, "train")

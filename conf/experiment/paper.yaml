@@ -7,6 +7,8 @@ defaults:
 name: paper
 eval:
   splits: [test, detour]
+trainer:
+  enable_progress_bar: false   # parallel jobs: one log line per epoch instead
 hydra:
   sweeper:
     params:
