@@ -9,7 +9,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hjvin.gridworld import N_ACTIONS
+from hjvin.gridworld import DELTAS, N_ACTIONS
 
 
 def shift_conv(v_padded: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
@@ -34,8 +34,16 @@ class ValueIteration(nn.Module):
         self.w = nn.Parameter(torch.zeros(l_q, 1, 3, 3))
         if w_init == "default":
             nn.init.kaiming_uniform_(self.w, a=5**0.5)
+        elif w_init == "shift":
+            # start as exact value iteration on the learned reward: channel a of Q is
+            # R(s) + V(s + delta_a) for the 8 moves (extra channels keep q's random init)
+            with torch.no_grad():
+                for a, (dr, dc) in enumerate(DELTAS[:l_q]):
+                    self.w[a, 0, 1 + dr, 1 + dc] = 1.0
+                    self.q.weight[a].zero_()
+                    self.q.weight[a, 0, 1, 1] = 1.0
         elif w_init != "zeros":
-            raise ValueError(f"model.w_init={w_init!r}: must be zeros or default")
+            raise ValueError(f"model.w_init={w_init!r}: must be zeros, default or shift")
 
     def backup(self, best: torch.Tensor, margins: dict) -> torch.Tensor:
         """V from max_a Q; VIN: V = max_a Q (eq. 2.3 with the max over channels)."""
