@@ -2,7 +2,7 @@
 k: ${k_for_grid:${data.grid_size}}  # value-iteration steps K: 10 / 20 / 36 for 8 / 16 / 28
 l_h: 150                 # channels of the hidden conv h
 l_q: 10                  # channels of Q (l_q)
-w_init: zeros            # init of the transition kernel w: zeros (public PyTorch VIN) | default
+w_init: shift            # init of q, w: shift (VI module starts as exact value iteration; README) | zeros (public PyTorch VIN) | default
 # --- HJ-VIN only ---
 margin: calibrated       # l = theta * R + b from stage-1 statistics | thesis: l = theta * R
 theta_init: 1.0          # theta of the thesis margin
