@@ -165,9 +165,14 @@ class HJVIN(Planner):
         self.theta = nn.Parameter(torch.tensor(float(theta_init)))
         self.b = nn.Parameter(torch.tensor(0.0), requires_grad=margin == "calibrated")
         self.kappa = nn.Parameter(torch.tensor(1.0), requires_grad=backup == "reach_avoid")
+        # calibrated margin only: l >= l_floor (< 0), set by the calibration; -inf: no floor
+        self.register_buffer("l_floor", torch.tensor(float("-inf")))
 
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
-        l_margin = self.theta * reward + (self.b if self.margin == "calibrated" else 0.0)
+        if self.margin == "calibrated":
+            l_margin = torch.clamp(self.theta * reward + self.b, min=self.l_floor)
+        else:
+            l_margin = self.theta * reward  # the thesis' l = theta * R
         goal = (images[:, 1:2] > 0).to(reward.dtype)
         goal_margin = self.kappa * (2 * goal - 1)
         # below every margin of the map and below 0, so that leaving the grid is a failure

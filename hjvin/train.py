@@ -48,6 +48,8 @@ def validate(cfg: DictConfig) -> None:
     C.check_int(cfg, "model.lam_halving_steps", 1)
     C.check_int(cfg, "model.calibration.maps", 1)
     C.check_float(cfg, "model.calibration.headroom", 0.0, 1e6, lo_open=True)
+    C.check_float(cfg, "model.calibration.obstacle_level", 0.0, 1e6, lo_open=True)
+    C.check_float(cfg, "model.calibration.value_quantile", 0.0, 1.0)
     C.check_choice(cfg, "optim.name", ("rmsprop", "adam"))
     C.check_choice(cfg, "optim.scheduler", ("cosine", "none"))
     C.check_float(cfg, "optim.lr", 0.0, 10.0, lo_open=True)
@@ -99,8 +101,9 @@ def fit_stage(cfg: DictConfig, dm: GridDataModule, out: Path, kind: str) -> Path
         max_epochs = cfg.stage2.max_epochs
         vin_ckpt = stage1_checkpoint(cfg, out)
         load_vin(vin_ckpt)  # a bad checkpoint fails here, before any training
-        callbacks.append(RewardTransfer(vin_ckpt, cfg.model.transfer_vi,
-                                        cfg.model.calibration.maps, cfg.model.calibration.headroom))
+        cal = cfg.model.calibration
+        callbacks.append(RewardTransfer(vin_ckpt, cfg.model.transfer_vi, cal.maps, cal.headroom,
+                                        cal.obstacle_level, cal.value_quantile, bool(cal.floor)))
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = PlannerModule(kind, model, optim, OmegaConf.to_container(cfg.eval, resolve=True))
     trainer, checkpoints = stage_trainer(cfg, out, kind, max_epochs, callbacks)

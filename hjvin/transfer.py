@@ -40,45 +40,49 @@ def _quantile(x: torch.Tensor, q: float) -> float:
 
 
 @torch.no_grad()
-def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: float) -> dict:
-    """Set l = theta * R + b so that l < 0 on obstacles and l sits above the free-space value
-    scale elsewhere (METHOD.md 4: a margin below it makes min(l, max_a Q) = l, which switches
-    value iteration off). R and V come from the stage-1 VIN on ``images`` (training maps).
+def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: float,
+                     obstacle_level: float = 0.05, value_quantile: float = 1.0,
+                     floor: bool = True) -> dict:
+    """Set l = theta * R + b from the stage-1 VIN's reward R and value V on ``images``.
 
-    The zero level c lies midway between the 95th percentile of R on obstacles and the 5th
-    percentile of R on free cells (mirrored, 5th and 95th, when obstacles are rewarded above
-    free cells); the free-cell level is headroom x the 99th percentile of V.
+    Free cells (from the 5th percentile of their R up) get l >= ``level`` = headroom x the
+    ``value_quantile`` of V on non-obstacle cells: min(l, max_a Q) then leaves value iteration
+    alone there (METHOD.md 4: a margin below the value scale switches it off). Obstacles (up to
+    the 95th percentile of their R) get l <= -obstacle_level x level: a failure by its sign, but
+    on the scale of the values the VIN's q, w and fc were trained on. ``obstacle_level=1``
+    mirrors the free level (a symmetric margin); with the VIN's values pinned that far below
+    zero on obstacles its readout breaks (README, "HJ-VIN and its margin").
     """
     out = vin.plan(images)
     reward, value = out["reward"], out["value"]
     obstacle = images[:, 0:1] > 0.5
     free = ~obstacle & ~(images[:, 1:2] > 0)
-    r_obs, r_free, v_free = reward[obstacle], reward[free], value[free]
-    # an undertrained VIN may reward obstacles above free cells: take the percentiles on the
-    # sides that face each other (sign -1: 5th of obstacles, 95th of free cells)
+    r_obs, r_free = reward[obstacle], reward[free]
+    # a VIN may reward obstacles above free cells (its w is free to flip the sign): take the
+    # percentiles on the sides that face each other (sign -1: 5th of obstacles, 95th of free)
     sign = 1.0 if float(r_free.mean()) >= float(r_obs.mean()) else -1.0
     r_obs_hi = sign * _quantile(sign * r_obs, 0.95)
     r_free_lo = sign * _quantile(sign * r_free, 0.05)
     if sign * r_obs_hi >= sign * r_free_lo:  # the reward does not separate the two sets cleanly
         log.warning("stage-1 reward overlaps on obstacles and free cells; using class means")
         r_obs_hi, r_free_lo = float(r_obs.mean()), float(r_free.mean())
-    c = 0.5 * (r_obs_hi + r_free_lo)
-    level = headroom * max(_quantile(v_free, 0.99), 1.0)
-    # a VIN that rewards obstacles above free cells (an undertrained one) gets a negative theta,
-    # so that l is still >= 0 on free cells and < 0 on obstacles
-    gap = r_free_lo - c
-    theta = level / (gap if abs(gap) > 1e-6 else 1e-6)
+    level = headroom * max(_quantile(value[~obstacle], value_quantile), 1.0)
+    gap = r_free_lo - r_obs_hi  # negative theta when obstacles are rewarded above free cells
+    theta = level * (1 + obstacle_level) / (gap if abs(gap) > 1e-6 else 1e-6)
+    b = level - theta * r_free_lo
     stats = {
         "reward_obstacle_mean": float(r_obs.mean()),
         "reward_free_mean": float(r_free.mean()),
-        "value_free_p99": _quantile(v_free, 0.99),
+        "value_level": level,
         "theta": theta,
-        "b": -theta * c,
+        "b": b,
         "kappa": level,
     }
     hjvin.theta.fill_(theta)
-    hjvin.b.fill_(-theta * c)
+    hjvin.b.fill_(b)
     hjvin.kappa.fill_(level)
+    stats["l_floor"] = -obstacle_level * level if floor else None  # None: l stays linear
+    hjvin.l_floor.fill_(stats["l_floor"] if floor else float("-inf"))
     return stats
 
 
@@ -87,11 +91,15 @@ class RewardTransfer(L.Callback):
     freeze h and r, and calibrate the margin. Fails before any training on a bad checkpoint."""
 
     def __init__(self, vin_checkpoint: str | Path, transfer_vi: bool = True,
-                 calibration_maps: int = 256, headroom: float = 1.25):
+                 calibration_maps: int = 256, headroom: float = 1.25,
+                 obstacle_level: float = 0.05, value_quantile: float = 1.0, floor: bool = True):
         self.vin_checkpoint = vin_checkpoint
         self.transfer_vi = transfer_vi
         self.calibration_maps = calibration_maps
         self.headroom = headroom
+        self.obstacle_level = obstacle_level
+        self.value_quantile = value_quantile
+        self.floor = floor
         self.report: dict = {}
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
@@ -119,8 +127,10 @@ class RewardTransfer(L.Callback):
 
             n = min(self.calibration_maps, data.n_maps)
             images = torch.from_numpy(network_input(data.obstacles[:n], data.goals[:n]))
-            self.report["calibration"] = calibrate_margin(net, vin, images, self.headroom)
+            self.report["calibration"] = calibrate_margin(
+                net, vin, images, self.headroom, self.obstacle_level, self.value_quantile, self.floor)
         log.info("stage 2 transfer from %s: %s", self.vin_checkpoint, self.report)
         if trainer.logger is not None and "calibration" in self.report:
             for key, value in self.report["calibration"].items():
-                trainer.logger.experiment.add_scalar(f"calibration/{key}", value, 0)
+                if value is not None:
+                    trainer.logger.experiment.add_scalar(f"calibration/{key}", value, 0)

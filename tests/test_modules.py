@@ -491,19 +491,30 @@ def test_calibrate_margin_puts_zero_level_between_obstacles_and_free_cells(obsta
     block = np.stack([corr3x3(o.astype(float), np.ones((3, 3))) for o in obstacles])
     reward = np.where(obstacles, obstacle_reward, -0.2) - 0.03 * block + 3.0 * goal
     value = np.stack([tabular_vi(reward[b], gamma, k, arrival=False)[0] for b in range(6)])
-    v_p99 = np.quantile(value[free], 0.99)
-    assert v_p99 > 1.0  # the value scale, not the floor of 1, sets the level here
+    v_max = value[~obstacles].max()
+    assert v_max > 1.0  # the value scale, not the floor of 1, sets the level here
+    level = headroom * v_max
 
-    stats = calibrate_margin(hjvin, vin, torch.as_tensor(images), headroom)
-    assert stats["value_free_p99"] == pytest.approx(v_p99, abs=1e-9)
+    stats = calibrate_margin(hjvin, vin, torch.as_tensor(images), headroom)  # floored, 5 %
+    assert stats["value_level"] == pytest.approx(level, abs=1e-9)
     assert stats["reward_obstacle_mean"] == pytest.approx(reward[obstacles].mean(), abs=1e-9)
     assert stats["reward_free_mean"] == pytest.approx(reward[free].mean(), abs=1e-9)
     with torch.no_grad():
         l = hjvin.plan(torch.as_tensor(images))["l"][:, 0].numpy()
-    np.testing.assert_allclose(l, stats["theta"] * reward + stats["b"], atol=1e-8)
-    assert (l[obstacles] < 0).all()
-    level = headroom * v_p99
+    floor = -0.05 * level
+    np.testing.assert_allclose(l, np.maximum(stats["theta"] * reward + stats["b"], floor), atol=1e-8)
+    assert (l[obstacles] < 0).all() and (l[obstacles] >= floor - 1e-9).all()
     # the docstring's promise: the free cells from the 5th percentile of R up sit above the level
     assert (l[free] >= level - 1e-9).mean() >= 0.95
     assert (l[free] >= 0).all()
     assert float(hjvin.kappa) == pytest.approx(level)
+
+    # the symmetric, unclamped form: obstacles mirror the free level, l stays linear in R
+    stats = calibrate_margin(hjvin, vin, torch.as_tensor(images), headroom,
+                             obstacle_level=1.0, value_quantile=0.99, floor=False)
+    with torch.no_grad():
+        l = hjvin.plan(torch.as_tensor(images))["l"][:, 0].numpy()
+    np.testing.assert_allclose(l, stats["theta"] * reward + stats["b"], atol=1e-8)
+    level = headroom * np.quantile(value[~obstacles], 0.99)
+    assert stats["value_level"] == pytest.approx(level, abs=1e-9)
+    assert (l[obstacles] <= -level + 1e-9).mean() >= 0.95

@@ -8,7 +8,10 @@ margin: calibrated       # l = theta * R + b from stage-1 statistics | thesis: l
 theta_init: 1.0          # theta of the thesis margin
 calibration:
   maps: 256              # training maps used to measure stage-1 reward / value statistics
-  headroom: 1.25         # l on free cells >= headroom * (99th percentile of free-cell value)
+  headroom: 1.25         # l on free cells >= headroom * (value_quantile of non-obstacle V)
+  value_quantile: 1.0    # 1.0: the largest value (cells next to the goal must not be clamped)
+  obstacle_level: 0.05   # l on obstacles <= -obstacle_level * that level (1.0: symmetric margin)
+  floor: true            # clamp l >= -obstacle_level * level (false: l stays linear in R)
 backup: safety           # safety: eq. 3.7 | reach_avoid: eq. 3.8 (goal margin g from channel 1)
 failure_padding: true    # pad V below min l: leaving the grid is a failure
 lam: 0.99                # lambda of eqs. 3.7 / 3.8 (fixed schedule; end value when annealed)
