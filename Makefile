@@ -45,7 +45,7 @@ figures: $(STAMP) ## figures 3.1, 4.1, 4.2 and the sweep plots under $(OUT)/figu
 
 reproduce: $(STAMP) ## the paper sweep (case1 + case2, 3 seeds), then tables and figures
 	$(PY) -m hjvin.train -m +experiment=paper
-	$(MAKE) tables figures
+	$(MAKE) tables figures OUT=outputs/paper
 
 tensorboard: $(STAMP) ## serve TensorBoard on $(OUT)
 	$(VENV)/bin/tensorboard --logdir $(OUT) --bind_all
