@@ -11,8 +11,7 @@ from hjvin import config as C
 from hjvin.datamodule import GridDataModule
 from hjvin.lit import load_module
 from hjvin.results import RunRecord, run_dir
-from hjvin.rollout import evaluate_policy, expert_table, greedy_policy
-from hjvin.train import EVAL_SPLITS
+from hjvin.train import eval_splits, evaluate_all
 
 
 def datasets(cfg: DictConfig) -> dict:
@@ -22,11 +21,7 @@ def datasets(cfg: DictConfig) -> dict:
 
         part = C.check_choice(cfg, "eval.npz_part", ("test", "train"))
         return {"test": import_vin(cfg.eval.npz, part, cfg.data.corner_cutting)}
-    splits = tuple(cfg.eval.splits)
-    bad = [s for s in splits if s not in EVAL_SPLITS]
-    if bad or not splits:
-        raise C.ConfigError(f"eval.splits={list(splits)}: must be a non-empty list of test, detour")
-    dm = GridDataModule(cfg, splits=splits)
+    dm = GridDataModule(cfg, splits=eval_splits(cfg))
     dm.setup()
     return dm.data
 
@@ -38,15 +33,11 @@ def main(cfg: DictConfig) -> None:
         raise C.ConfigError("eval.checkpoint is not set: eval.checkpoint=PATH/best.ckpt")
     module = load_module(cfg.eval.checkpoint)
     record = RunRecord(cfg, run_dir() / "metrics.json")
-    hf = C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
-    corner = cfg.data.corner_cutting
     try:
-        for split, data in datasets(cfg).items():
-            record.add("expert", split, evaluate_policy(expert_table(data, corner), data, hf, corner))
-            metrics = evaluate_policy(greedy_policy(module.net, data), data, hf, corner)
-            record.add(module.hparams.kind, split, metrics)
-            print(f"{module.hparams.kind} on {split}: "
-                  + ", ".join(f"{k}={v:.4f}" for k, v in metrics.items()))
+        evaluate_all(cfg, datasets(cfg), record, {module.hparams.kind: module.net})
+        for row in record.payload["results"]:
+            print(", ".join(f"{k}={v:.4f}" if isinstance(v, float) else f"{k}={v}"
+                            for k, v in row.items()))
         record.finish()
     except BaseException as err:
         record.finish(err)

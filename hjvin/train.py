@@ -58,13 +58,18 @@ def validate(cfg: DictConfig) -> None:
     C.check_int(cfg, "stage2.max_epochs", 1)
     C.check_int(cfg, "trainer.num_threads", 0)
     C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
-    splits = list(C.get(cfg, "eval.splits"))
-    bad = [s for s in splits if s not in EVAL_SPLITS]
-    if bad or not splits:
-        raise C.ConfigError(f"eval.splits={splits}: must be a non-empty list of test, detour")
+    eval_splits(cfg)
     ckpt = cfg.stage2.vin_checkpoint
     if ckpt is not None and not Path(ckpt).is_file():
         raise C.ConfigError(f"stage2.vin_checkpoint={ckpt!r}: no such checkpoint file")
+
+
+def eval_splits(cfg: DictConfig) -> tuple[str, ...]:
+    """``eval.splits``, checked: a non-empty list of test, detour."""
+    splits = tuple(C.get(cfg, "eval.splits"))
+    if not splits or any(s not in EVAL_SPLITS for s in splits):
+        raise C.ConfigError(f"eval.splits={list(splits)}: must be a non-empty list of test, detour")
+    return splits
 
 
 def stage_trainer(cfg: DictConfig, out: Path, kind: str, max_epochs: int, callbacks: list):
@@ -119,12 +124,11 @@ def fit_stage(cfg: DictConfig, dm: GridDataModule, out: Path, kind: str) -> Path
     return best
 
 
-def evaluate_all(cfg: DictConfig, dm: GridDataModule, record: RunRecord, nets: dict) -> None:
-    """Expert sanity rows, then each trained net, on every split of ``eval.splits``."""
+def evaluate_all(cfg: DictConfig, datasets: dict, record: RunRecord, nets: dict) -> None:
+    """Expert sanity rows, then each trained net, on every split in ``datasets``."""
     corner = cfg.data.corner_cutting
-    hf = cfg.eval.horizon_factor
-    for split in cfg.eval.splits:
-        data = dm.data[split]
+    hf = C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
+    for split, data in datasets.items():
         record.add("expert", split, evaluate_policy(expert_table(data, corner), data, hf, corner))
         for name, net in nets.items():
             m = evaluate_policy(greedy_policy(net, data), data, hf, corner)
@@ -162,7 +166,7 @@ def run(cfg: DictConfig) -> float:
         hj_best = fit_stage(cfg, dm, out, "hjvin")
         nets = {"vin": load_vin(stage1_checkpoint(cfg, out)),
                 "hjvin": PlannerModule.load_from_checkpoint(hj_best, map_location="cpu").net}
-        evaluate_all(cfg, dm, record, nets)
+        evaluate_all(cfg, {s: dm.data[s] for s in cfg.eval.splits}, record, nets)
         record.finish()
         log_hparams(cfg, out, record)
     except Exception as err:
