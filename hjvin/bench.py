@@ -214,7 +214,7 @@ def bench_eval(args: argparse.Namespace) -> None:
 
 def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float,
                data_dir: str, seed: int = 0, clip: float | None = None,
-               w_init: str = "zeros") -> dict:
+               w_init: str = "zeros", reward_init: str = "default") -> dict:
     """Train a VIN with the real LightningModule; test accuracy and wall time after each epoch."""
     import lightning as L
     from hydra import compose, initialize_config_dir
@@ -243,7 +243,7 @@ def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float
     L.seed_everything(seed, verbose=False)
     optim = {"name": opt_name, "lr": lr, "eps": 1e-6, "scheduler": "cosine"}
     model = {k: v for k, v in dict(cfg.model).items() if k != "calibration"}
-    model["w_init"] = w_init
+    model["w_init"], model["reward_init"] = w_init, reward_init
     module = PlannerModule("vin", model, optim, {"horizon_factor": 2.0, "image_maps": 0})
     trainer = L.Trainer(max_epochs=epochs, logger=False, enable_checkpointing=False,
                         enable_progress_bar=False, enable_model_summary=False,
@@ -252,19 +252,22 @@ def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float
     trainer.fit(module, datamodule=dm)
     hit = next((t for t, a in log if a >= 0.95), None)
     return {"maps": maps, "lr": lr, "optim": opt_name, "seed": seed, "clip": clip, "w_init": w_init,
+            "reward_init": reward_init,
             "epochs": len(log), "log": log, "final_acc": log[-1][1],
             "best_acc": max(a for _, a in log), "time_to_95": hit, "seconds": log[-1][0],
             "s_per_epoch": log[-1][0] / len(log)}
 
 
 def parse_setting(item: str) -> tuple:
-    """``maps:lr:optimizer[:seed[:clip[:w_init]]]``, e.g. ``8:0.005:adam:1:1.0:zeros``."""
+    """``maps:lr:optimizer[:seed[:clip[:w_init[:reward_init]]]]``, e.g.
+    ``8:0.005:adam:1:none:shift:obstacle``."""
     parts = item.split(":")
     maps, lr, name = int(parts[0]), float(parts[1]), parts[2]
     seed = int(parts[3]) if len(parts) > 3 else 0
     clip = float(parts[4]) if len(parts) > 4 and parts[4] not in ("", "none") else None
     w_init = parts[5] if len(parts) > 5 else "zeros"
-    return maps, lr, name, seed, clip, w_init
+    reward_init = parts[6] if len(parts) > 6 else "default"
+    return maps, lr, name, seed, clip, w_init, reward_init
 
 
 @bench("recipe")
@@ -277,12 +280,13 @@ def bench_recipe(args: argparse.Namespace) -> None:
         runs = [pool.submit(recipe_run, m, lr, name, args.epochs, args.budget, args.data_dir, *rest)
                 for m, lr, name, *rest in settings]
         rows = [r.result() for r in runs]
-    print(f"{'maps/batch':>10}{'optim':>8}{'lr':>8}{'seed':>5}{'clip':>6}{'w_init':>8}{'epochs':>8}"
+    print(f"{'maps/batch':>10}{'optim':>8}{'lr':>8}{'seed':>5}{'clip':>6}{'w_init':>8}{'r_init':>9}"
+          f"{'epochs':>8}"
           f"{'s/epoch':>9}{'final acc':>11}{'best acc':>10}{'time to 95 %':>14}")
     for r in rows:
         hit = f"{r['time_to_95']:.0f} s" if r["time_to_95"] is not None else "not reached"
         print(f"{r['maps']:>10}{r['optim']:>8}{r['lr']:>8g}{r['seed']:>5}{str(r['clip']):>6}"
-              f"{r['w_init']:>8}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
+              f"{r['w_init']:>8}{r['reward_init']:>9}{r['epochs']:>8}{r['s_per_epoch']:>9.1f}"
               f"{r['final_acc']:>11.4f}{r['best_acc']:>10.4f}{hit:>14}")
         print("           accuracy by epoch: "
               + " ".join(f"{a:.3f}@{t:.0f}s" for t, a in r["log"]))
@@ -299,7 +303,8 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--budget", type=float, default=600, help="recipe: seconds per run")
     parser.add_argument("--jobs", type=int, default=2, help="recipe: runs in parallel")
     parser.add_argument("--settings", default="4:0.002:rmsprop,8:0.005:rmsprop,16:0.01:rmsprop,"
-                        "32:0.01:rmsprop", help="recipe: maps:lr:optimizer[:seed[:clip[:w_init]]],...")
+                        "32:0.01:rmsprop",
+                        help="recipe: maps:lr:optimizer[:seed[:clip[:w_init[:reward_init]]]],...")
     sub = parser.add_subparsers(dest="which", required=True)
     for name, fn in BENCHES.items():
         sub.add_parser(name, help=(fn.__doc__ or "").splitlines()[0])

@@ -20,7 +20,8 @@ MODEL_NAMES = {"vin": "VIN", "hjvin": "HJ-VIN"}
 
 def build_net(kind: str, model: dict[str, Any]) -> Planner:
     """VIN or HJ-VIN from the ``model`` config node (a plain dict)."""
-    common = dict(k=int(model["k"]), l_h=model["l_h"], l_q=model["l_q"], w_init=model["w_init"])
+    common = dict(k=int(model["k"]), l_h=model["l_h"], l_q=model["l_q"], w_init=model["w_init"],
+                  reward_init=model.get("reward_init", "default"))
     if kind == "vin":
         return VIN(**common)
     if kind == "hjvin":

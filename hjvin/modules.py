@@ -12,13 +12,16 @@ from torch import nn
 from hjvin.gridworld import DELTAS, N_ACTIONS
 
 
-def shift_conv(v_padded: torch.Tensor, w: torch.Tensor) -> torch.Tensor:
-    """conv2d of a padded ``B x 1 x (H+2) x (W+2)`` image with ``l_q x 1 x 3 x 3`` kernels, as
-    one matmul over the 9 shifted copies: the same numbers as ``F.conv2d`` (cross-correlation),
-    faster on the CPU for one input channel (``make bench``)."""
-    b, _, hp, wp = v_padded.shape
-    taps = F.unfold(v_padded, 3)  # B x 9 x (H * W)
-    return (w.view(w.shape[0], 9) @ taps).view(b, w.shape[0], hp - 2, wp - 2)
+def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | float = 0.0) -> torch.Tensor:
+    """The 3x3 neighbourhood of every cell of ``v`` (``B x 1 x H x W``) as ``B x 9 x (H * W)``,
+    with ``off_grid`` (a number, or one per map ``B x 1 x 1``) where a tap leaves the grid.
+
+    With these taps conv2d(V, w) is one batched matmul ``w (l_q x 9) @ taps``: the same numbers
+    as ``F.conv2d`` (cross-correlation), and with the add of conv(R, q) fused into it
+    (``torch.baddbmm``) about 1.5x faster per iteration on the CPU (``make bench``)."""
+    if isinstance(off_grid, float) and off_grid == 0.0:
+        return F.unfold(v, 3, padding=1)
+    return F.unfold(v - off_grid.view(-1, 1, 1, 1), 3, padding=1) + off_grid
 
 
 class ValueIteration(nn.Module):
@@ -49,21 +52,26 @@ class ValueIteration(nn.Module):
         """V from max_a Q; VIN: V = max_a Q (eq. 2.3 with the max over channels)."""
         return best
 
-    def transition(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
-        """conv(V, w); zero padding: off the grid V = 0."""
-        return shift_conv(F.pad(v, (1, 1, 1, 1)), self.w)
+    def taps(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
+        """The neighbourhoods conv(V, w) reads; zero padding: off the grid V = 0."""
+        return neighbourhoods(v)
 
     def forward(
         self, reward: torch.Tensor, k: int, margins: dict | None = None
     ) -> tuple[torch.Tensor, torch.Tensor]:
-        """reward ``B x 1 x H x W`` -> (Q ``B x l_q x H x W``, V ``B x 1 x H x W``)."""
-        margins = margins or {}
-        rq = self.q(reward)
-        v = self.backup(rq.max(1, keepdim=True).values, margins)
+        """reward ``B x 1 x H x W`` -> (Q ``B x l_q x H x W``, V ``B x 1 x H x W``).
+
+        Maps are kept flat (``B x C x (H * W)``) inside the loop; margins arrive flat too."""
+        b, _, h, w = reward.shape
+        flat = {key: m.flatten(2) for key, m in (margins or {}).items()}
+        rq = self.q(reward).flatten(2)  # conv(R, q), B x l_q x HW
+        kernel = self.w.view(1, -1, 9).expand(b, -1, -1)  # conv(V, w) = kernel @ taps
+        v = self.backup(rq.max(1, keepdim=True).values, flat)
         for _ in range(k - 1):
-            q = rq + self.transition(v, margins)
-            v = self.backup(q.max(1, keepdim=True).values, margins)
-        return rq + self.transition(v, margins), v
+            q = torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat))
+            v = self.backup(q.max(1, keepdim=True).values, flat)
+        q = torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat))
+        return q.view(b, -1, h, w), v.view(b, 1, h, w)
 
 
 class HJValueIteration(ValueIteration):
@@ -85,18 +93,18 @@ class HJValueIteration(ValueIteration):
         g = margins["g"]
         return (1 - lam) * torch.minimum(l, g) + lam * torch.minimum(torch.maximum(g, best), l)  # eq. 3.8
 
-    def transition(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
+    def taps(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
         if not self.failure_padding:
-            return super().transition(v, margins)
+            return super().taps(v, margins)
         # off the grid V sits below every margin of the map: leaving the grid is a failure
-        pad = margins["pad"]  # B x 1 x 1 x 1, one constant per map
-        return shift_conv(F.pad(v - pad, (1, 1, 1, 1), value=0.0) + pad, self.w)
+        return neighbourhoods(v, margins["pad"])  # pad: B x 1 x 1, one constant per map
 
 
 class Planner(nn.Module):
     """Shared body of VIN and HJ-VIN: h, r -> reward image R; VI module; fc on Q at a state."""
 
-    def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10):
+    def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10,
+                 reward_init: str = "default"):
         super().__init__()
         if k < 1:
             raise ValueError(f"model.k={k}: must be >= 1")
@@ -105,6 +113,23 @@ class Planner(nn.Module):
         self.r = nn.Conv2d(l_h, 1, 1, bias=False)
         self.vi = vi
         self.fc = nn.Linear(l_q, N_ACTIONS, bias=False)
+        if reward_init == "obstacle":
+            self.init_cell_reward()
+        elif reward_init != "default":
+            raise ValueError(f"model.reward_init={reward_init!r}: must be default or obstacle")
+
+    @torch.no_grad()
+    def init_cell_reward(self, obstacle: float = -10.0, goal: float = 1.0, step: float = -0.5):
+        """Start R = r(h(X)) as a reward of each cell alone: ``obstacle`` on obstacles, ``goal``
+        times the goal channel (10 at the goal), ``step`` elsewhere (the scale of a trained
+        public VIN's reward, METHOD.md 4). Channel 0 of h carries it, r reads only channel 0;
+        the other channels of h keep their random init and start to matter as r learns."""
+        self.h.weight[0].zero_()
+        self.h.weight[0, 0, 1, 1] = obstacle - step
+        self.h.weight[0, 1, 1, 1] = goal
+        self.h.bias[0] = step
+        self.r.weight.zero_()
+        self.r.weight[0, 0] = 1.0
 
     def reward(self, images: torch.Tensor) -> torch.Tensor:
         """images ``B x 2 x H x W`` -> reward image R = r(h(X)) ``B x 1 x H x W``.
@@ -142,8 +167,9 @@ class Planner(nn.Module):
 
 
 class VIN(Planner):
-    def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "zeros"):
-        super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q)
+    def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "zeros",
+                 reward_init: str = "default"):
+        super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q, reward_init)
 
 
 class HJVIN(Planner):
@@ -156,11 +182,13 @@ class HJVIN(Planner):
     """
 
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "zeros",
-                 margin: str = "calibrated", theta_init: float = 1.0, backup: str = "safety",
+                 reward_init: str = "default", margin: str = "calibrated",
+                 theta_init: float = 1.0, backup: str = "safety",
                  failure_padding: bool = True, lam: float = 0.99):
         if margin not in ("calibrated", "thesis"):
             raise ValueError(f"model.margin={margin!r}: must be calibrated or thesis")
-        super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, lam), k, l_h, l_q)
+        super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, lam), k, l_h, l_q,
+                         reward_init)
         self.margin = margin
         self.theta = nn.Parameter(torch.tensor(float(theta_init)))
         self.b = nn.Parameter(torch.tensor(0.0), requires_grad=margin == "calibrated")

@@ -40,6 +40,7 @@ def validate(cfg: DictConfig) -> None:
     C.check_int(cfg, "model.l_h", 1)
     C.check_int(cfg, "model.l_q", 1)
     C.check_choice(cfg, "model.w_init", ("shift", "zeros", "default"))
+    C.check_choice(cfg, "model.reward_init", ("obstacle", "default"))
     C.check_choice(cfg, "model.margin", ("calibrated", "thesis"))
     C.check_choice(cfg, "model.backup", ("safety", "reach_avoid"))
     C.check_choice(cfg, "model.lam_schedule", ("fixed", "anneal"))

@@ -448,6 +448,28 @@ def test_planners_reject_k_below_one(k):
         VIN(k=k, l_h=4)
 
 
+@pytest.mark.parametrize("cls", [VIN, HJVIN])
+def test_obstacle_reward_init_is_a_per_cell_reward(cls):
+    # R = r(h(X)) at init, against the reward written out cell by cell: -10 on obstacles,
+    # -0.5 + 10 (the goal channel's value) at the goal, -0.5 elsewhere; off-grid cells add nothing
+    rng = np.random.default_rng(0)
+    obstacles = rng.random((3, 7, 6)) < 0.3
+    goals = np.array([[0, 0], [3, 2], [6, 5]])
+    obstacles[np.arange(3), goals[:, 0], goals[:, 1]] = False
+    images = np.zeros((3, 2, 7, 6), dtype=np.float32)
+    images[:, 0] = obstacles
+    images[np.arange(3), 1, goals[:, 0], goals[:, 1]] = 10.0
+    net = cls(k=2, l_h=6, reward_init="obstacle")
+    with torch.no_grad():
+        reward = net.reward(torch.from_numpy(images))[:, 0].numpy()
+    expected = np.full((3, 7, 6), -0.5)
+    expected[obstacles] = -10.0
+    expected[np.arange(3), goals[:, 0], goals[:, 1]] = 9.5
+    np.testing.assert_allclose(reward, expected, atol=1e-5)
+    with pytest.raises(ValueError, match="model.reward_init"):
+        cls(k=2, l_h=6, reward_init="ones")
+
+
 def test_hjvin_rejects_unknown_margin():
     with pytest.raises(ValueError, match="model.margin"):
         HJVIN(k=2, l_h=4, margin="literal")

@@ -3,6 +3,7 @@ k: ${k_for_grid:${data.grid_size}}  # value-iteration steps K: 10 / 20 / 36 for 
 l_h: 150                 # channels of the hidden conv h
 l_q: 10                  # channels of Q (l_q)
 w_init: shift            # init of q, w: shift (VI module starts as exact value iteration; README) | zeros (public PyTorch VIN) | default
+reward_init: obstacle    # init of h, r: obstacle (R starts as a per-cell reward: -10 obstacles, +10 goal, -0.5 free) | default (random)
 # --- HJ-VIN only ---
 margin: calibrated       # l = theta * R + b from stage-1 statistics | thesis: l = theta * R
 theta_init: 1.0          # theta of the thesis margin
