@@ -26,6 +26,7 @@ def build_net(kind: str, model: dict[str, Any]) -> Planner:
         return VIN(**common)
     if kind == "hjvin":
         return HJVIN(**common, margin=model["margin"], theta_init=model["theta_init"],
+                     zero_level=model.get("zero_level", "learned"),  # older runs: learned
                      backup=model["backup"], failure_padding=model["failure_padding"],
                      lam=model["lam"] if model["lam_schedule"] == "fixed" else model["lam_start"])
     raise ValueError(f"model kind {kind!r}: must be vin or hjvin")

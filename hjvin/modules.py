@@ -175,29 +175,45 @@ class VIN(Planner):
 class HJVIN(Planner):
     """HJ-VIN: the safety margin l is built from VIN's reward R (thesis 3.3).
 
-    ``margin="thesis"``: l = theta * R (theta learnable). ``margin="calibrated"``:
-    l = theta * R + b, both learnable and set from stage-1 statistics before stage 2
-    (see :func:`hjvin.calibration.calibrate_margin`). With ``backup="reach_avoid"`` the goal
-    margin is g = kappa * (2 * goal - 1) from the goal channel (g >= 0 only at the goal).
+    ``margin="thesis"``: l = theta * R (theta learnable). ``margin="calibrated"``: the margin
+    is set from stage-1 statistics before stage 2 (:func:`hjvin.transfer.calibrate_margin`),
+    floored at ``l_floor``, in one of two forms (``zero_level``):
+
+    - ``"fixed"``: l = theta * (R - c). The reward level c that splits obstacles from free
+      cells is fixed by the calibration; theta (the scale) is learned. Which cells are failures
+      then never changes in training (METHOD.md 3: a scale alone leaves the safe set alone).
+    - ``"learned"``: l = theta * R + b, both learned. Imitation is free to move the zero level
+      set, and does: it drifts until obstacles count as safe (README, "HJ-VIN and its margin").
+
+    With ``backup="reach_avoid"`` the goal margin is g = kappa * (2 * goal - 1) from the goal
+    channel (g >= 0 only at the goal).
     """
 
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "zeros",
                  reward_init: str = "default", margin: str = "calibrated",
-                 theta_init: float = 1.0, backup: str = "safety",
+                 zero_level: str = "fixed", theta_init: float = 1.0, backup: str = "safety",
                  failure_padding: bool = True, lam: float = 0.99):
         if margin not in ("calibrated", "thesis"):
             raise ValueError(f"model.margin={margin!r}: must be calibrated or thesis")
+        if zero_level not in ("fixed", "learned"):
+            raise ValueError(f"model.zero_level={zero_level!r}: must be fixed or learned")
         super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, lam), k, l_h, l_q,
                          reward_init)
         self.margin = margin
+        self.zero_level = zero_level
         self.theta = nn.Parameter(torch.tensor(float(theta_init)))
-        self.b = nn.Parameter(torch.tensor(0.0), requires_grad=margin == "calibrated")
+        learn_b = margin == "calibrated" and zero_level == "learned"
+        self.b = nn.Parameter(torch.tensor(0.0), requires_grad=learn_b)
         self.kappa = nn.Parameter(torch.tensor(1.0), requires_grad=backup == "reach_avoid")
+        # calibrated margin only: c of the fixed form (set by the calibration, with b = -theta c)
+        self.register_buffer("r_zero", torch.tensor(0.0))
         # calibrated margin only: l >= l_floor (< 0), set by the calibration; -inf: no floor
         self.register_buffer("l_floor", torch.tensor(float("-inf")))
 
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
-        if self.margin == "calibrated":
+        if self.margin == "calibrated" and self.zero_level == "fixed":
+            l_margin = torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)
+        elif self.margin == "calibrated":
             l_margin = torch.clamp(self.theta * reward + self.b, min=self.l_floor)
         else:
             l_margin = self.theta * reward  # the thesis' l = theta * R

@@ -42,6 +42,7 @@ def validate(cfg: DictConfig) -> None:
     C.check_choice(cfg, "model.w_init", ("shift", "zeros", "default"))
     C.check_choice(cfg, "model.reward_init", ("obstacle", "default"))
     C.check_choice(cfg, "model.margin", ("calibrated", "thesis"))
+    C.check_choice(cfg, "model.zero_level", ("fixed", "learned"))
     C.check_choice(cfg, "model.backup", ("safety", "reach_avoid"))
     C.check_choice(cfg, "model.lam_schedule", ("fixed", "anneal"))
     C.check_float(cfg, "model.lam", 0.0, 1.0, lo_open=True)

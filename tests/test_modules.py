@@ -111,7 +111,12 @@ def ref_plan(net, image):
     out = {"reward": reward}
     if isinstance(net, HJVIN):
         theta, b, kappa = (float(p.detach()) for p in (net.theta, net.b, net.kappa))
-        l = theta * reward + (b if net.margin == "calibrated" else 0.0)
+        if net.margin == "thesis":
+            l = theta * reward
+        elif net.zero_level == "learned":
+            l = theta * reward + b
+        else:
+            l = theta * (reward - float(net.r_zero))
         g = kappa * (2.0 * (image[1] > 0) - 1.0)
         fill = l.min() - 1.0 if net.vi.failure_padding else 0.0
         lam = float(net.vi.lam)
@@ -343,6 +348,7 @@ def random_net(kind, seed, **kw):
         if kind == "hjvin":
             net.theta.fill_(1.7)
             net.b.fill_(0.3)
+            net.r_zero.fill_(-0.2)
             net.kappa.fill_(0.8)
     return net
 
@@ -414,19 +420,22 @@ def test_planner_gather_sees_every_cell_of_a_map():
 # ---------------------------------------------------------------- HJ-VIN margins
 
 
-@pytest.mark.parametrize("margin", ["thesis", "calibrated"])
-def test_hjvin_margins(margin):
+@pytest.mark.parametrize("margin, zero_level", [("thesis", "fixed"), ("calibrated", "learned"),
+                                                ("calibrated", "fixed")])
+def test_hjvin_margins(margin, zero_level):
     rng = np.random.default_rng(6)
     obstacles, goals = random_free_maps(rng, 2, 6, 6, 0.3)
     images = images_of(obstacles, goals)
-    net = random_net("hjvin", 3, margin=margin, backup="reach_avoid")
+    net = random_net("hjvin", 3, margin=margin, zero_level=zero_level, backup="reach_avoid")
     with torch.no_grad():
         net.theta.fill_(2.5)
         net.b.fill_(-3.0)
+        net.r_zero.fill_(0.7)
         net.kappa.fill_(4.0)
         out = net.plan(torch.as_tensor(images))
-    expected = 2.5 * out["reward"] + (-3.0 if margin == "calibrated" else 0.0)
-    assert torch.equal(out["l"], expected)
+    expected = {"thesis": 2.5 * out["reward"], "learned": 2.5 * out["reward"] - 3.0,
+                "fixed": 2.5 * (out["reward"] - 0.7)}[margin if margin == "thesis" else zero_level]
+    torch.testing.assert_close(out["l"], expected, rtol=0, atol=1e-12)
     for b in range(2):
         ref_r = ref_plan(net, images[b])["reward"]
         np.testing.assert_allclose(out["reward"][b, 0].numpy(), ref_r, atol=1e-10)
@@ -435,9 +444,11 @@ def test_hjvin_margins(margin):
         np.testing.assert_array_equal(out["g"][b, 0].numpy(), np.where(goal, 4.0, -4.0))
         assert out["pad"].shape == (2, 1, 1, 1)
         assert float(out["pad"][b]) == pytest.approx(out["l"][b].min().item() - 1.0)
-    # the thesis margin has no trainable bias; the calibrated one does
-    assert net.b.requires_grad == (margin == "calibrated")
+    # only the calibrated margin with a learned zero level trains a bias
+    assert net.b.requires_grad == (margin == "calibrated" and zero_level == "learned")
     assert net.theta.requires_grad
+    with pytest.raises(ValueError, match="model.zero_level"):
+        HJVIN(k=2, l_h=4, zero_level="moving")
 
 
 @pytest.mark.parametrize("k", [0, -1])

@@ -106,8 +106,8 @@ def test_stage2_loads_freezes_and_trains_the_rest(stage1):
     assert not optimized & {id(t) for t in frozen.values()}
     trainable = {id(p) for p in hj.parameters() if p.requires_grad}
     assert optimized == trainable  # everything else is trained
-    assert {id(net.vi.q.weight), id(net.vi.w), id(net.fc.weight), id(net.theta),
-            id(net.b)} <= optimized
+    assert {id(net.vi.q.weight), id(net.vi.w), id(net.fc.weight), id(net.theta)} <= optimized
+    assert net.zero_level == "fixed" and id(net.b) not in optimized  # the default: c is fixed
 
     # transfer_vi: stage 2 started from the VIN's q, w, fc, and from the calibrated margin
     for name in ("vi.q.weight", "vi.w", "fc.weight"):
@@ -122,8 +122,10 @@ def test_stage2_loads_freezes_and_trains_the_rest(stage1):
     now = net.state_dict()
     for name in ("vi.q.weight", "vi.w", "fc.weight"):
         assert not torch.equal(now[name], probe.start[name]), name
-    assert (net.theta.item(), net.b.item()) != (probe.start["theta"].item(),
-                                                probe.start["b"].item())
+    assert net.theta.item() != probe.start["theta"].item()
+    # the fixed zero level: the cells with l < 0 are the ones calibrated, whatever theta became
+    assert net.r_zero.item() == pytest.approx(cal["r_zero"])
+    assert net.b.item() == probe.start["b"].item()
 
 
 def test_stage2_without_vi_transfer_keeps_its_own_q_w_fc(stage1):

@@ -6,6 +6,7 @@ w_init: shift            # init of q, w: shift (VI module starts as exact value 
 reward_init: obstacle    # init of h, r: obstacle (R starts as a per-cell reward: -10 obstacles, +10 goal, -0.5 free) | default (random)
 # --- HJ-VIN only ---
 margin: calibrated       # l = theta * R + b from stage-1 statistics | thesis: l = theta * R
+zero_level: fixed        # calibrated margin: fixed: l = theta * (R - c), c set once | learned: l = theta * R + b, b trained too
 theta_init: 1.0          # theta of the thesis margin
 calibration:
   maps: 256              # training maps used to measure stage-1 reward / value statistics
