@@ -210,6 +210,15 @@ class HJVIN(Planner):
         # calibrated margin only: l >= l_floor (< 0), set by the calibration; -inf: no floor
         self.register_buffer("l_floor", torch.tensor(float("-inf")))
 
+    def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        # checkpoints from before the fixed zero level have no c: theirs is -b / theta
+        key = prefix + "r_zero"
+        if key not in state_dict and prefix + "b" in state_dict:
+            theta = float(state_dict[prefix + "theta"])
+            c = -float(state_dict[prefix + "b"]) / theta if theta else 0.0
+            state_dict[key] = torch.tensor(c)
+        super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
+
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
         if self.margin == "calibrated" and self.zero_level == "fixed":
             l_margin = torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)

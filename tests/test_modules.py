@@ -481,6 +481,16 @@ def test_obstacle_reward_init_is_a_per_cell_reward(cls):
         cls(k=2, l_h=6, reward_init="ones")
 
 
+def test_hjvin_loads_a_state_dict_from_before_the_fixed_zero_level():
+    # older checkpoints hold theta and b but no c: c = -b / theta gives the same margin
+    old = HJVIN(k=2, l_h=4).state_dict()
+    old["theta"], old["b"] = torch.tensor(4.0), torch.tensor(200.0)
+    del old["r_zero"]
+    net = HJVIN(k=2, l_h=4)
+    net.load_state_dict(old)
+    assert float(net.r_zero) == pytest.approx(-50.0)
+
+
 def test_hjvin_rejects_unknown_margin():
     with pytest.raises(ValueError, match="model.margin"):
         HJVIN(k=2, l_h=4, margin="literal")

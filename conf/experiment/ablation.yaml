@@ -6,5 +6,5 @@ name: ablation
 hydra:
   sweeper:
     params:
-      +variant: calibrated,thesis_margin,learned_zero_level,random_reward_init,reach_avoid,no_failure_padding,lam_anneal
+      +variant: calibrated,thesis_margin,learned_zero_level,reach_avoid,no_failure_padding,lam_anneal
       seed: 0,1,2
