@@ -42,7 +42,8 @@ THESIS_HEADERS = ("Thesis accuracy", "Thesis success", "Thesis violation")  # be
 MAIN = (("Testing accuracy", "accuracy"), ("Success rate", "success_rate"),
         ("Safety violation rate", "violation_rate"))
 EXTRA = (("Optimal-action accuracy", "optimal_accuracy"), ("Timeout rate", "timeout_rate"))
-RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "seed", "finished", "group", "label")
+RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "seed", "finished", "group", "label",
+               "label_keys")
 RESULT_COLUMNS = ("model", "split", *METRICS, "n_trajectories")
 HINT = ("Produce results with `python -m hjvin.train +experiment=case1` (one run) "
         "or `make reproduce` (the paper sweep).")
@@ -166,7 +167,9 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
     with empty model/split, so failed seeds still count), plus the files that could not be read.
 
     Columns: the flattened config keys, RUN_COLUMNS and RESULT_COLUMNS. `group` identifies a
-    configuration up to IGNORED_PREFIXES; `label` names it by the keys that vary across ok runs.
+    configuration up to IGNORED_PREFIXES; `label` names it by the keys that vary among the ok
+    runs of its experiment name (plus ``name=`` when several names are read), and
+    `label_keys` lists those keys, joined by "|".
     """
     runs, problems = [], []
     for path in find_metrics(roots):
@@ -174,12 +177,18 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
             runs.append(_read_run(path))
         except ValueError as err:
             problems.append(Problem(str(path), " ".join(str(err).split())))  # one line
-    varying = varying_keys([r["flat"] for r in runs if r["status"] == "ok"])
+    ok_runs = [r for r in runs if r["status"] == "ok"]
+    names = sorted({_text(r["flat"].get("name")) for r in ok_runs})
+    within = {n: varying_keys([r["flat"] for r in ok_runs if _text(r["flat"].get("name")) == n])
+              for n in names}
     rows = []
     for run in runs:
-        label = ", ".join(f"{k}={_text(run['flat'].get(k))}" for k in varying)
+        name = _text(run["flat"].get("name"))
+        keys = (["name"] if len(names) > 1 else []) + [k for k in within.get(name, []) if k != "name"]
+        label = ", ".join(f"{k}={_text(run['flat'].get(k))}" for k in keys)
         base = {**run["flat"], **{k: run.get(k) for k in RUN_COLUMNS}}
         base["label"] = label or str(run["experiment"])
+        base["label_keys"] = "|".join(keys)
         for result in run["results"] or [{}]:
             rows.append({**base, **{k: result.get(k) for k in RESULT_COLUMNS}})
     df = pd.DataFrame(rows)
@@ -200,7 +209,7 @@ def aggregate(ok: pd.DataFrame, config_keys: Sequence[str]) -> pd.DataFrame:
     stats.columns = [f"{metric}_{stat}" for metric, stat in stats.columns]
     stats["n"] = grouped["run_dir"].nunique()
     stats["seeds"] = grouped["seed"].agg(lambda s: tuple(sorted({int(x) for x in s.dropna()})))
-    per_group = ok.groupby("group")[["label", *config_keys]].first()
+    per_group = ok.groupby("group")[["label", "label_keys", *config_keys]].first()
     stats = stats.reset_index().merge(per_group, left_on="group", right_index=True)
     # Ranks in the paper's order (unknown names last) for the tables to sort by.
     stats["_model"] = stats["model"].map({m: i for i, m in enumerate(MODELS)}).fillna(9)
@@ -307,8 +316,8 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
 
     def context(rows: pd.DataFrame, drop: Sequence[str]) -> pd.DataFrame:
         """The group label without the keys a table already shows as columns."""
-        others = [k for k in varying if k not in drop]
-        text = [", ".join(f"{k}={_text(r[k])}" for k in others) for _, r in rows.iterrows()]
+        text = [", ".join(f"{k}={_text(r[k])}" for k in r["label_keys"].split("|")
+                          if k and k not in drop) for _, r in rows.iterrows()]
         return rows.assign(context=text)
 
     tables = {}

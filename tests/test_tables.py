@@ -236,6 +236,20 @@ def test_hydra_config_yaml_fallback(tmp_path):
     assert "sweep_k" in tables.build_tables(df)
 
 
+def test_labels_name_the_experiment_and_what_varies_within_it(tmp_path):
+    # two experiments that differ in many keys: each label is the name plus what varies inside it
+    for seed in (0, 1):
+        write_run(tmp_path, f"paper{seed}", seed, config(**{"name": "paper", "model.k": 20}))
+    for k in (10, 30):
+        write_run(tmp_path, f"sweep{k}", 0, config(**{"name": "sweep_k", "model.k": k,
+                                                      "model.lam": 0.9, "data.n_train": 64}))
+    df, _ = tables.load_runs([tmp_path])
+    assert set(df["label"]) == {"name=paper", "name=sweep_k, model.k=10", "name=sweep_k, model.k=30"}
+    sweep = tables.build_tables(df)["sweep_k"]
+    assert "model.lam" not in sweep.markdown()  # constant within each experiment: not a label
+    assert set(tables.build_tables(df)["table_4_1"].numbers["n"]) == {1, 2}  # never merged
+
+
 def test_tables_module_does_not_import_training_code():
     code = "import sys, hjvin.tables; print(sorted(m for m in ('torch', 'lightning') " \
            "if m in sys.modules))"
