@@ -33,6 +33,7 @@ stage2:
   vin_checkpoint: null  # reuse a stage-1 VIN checkpoint instead of training one
 eval:
   splits: [test]        # which of test, detour to evaluate on after training
+  monitor_splits: []    # test / detour evaluated after every epoch too (TensorBoard monitor/*; not used to pick checkpoints)
   horizon_factor: 2.0   # rollout horizon = factor x expert path length (public VIN: 2)
   image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch
   checkpoint: null      # python -m hjvin.evaluate eval.checkpoint=PATH (a vin/ or hjvin/ *.ckpt)

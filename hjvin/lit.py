@@ -16,6 +16,7 @@ from hjvin.rollout import evaluate_policy, greedy_policy
 
 log = logging.getLogger(__name__)
 MODEL_NAMES = {"vin": "VIN", "hjvin": "HJ-VIN"}
+MONITORED = ("accuracy", "success_rate", "violation_rate")
 
 
 def build_net(kind: str, model: dict[str, Any]) -> Planner:
@@ -80,14 +81,25 @@ class PlannerModule(L.LightningModule):
     def on_validation_epoch_end(self) -> None:
         if self.trainer.sanity_checking or self.trainer.datamodule is None:
             return
-        val = self.trainer.datamodule.data["val"]
-        m = evaluate_policy(greedy_policy(self.net, val), val, self.eval_cfg["horizon_factor"])
+        data = self.trainer.datamodule.data
+        m = evaluate_policy(greedy_policy(self.net, data["val"]), data["val"],
+                            self.eval_cfg["horizon_factor"])
         self.log("val/success_rate", m["success_rate"], sync_dist=True)
         self.log("val/violation_rate", m["violation_rate"], sync_dist=True)
+        # eval.monitor_splits: watch test / detour during training (logged only; checkpoints
+        # are still chosen on val/acc), e.g. to see stage 2 trade safety for accuracy
+        for split in self.eval_cfg.get("monitor_splits") or ():
+            m = evaluate_policy(greedy_policy(self.net, data[split]), data[split],
+                                self.eval_cfg["horizon_factor"])
+            for key in MONITORED:
+                self.log(f"monitor/{split}/{key}", m[key], sync_dist=True)
+        if self.hparams.kind == "hjvin":  # the margin l = theta * R + bias as training moves it
+            self.log("margin/theta", self.net.theta.detach(), sync_dist=True)
+            self.log("margin/bias", self.net.margin_bias().detach(), sync_dist=True)
         if self.eval_cfg.get("image_maps", 0) and self.logger is not None:
             from hjvin.plots import planner_figure  # matplotlib only when images are wanted
 
-            fig = planner_figure(self.net, val, range(self.eval_cfg["image_maps"]),
+            fig = planner_figure(self.net, data["val"], range(self.eval_cfg["image_maps"]),
                                  self.eval_cfg["horizon_factor"])
             self.logger.experiment.add_figure("val/maps", fig, self.global_step)
 
@@ -125,8 +137,9 @@ class EpochSummary(L.Callback):
         import time  # runs after the epoch's validation, so its metrics are this epoch's
 
         m = trainer.callback_metrics
-        shown = " ".join(f"{k}={float(m[k]):.4f}" for k in
-                         ("train/loss", "val/acc", "val/success_rate", "val/violation_rate") if k in m)
+        keys = ("train/loss", "val/acc", "val/success_rate", "val/violation_rate",
+                *sorted(k for k in m if k.startswith(("monitor/", "margin/"))))
+        shown = " ".join(f"{k}={float(m[k]):.4f}" for k in keys if k in m)
         log.info("%s epoch %d/%d: %s (%.1f s)", MODEL_NAMES[self.kind], trainer.current_epoch + 1,
                  trainer.max_epochs, shown, time.perf_counter() - self.started)
 

@@ -219,6 +219,12 @@ class HJVIN(Planner):
             state_dict[key] = torch.tensor(c)
         super()._load_from_state_dict(state_dict, prefix, *args, **kwargs)
 
+    def margin_bias(self) -> torch.Tensor:
+        """The margin's bias as l = theta * R + bias (before the floor), in every form."""
+        if self.margin == "thesis":
+            return torch.zeros_like(self.theta)
+        return -self.theta * self.r_zero if self.zero_level == "fixed" else self.b
+
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
         if self.margin == "calibrated" and self.zero_level == "fixed":
             l_margin = torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)

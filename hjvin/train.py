@@ -61,6 +61,7 @@ def validate(cfg: DictConfig) -> None:
     C.check_int(cfg, "trainer.num_threads", 0)
     C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
     eval_splits(cfg)
+    monitor_splits(cfg)
     ckpt = cfg.stage2.vin_checkpoint
     if ckpt is not None and not Path(ckpt).is_file():
         raise C.ConfigError(f"stage2.vin_checkpoint={ckpt!r}: no such checkpoint file")
@@ -71,6 +72,14 @@ def eval_splits(cfg: DictConfig) -> tuple[str, ...]:
     splits = tuple(C.get(cfg, "eval.splits"))
     if not splits or any(s not in EVAL_SPLITS for s in splits):
         raise C.ConfigError(f"eval.splits={list(splits)}: must be a non-empty list of test, detour")
+    return splits
+
+
+def monitor_splits(cfg: DictConfig) -> tuple[str, ...]:
+    """``eval.monitor_splits``, checked: a (possibly empty) list of test, detour."""
+    splits = tuple(OmegaConf.select(cfg, "eval.monitor_splits") or ())
+    if any(s not in EVAL_SPLITS for s in splits):
+        raise C.ConfigError(f"eval.monitor_splits={list(splits)}: must be a list of test, detour")
     return splits
 
 
@@ -161,7 +170,8 @@ def run(cfg: DictConfig) -> float:
         validate(cfg)
         if cfg.trainer.num_threads:
             torch.set_num_threads(cfg.trainer.num_threads)
-        dm = GridDataModule(cfg, splits=("train", "val", *cfg.eval.splits))
+        extra = dict.fromkeys((*cfg.eval.splits, *monitor_splits(cfg)))  # ordered, no repeats
+        dm = GridDataModule(cfg, splits=("train", "val", *extra))
         dm.setup()
         if cfg.stage2.vin_checkpoint is None:
             fit_stage(cfg, dm, out, "vin")

@@ -128,6 +128,24 @@ def test_stage2_loads_freezes_and_trains_the_rest(stage1):
     assert net.b.item() == probe.start["b"].item()
 
 
+def test_monitor_splits_are_evaluated_every_epoch_and_logged(stage1):
+    # the monitored split's numbers equal an evaluation of the trained net done here
+    from hjvin.rollout import evaluate_policy, greedy_policy
+
+    cfg = make_cfg(stage1["tmp"] / "data", "eval.monitor_splits=[test]")
+    dm = GridDataModule(cfg, ("train", "val", "test"))
+    hj = module_of(cfg, "hjvin")
+    trainer = tiny_trainer([RewardTransfer(stage1["ckpt"], calibration_maps=16)])
+    trainer.fit(hj, datamodule=dm)
+    logged = trainer.callback_metrics
+    m = evaluate_policy(greedy_policy(hj.net, dm.data["test"]), dm.data["test"])
+    for key in ("accuracy", "success_rate", "violation_rate"):
+        assert float(logged[f"monitor/test/{key}"]) == pytest.approx(m[key], abs=1e-6)
+    assert float(logged["margin/theta"]) == pytest.approx(hj.net.theta.item())
+    # the fixed zero level: bias = -theta * c, so l's zero stays at R = c
+    assert float(logged["margin/bias"]) == pytest.approx(-hj.net.theta.item() * hj.net.r_zero.item())
+
+
 def test_stage2_without_vi_transfer_keeps_its_own_q_w_fc(stage1):
     cfg, dm, ckpt = stage1["cfg"], stage1["dm"], stage1["ckpt"]
     saved = torch.load(ckpt, map_location="cpu", weights_only=False)["state_dict"]
@@ -225,6 +243,7 @@ def test_train_end_to_end(tmp_path):
     ("model.k=0", "model.k"),
     ("model.lam=1.5", "model.lam"),
     ("stage2.vin_checkpoint={tmp}/missing.ckpt", "stage2.vin_checkpoint"),
+    ("eval.monitor_splits=[train]", "eval.monitor_splits"),
 ])
 def test_train_rejects_bad_values_in_one_line(tmp_path, override, key):
     proc = run_train(tmp_path, "run", override.format(tmp=tmp_path))
