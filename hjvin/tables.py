@@ -32,7 +32,8 @@ SPLITS = ("test", "detour")
 METRICS = ("accuracy", "optimal_accuracy", "success_rate", "violation_rate", "timeout_rate",
            "path_ratio")
 SWEEP_KEYS = ("model.k", "model.lam", "data.grid_size")
-VARIANT_KEYS = ("model.margin", "model.backup", "model.failure_padding", "model.lam_schedule")
+VARIANT_KEYS = ("model.margin", "model.zero_level", "model.backup", "model.failure_padding",
+                "model.lam_schedule", "model.reward_init")
 # The thesis' published numbers in percent: (accuracy, success rate, violation rate).
 THESIS = {
     "table_4_1": {"vin": (97.65, 96.99, 3.00), "hjvin": (95.42, 91.00, 0.00)},
