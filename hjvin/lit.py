@@ -82,15 +82,18 @@ class PlannerModule(L.LightningModule):
         if self.trainer.sanity_checking or self.trainer.datamodule is None:
             return
         data = self.trainer.datamodule.data
-        m = evaluate_policy(greedy_policy(self.net, data["val"]), data["val"],
-                            self.eval_cfg["horizon_factor"])
+
+        def rollouts(split: str) -> dict:
+            return evaluate_policy(greedy_policy(self.net, data[split]), data[split],
+                                   self.eval_cfg["horizon_factor"])
+
+        m = rollouts("val")
         self.log("val/success_rate", m["success_rate"], sync_dist=True)
         self.log("val/violation_rate", m["violation_rate"], sync_dist=True)
         # eval.monitor_splits: watch test / detour during training (logged only; checkpoints
         # are still chosen on val/acc), e.g. to see stage 2 trade safety for accuracy
         for split in self.eval_cfg.get("monitor_splits") or ():
-            m = evaluate_policy(greedy_policy(self.net, data[split]), data[split],
-                                self.eval_cfg["horizon_factor"])
+            m = rollouts(split)
             for key in MONITORED:
                 self.log(f"monitor/{split}/{key}", m[key], sync_dist=True)
         if self.hparams.kind == "hjvin":  # the margin l = theta * R + bias as training moves it

@@ -12,14 +12,14 @@ from torch import nn
 from hjvin.gridworld import DELTAS, N_ACTIONS
 
 
-def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | float = 0.0) -> torch.Tensor:
+def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | None = None) -> torch.Tensor:
     """The 3x3 neighbourhood of every cell of ``v`` (``B x 1 x H x W``) as ``B x 9 x (H * W)``,
-    with ``off_grid`` (a number, or one per map ``B x 1 x 1``) where a tap leaves the grid.
+    with ``off_grid`` (one value per map, ``B x 1 x 1``; None: 0) where a tap leaves the grid.
 
     With these taps conv2d(V, w) is one batched matmul ``w (l_q x 9) @ taps``: the same numbers
     as ``F.conv2d`` (cross-correlation), and with the add of conv(R, q) fused into it
     (``torch.baddbmm``) about 1.5x faster per iteration on the CPU (``make bench``)."""
-    if isinstance(off_grid, float) and off_grid == 0.0:
+    if off_grid is None:
         return F.unfold(v, 3, padding=1)
     return F.unfold(v - off_grid.view(-1, 1, 1, 1), 3, padding=1) + off_grid
 

@@ -178,14 +178,16 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
             runs.append(_read_run(path))
         except ValueError as err:
             problems.append(Problem(str(path), " ".join(str(err).split())))  # one line
+    def name_of(run: dict) -> str:
+        return _text(run["flat"].get("name"))
+
     ok_runs = [r for r in runs if r["status"] == "ok"]
-    names = sorted({_text(r["flat"].get("name")) for r in ok_runs})
-    within = {n: varying_keys([r["flat"] for r in ok_runs if _text(r["flat"].get("name")) == n])
-              for n in names}
+    names = sorted({name_of(r) for r in ok_runs})
+    within = {n: varying_keys([r["flat"] for r in ok_runs if name_of(r) == n]) for n in names}
     rows = []
     for run in runs:
-        name = _text(run["flat"].get("name"))
-        keys = (["name"] if len(names) > 1 else []) + [k for k in within.get(name, []) if k != "name"]
+        keys = (["name"] if len(names) > 1 else []) + [
+            k for k in within.get(name_of(run), []) if k != "name"]
         label = ", ".join(f"{k}={_text(run['flat'].get(k))}" for k in keys)
         base = {**run["flat"], **{k: run.get(k) for k in RUN_COLUMNS}}
         base["label"] = label or str(run["experiment"])

@@ -67,20 +67,23 @@ def validate(cfg: DictConfig) -> None:
         raise C.ConfigError(f"stage2.vin_checkpoint={ckpt!r}: no such checkpoint file")
 
 
-def eval_splits(cfg: DictConfig) -> tuple[str, ...]:
-    """``eval.splits``, checked: a non-empty list of test, detour."""
-    splits = tuple(C.get(cfg, "eval.splits"))
-    if not splits or any(s not in EVAL_SPLITS for s in splits):
-        raise C.ConfigError(f"eval.splits={list(splits)}: must be a non-empty list of test, detour")
+def _split_list(cfg: DictConfig, key: str, empty_ok: bool) -> tuple[str, ...]:
+    """The list of test / detour splits at ``key``, checked."""
+    splits = tuple((OmegaConf.select(cfg, key) if empty_ok else C.get(cfg, key)) or ())
+    if (not splits and not empty_ok) or any(s not in EVAL_SPLITS for s in splits):
+        kind = "list" if empty_ok else "non-empty list"
+        raise C.ConfigError(f"{key}={list(splits)}: must be a {kind} of test, detour")
     return splits
+
+
+def eval_splits(cfg: DictConfig) -> tuple[str, ...]:
+    """``eval.splits``: a non-empty list of test, detour."""
+    return _split_list(cfg, "eval.splits", empty_ok=False)
 
 
 def monitor_splits(cfg: DictConfig) -> tuple[str, ...]:
-    """``eval.monitor_splits``, checked: a (possibly empty) list of test, detour."""
-    splits = tuple(OmegaConf.select(cfg, "eval.monitor_splits") or ())
-    if any(s not in EVAL_SPLITS for s in splits):
-        raise C.ConfigError(f"eval.monitor_splits={list(splits)}: must be a list of test, detour")
-    return splits
+    """``eval.monitor_splits``: a (possibly empty) list of test, detour."""
+    return _split_list(cfg, "eval.monitor_splits", empty_ok=True)
 
 
 def stage_trainer(cfg: DictConfig, out: Path, kind: str, max_epochs: int, callbacks: list):

@@ -80,8 +80,8 @@ def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: flo
     }
     hjvin.theta.fill_(theta)
     hjvin.b.fill_(b)
-    hjvin.r_zero.fill_(-b / theta)  # l = theta * (R - c) = theta * R + b: the same margin
-    stats["r_zero"] = -b / theta
+    stats["r_zero"] = -b / theta  # l = theta * (R - c) = theta * R + b: the same margin
+    hjvin.r_zero.fill_(stats["r_zero"])
     hjvin.kappa.fill_(level)
     stats["l_floor"] = -obstacle_level * level if floor else None  # None: l stays linear
     hjvin.l_floor.fill_(stats["l_floor"] if floor else float("-inf"))
