@@ -35,8 +35,9 @@ test: $(STAMP) ## the fast test suite (a few minutes on 2 cores)
 test-slow: $(STAMP) ## only the slow tests (multi-process training, bigger runs)
 	$(PY) -m pytest -m slow
 
-bench: $(STAMP) ## benchmarks: data generation, training step speed, rollout speed (a few minutes)
+bench: $(STAMP) ## benchmarks: data generation, training step, rollouts, the VI loop vs conv2d (a few minutes)
 	$(PY) -m hjvin.bench all
+	$(PY) -m hjvin.bench_vi
 
 bench-recipe: $(STAMP) ## training recipes: maps per batch x lr x optimizer vs time to 95 % (~15 min)
 	$(PY) -m hjvin.bench --epochs 30 --settings 8:0.005:rmsprop,8:0.002:adam,8:0.005:adam,32:0.01:adam recipe

@@ -10,6 +10,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hjvin.gridworld import DELTAS, N_ACTIONS
+from hjvin.vi_loop import BACKUPS, available, fused_loop, taps
 
 
 def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | None = None) -> torch.Tensor:
@@ -17,11 +18,9 @@ def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | None = None) -> tor
     with ``off_grid`` (one value per map, ``B x 1 x 1``; None: 0) where a tap leaves the grid.
 
     With these taps conv2d(V, w) is one batched matmul ``w (l_q x 9) @ taps``: the same numbers
-    as ``F.conv2d`` (cross-correlation), and with the add of conv(R, q) fused into it
-    (``torch.baddbmm``) about 1.5x faster per iteration on the CPU (``make bench``)."""
-    if off_grid is None:
-        return F.unfold(v, 3, padding=1)
-    return F.unfold(v - off_grid.view(-1, 1, 1, 1), 3, padding=1) + off_grid
+    as ``F.conv2d`` (cross-correlation), with the add of conv(R, q) fused into it
+    (``torch.baddbmm``). The taps come from strided views (:func:`hjvin.vi_loop.taps`)."""
+    return taps(v, off_grid)
 
 
 class ValueIteration(nn.Module):
@@ -48,13 +47,23 @@ class ValueIteration(nn.Module):
         elif w_init != "zeros":
             raise ValueError(f"model.w_init={w_init!r}: must be zeros, default or shift")
 
+    fused = True  # run the loop compiled as one autograd node (hjvin/vi_loop.py); False: plain
+
     def backup(self, best: torch.Tensor, margins: dict) -> torch.Tensor:
         """V from max_a Q; VIN: V = max_a Q (eq. 2.3 with the max over channels)."""
         return best
 
+    def backup_code(self) -> int | None:
+        """The compiled loop's code for :meth:`backup` (None: only the plain loop has it)."""
+        return BACKUPS["vin"] if type(self).backup is ValueIteration.backup else None
+
+    def off_grid(self, margins: dict) -> torch.Tensor | None:
+        """The value a tap reads off the grid, ``B x 1 x 1`` (None: zero padding, V = 0)."""
+        return None
+
     def taps(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
-        """The neighbourhoods conv(V, w) reads; zero padding: off the grid V = 0."""
-        return neighbourhoods(v)
+        """The neighbourhoods conv(V, w) reads."""
+        return neighbourhoods(v, self.off_grid(margins))
 
     def forward(
         self, reward: torch.Tensor, k: int, margins: dict | None = None
@@ -65,13 +74,38 @@ class ValueIteration(nn.Module):
         b, _, h, w = reward.shape
         flat = {key: m.flatten(2) for key, m in (margins or {}).items()}
         rq = self.q(reward).flatten(2)  # conv(R, q), B x l_q x HW
+        code = self.backup_code()
+        if self.fused and code is not None and available(rq):
+            zeros = rq.new_zeros(b, h * w)
+            l, g = (flat[key].reshape(b, -1) if key in flat else zeros for key in ("l", "g"))
+            pad = self.off_grid(flat)
+            pad = rq.new_zeros(b) if pad is None else pad.reshape(b)
+            lam = float(getattr(self, "lam", 0.0))
+            q, v = fused_loop(rq, self.w.view(-1, 9), l, g, pad, lam, code, (h, w), k)
+        else:
+            q, v = self.loop(rq, k, (h, w), flat)
+        return q.view(b, -1, h, w), v.view(b, 1, h, w)
+
+    def loop(self, rq: torch.Tensor, k: int, shape: tuple[int, int], flat: dict):
+        """The K updates of V and the last Q on flat maps, recorded by autograd op by op.
+
+        ``conv(R, q)`` (``rq``) does not change across iterations, so it is computed once. The
+        first update sees V = 0 (conv(V, w) = 0), as in the public VIN, so K updates of V
+        precede the last Q."""
+        (b, _, _), (h, w) = rq.shape, shape
         kernel = self.w.view(1, -1, 9).expand(b, -1, -1)  # conv(V, w) = kernel @ taps
-        v = self.backup(rq.max(1, keepdim=True).values, flat)
+        if torch.is_grad_enabled():
+            def best(q):  # the max's gradient goes to the first maximal channel
+                return q.max(1, keepdim=True).values
+        else:
+            def best(q):  # the same values, about 20x faster on the CPU
+                return q.amax(1, keepdim=True)
+        v = self.backup(best(rq), flat)
         for _ in range(k - 1):
             q = torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat))
-            v = self.backup(q.max(1, keepdim=True).values, flat)
+            v = self.backup(best(q), flat)
         q = torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat))
-        return q.view(b, -1, h, w), v.view(b, 1, h, w)
+        return q, v
 
 
 class HJValueIteration(ValueIteration):
@@ -93,11 +127,14 @@ class HJValueIteration(ValueIteration):
         g = margins["g"]
         return (1 - lam) * torch.minimum(l, g) + lam * torch.minimum(torch.maximum(g, best), l)  # eq. 3.8
 
-    def taps(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
+    def backup_code(self) -> int | None:
+        return BACKUPS[self.kind] if type(self).backup is HJValueIteration.backup else None
+
+    def off_grid(self, margins: dict) -> torch.Tensor | None:
         if not self.failure_padding:
-            return super().taps(v, margins)
+            return None
         # off the grid V sits below every margin of the map: leaving the grid is a failure
-        return neighbourhoods(v, margins["pad"])  # pad: B x 1 x 1, one constant per map
+        return margins["pad"]  # pad: B x 1 x 1, one constant per map
 
 
 class Planner(nn.Module):

@@ -1,0 +1,281 @@
+"""The K-step value-iteration loop of VIN and HJ-VIN, fused into one autograd node on the CPU.
+
+Autograd through the plain loop (``ValueIteration.loop``) runs about ten small tensor ops per
+iteration, forward and backward, and saves every 9-tap neighbourhood and max index; on small
+maps the per-op overhead dominates, on large ones the memory traffic. Here the whole loop is one
+compiled function (numba) that keeps, per iteration, only the value V, its pre-backup maximum m
+and the first maximal channel, and the backward is another that walks the K iterations in
+reverse, recomputing each neighbourhood from the saved V. Per map and iteration:
+
+    Q_i[c, s] = rq[c, s] + sum_t w[c, t] V_{i-1}[s + t]     (off the grid: the pad value)
+    m_i[s] = max_c Q_i[c, s],   V_i[s] = backup(m_i[s])      (Q_0 = rq: V_{-1} = 0)
+
+The gradients are the subgradients autograd takes through the plain loop: the max sends its
+gradient to the first maximal channel (as ``torch.max(dim)``), ``minimum`` and ``maximum``
+half to each side of a tie. tests/test_vi_loop.py checks forward and gradients against the
+plain loop, with ties, for every backup, and the plain loop is checked against tabular value
+iteration and the tabular HJ backups in tests/test_modules.py.
+
+Backups are coded by number: 0 VIN (V = m), 1 HJ safety (eq. 3.7), 2 HJ reach-avoid (eq. 3.8).
+A module whose backup is not one of these runs the plain loop.
+"""
+
+from __future__ import annotations
+
+from contextlib import contextmanager
+
+import numpy as np
+import torch
+
+try:
+    import numba
+except ImportError:  # no compiled loop: every module runs the plain autograd loop
+    numba = None
+
+BACKUPS = {"vin": 0, "safety": 1, "reach_avoid": 2}
+
+
+def taps(v: torch.Tensor, pad: torch.Tensor | None = None) -> torch.Tensor:
+    """The 3x3 neighbourhood of every cell of ``v`` (``B x 1 x H x W``) as ``B x 9 x (H * W)``,
+    tap t = 3 * (dr + 1) + (dc + 1) reading cell (r + dr, c + dc); off the grid it reads ``pad``
+    (``B x 1 x 1``, one value per map; None: 0).
+
+    The same numbers as ``F.unfold(v, 3, padding=1)`` (with a pad: ``unfold(v - pad) + pad``),
+    from strided views of the padded map: about 10x faster than unfold on the CPU."""
+    b, _, h, w = v.shape
+    if pad is None:
+        padded = torch.nn.functional.pad(v, (1, 1, 1, 1))
+    else:
+        p = pad.view(-1, 1, 1, 1)
+        padded = torch.nn.functional.pad(v - p, (1, 1, 1, 1)) + p
+    windows = padded[:, 0].unfold(1, 3, 1).unfold(2, 3, 1)  # B x H x W x 3 x 3 (a view)
+    return windows.permute(0, 3, 4, 1, 2).reshape(b, 9, h * w)
+
+
+def available(tensor: torch.Tensor) -> bool:
+    """Whether the compiled loop can run on ``tensor``'s device and dtype."""
+    return numba is not None and tensor.device.type == "cpu" and tensor.dtype in (
+        torch.float32, torch.float64)
+
+
+@contextmanager
+def flush_subnormals():
+    """Subnormal floats flushed to zero while the compiled loop runs, then PyTorch's default
+    back. Gradients that decay through K iterations reach the subnormal range (below 1e-38 in
+    float32), where x86 arithmetic is about 100x slower: without this a 64x64 step takes 4x
+    longer, for differences below 1e-38."""
+    torch.set_flush_denormal(True)
+    try:
+        yield
+    finally:
+        torch.set_flush_denormal(False)
+
+
+def _jit(fn):
+    return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
+
+
+@_jit
+def _backup(m, l, g, lam, kind):
+    if kind == 0:
+        return m
+    if kind == 1:
+        return (1 - lam) * l + lam * min(l, m)
+    return (1 - lam) * min(l, g) + lam * min(max(g, m), l)
+
+
+@_jit
+def _min_grad(a, b, grad):
+    """d minimum(a, b) as autograd takes it: to the smaller, half each at a tie."""
+    if a < b:
+        return grad, 0.0 * grad
+    if b < a:
+        return 0.0 * grad, grad
+    return 0.5 * grad, 0.5 * grad
+
+
+@_jit
+def _backup_grad(m, l, g, lam, kind, dv):
+    """d V -> (d m, d l, d g) of :func:`_backup`."""
+    zero = 0.0 * dv
+    if kind == 0:
+        return dv, zero, zero
+    if kind == 1:
+        d_l, d_m = _min_grad(l, m, lam * dv)
+        return d_m, d_l + (1 - lam) * dv, zero
+    d_l1, d_g1 = _min_grad(l, g, (1 - lam) * dv)
+    reach = max(g, m)
+    d_reach, d_l2 = _min_grad(reach, l, lam * dv)
+    # maximum(g, m): to the larger, half at a tie; _min_grad(m, g) hands g what m < g gives
+    d_g2, d_m = _min_grad(m, g, d_reach)
+    return d_m, d_l1 + d_l2, d_g1 + d_g2
+
+
+@_jit
+def _fill_padded(padded, v, pad_value, h, w):
+    padded[:] = pad_value
+    for r in range(h):
+        for c in range(w):
+            padded[r + 1, c + 1] = v[r * w + c]
+
+
+@_jit
+def _forward(rq, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out, save):
+    """The K iterations and the last Q, map by map (shapes in :class:`FusedValueIteration`)."""
+    n_maps, n_ch, hw = rq.shape
+    padded = np.empty((h + 2, w + 2), rq.dtype)
+    q = np.empty((n_ch, hw), rq.dtype)
+    v = np.empty(hw, rq.dtype)
+    for b in range(n_maps):
+        for i in range(k + 1):
+            if i == 0:
+                q[:, :] = rq[b]
+            else:
+                _fill_padded(padded, v, pad[b], h, w)
+                for ch in range(n_ch):
+                    for r in range(h):
+                        for c in range(w):
+                            s = r * w + c
+                            acc = rq[b, ch, s]
+                            for dr in range(3):
+                                for dc in range(3):
+                                    acc += kern[ch, 3 * dr + dc] * padded[r + dr, c + dc]
+                            q[ch, s] = acc
+            if i == k:
+                q_out[b] = q
+                break
+            for s in range(hw):
+                best, first = q[0, s], 0
+                for ch in range(1, n_ch):
+                    if q[ch, s] > best:
+                        best, first = q[ch, s], ch
+                v[s] = _backup(best, l[b, s], g[b, s], lam, kind)
+                if save:
+                    ms[i, b, s], vs[i, b, s], firsts[i, b, s] = best, v[s], first
+        v_out[b] = v
+
+
+@_jit
+def _through_taps(d_padded, d_kern, padded, kern, d_q, h, w):
+    """Backward of the last Q[c, s] = rq[c, s] + sum_t kern[c, t] padded[s + t] (dense d Q):
+    accumulate d kern, and set ``d_padded`` to the gradient on the padded V."""
+    d_padded[:, :] = 0.0
+    for ch in range(kern.shape[0]):
+        for r in range(h):
+            for c in range(w):
+                d = d_q[ch, r * w + c]
+                for dr in range(3):
+                    for dc in range(3):
+                        d_kern[ch, 3 * dr + dc] += d * padded[r + dr, c + dc]
+                        d_padded[r + dr, c + dc] += kern[ch, 3 * dr + dc] * d
+
+
+@_jit
+def _through_max_taps(d_padded, d_kern, padded, kern, first, d_m, h, w):
+    """The same for Q_i where only the first maximal channel ``first[s]`` carries d m[s]."""
+    d_padded[:, :] = 0.0
+    for r in range(h):
+        for c in range(w):
+            s = r * w + c
+            d, ch = d_m[s], first[s]
+            if d == 0.0:
+                continue
+            for dr in range(3):
+                for dc in range(3):
+                    d_kern[ch, 3 * dr + dc] += d * padded[r + dr, c + dc]
+                    d_padded[r + dr, c + dc] += kern[ch, 3 * dr + dc] * d
+
+
+@_jit
+def _backward(d_q, d_v, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
+              d_rq, d_kern, d_l, d_g, d_pad):
+    k, n_maps, hw = ms.shape
+    padded = np.empty((h + 2, w + 2), d_q.dtype)
+    d_padded = np.empty((h + 2, w + 2), d_q.dtype)
+    dv = np.empty(hw, d_q.dtype)
+    dm = np.empty(hw, d_q.dtype)
+    for b in range(n_maps):
+        d_rq[b] = d_q[b]
+        _fill_padded(padded, vs[k - 1, b], pad[b], h, w)
+        _through_taps(d_padded, d_kern, padded, kern, d_q[b], h, w)
+        for i in range(k - 1, -1, -1):
+            total = 0.0
+            for r in range(h + 2):
+                for c in range(w + 2):
+                    total += d_padded[r, c]
+            for r in range(h):
+                for c in range(w):
+                    s = r * w + c
+                    dv[s] = d_padded[r + 1, c + 1]
+                    total -= dv[s]
+            d_pad[b] += total  # the off-grid taps read the pad value
+            if i == k - 1:
+                for s in range(hw):
+                    dv[s] += d_v[b, s]
+            for s in range(hw):
+                d_m, dl, dg = _backup_grad(ms[i, b, s], l[b, s], g[b, s], lam, kind, dv[s])
+                d_l[b, s] += dl
+                d_g[b, s] += dg
+                dm[s] = d_m
+                d_rq[b, firsts[i, b, s], s] += d_m
+            if i:
+                _fill_padded(padded, vs[i - 1, b], pad[b], h, w)
+                _through_max_taps(d_padded, d_kern, padded, kern, firsts[i, b], dm, h, w)
+
+
+class FusedValueIteration(torch.autograd.Function):
+    """``(rq, kernel, l, g, pad) -> (Q_K, V_{K-1})`` of ``ValueIteration.loop``, one node.
+
+    rq ``B x C x HW`` (conv(R, q)), kernel ``C x 9`` (w), l and g ``B x HW`` (margins; zeros for
+    VIN), pad ``B`` (the off-grid value; zeros: zero padding), lam a float, kind a backup code."""
+
+    @staticmethod
+    def forward(ctx, rq, kernel, l, g, pad, lam: float, kind: int, shape: tuple[int, int],
+                k: int):
+        h, w = shape
+        b, c, hw = rq.shape
+        arrays = [t.detach().contiguous().numpy() for t in (rq, kernel, l, g, pad)]
+        save = any(ctx.needs_input_grad[:5])
+        n = k if save else 0
+        ms = np.empty((n, b, hw), arrays[0].dtype)
+        vs = np.empty((n, b, hw), arrays[0].dtype)
+        firsts = np.empty((n, b, hw), np.uint8)
+        q = np.empty((b, c, hw), arrays[0].dtype)
+        v = np.empty((b, hw), arrays[0].dtype)
+        with flush_subnormals():
+            _forward(*arrays, lam, kind, h, w, k, ms, vs, firsts, q, v, save)
+        ctx.arrays, ctx.saved = arrays[1:], (ms, vs, firsts)
+        ctx.lam, ctx.kind, ctx.shape = lam, kind, shape
+        return torch.from_numpy(q), torch.from_numpy(v).view(b, 1, hw)
+
+    @staticmethod
+    def backward(ctx, d_q, d_v):
+        kernel, l, g, pad = ctx.arrays
+        ms, vs, firsts = ctx.saved
+        h, w = ctx.shape
+        b, hw = l.shape
+        d_q = d_q.detach().contiguous().numpy()
+        d_v = (np.zeros((b, hw), d_q.dtype) if d_v is None
+               else d_v.detach().reshape(b, hw).contiguous().numpy())
+        d_rq = np.empty_like(d_q)
+        d_kern, d_l, d_g, d_pad = (np.zeros_like(x) for x in (kernel, l, g, pad))
+        with flush_subnormals():
+            _backward(d_q, d_v, kernel, l, g, pad, ctx.lam, ctx.kind, h, w, ms, vs, firsts,
+                      d_rq, d_kern, d_l, d_g, d_pad)
+        out = [torch.from_numpy(x) for x in (d_rq, d_kern, d_l, d_g, d_pad)]
+        return (*out, None, None, None, None)
+
+
+def fused_loop(rq, kernel, l, g, pad, lam: float, kind: int, shape: tuple[int, int], k: int):
+    """The loop of :class:`FusedValueIteration`; without autograd (evaluation) nothing is saved."""
+    if torch.is_grad_enabled():
+        return FusedValueIteration.apply(rq, kernel, l, g, pad, lam, kind, shape, k)
+    b, c, hw = rq.shape
+    arrays = [t.detach().contiguous().numpy() for t in (rq, kernel, l, g, pad)]
+    q = np.empty((b, c, hw), arrays[0].dtype)
+    v = np.empty((b, hw), arrays[0].dtype)
+    empty = np.empty((0, b, hw), arrays[0].dtype)
+    with flush_subnormals():
+        _forward(*arrays, lam, kind, *shape, k, empty, empty, np.empty((0, b, hw), np.uint8), q,
+                 v, False)
+    return torch.from_numpy(q), torch.from_numpy(v).view(b, 1, hw)

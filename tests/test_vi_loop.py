@@ -1,0 +1,111 @@
+"""The compiled value-iteration loop (hjvin/vi_loop.py) against the plain autograd loop, which
+tests/test_modules.py checks against tabular value iteration and the tabular HJ backups."""
+
+import pytest
+import torch
+import torch.nn.functional as F
+
+from hjvin import vi_loop
+from hjvin.modules import HJVIN, VIN
+
+pytestmark = pytest.mark.skipif(vi_loop.numba is None, reason="numba is not installed")
+
+CASES = [
+    (VIN, {}),
+    (VIN, {"w_init": "zeros"}),
+    (HJVIN, {}),
+    (HJVIN, {"failure_padding": False}),
+    (HJVIN, {"backup": "reach_avoid"}),
+]
+
+
+def images(n: int, h: int, w: int, seed: int = 0) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    x = torch.zeros(n, 2, h, w, dtype=torch.float64)
+    x[:, 0] = (torch.rand(n, h, w, generator=gen) < 0.3).double()
+    x[:, 1, h // 2, w // 3] = 10.0
+    x[:, 0, h // 2, w // 3] = 0.0
+    return x
+
+
+def net_of(cls, kw, k: int, perturb: float, seed: int = 0):
+    torch.manual_seed(seed)
+    net = cls(k, **kw).double()
+    with torch.no_grad():
+        for p in net.parameters():
+            p.add_(perturb * torch.randn_like(p))
+        if isinstance(net, HJVIN):
+            net.l_floor.fill_(-3.0)  # exercise the floor's clamp too
+            net.r_zero.fill_(-2.0)
+    return net
+
+
+def run(net, x, fused: bool):
+    """Q, V and every parameter's gradient of a loss that reads both Q and V."""
+    net.vi.fused = fused
+    net.zero_grad()
+    out = net.plan(x)
+    weights = torch.linspace(-1, 1, out["q"].numel(), dtype=x.dtype).view_as(out["q"])
+    ((out["q"] * weights).sum() + 0.3 * out["value"].sum()).backward()
+    grads = {n: p.grad.clone() for n, p in net.named_parameters() if p.grad is not None}
+    return out["q"].detach(), out["value"].detach(), grads
+
+
+@pytest.mark.parametrize("cls,kw", CASES)
+@pytest.mark.parametrize("perturb", [0.0, 0.05])  # 0.0: the shift init, full of exact ties
+def test_compiled_loop_equals_plain_loop(cls, kw, perturb):
+    net = net_of(cls, kw, k=9, perturb=perturb)
+    x = images(3, 7, 10)
+    q0, v0, g0 = run(net, x, fused=False)
+    q1, v1, g1 = run(net, x, fused=True)
+    torch.testing.assert_close(q1, q0, rtol=1e-12, atol=1e-12)
+    torch.testing.assert_close(v1, v0, rtol=1e-12, atol=1e-12)
+    assert sorted(g1) == sorted(g0)
+    for name in g0:
+        torch.testing.assert_close(g1[name], g0[name], rtol=1e-9, atol=1e-11, msg=name)
+
+
+@pytest.mark.parametrize("cls,kw", CASES)
+def test_compiled_loop_float32_and_no_grad(cls, kw):
+    net = net_of(cls, kw, k=12, perturb=0.05).float()
+    x = images(4, 9, 9).float()
+    q0, v0, g0 = run(net, x, fused=False)
+    q1, v1, g1 = run(net, x, fused=True)
+    torch.testing.assert_close(q1, q0, rtol=1e-4, atol=1e-4)
+    for name in g0:
+        torch.testing.assert_close(g1[name], g0[name], rtol=1e-3, atol=1e-4, msg=name)
+    with torch.no_grad():  # evaluation runs the compiled forward without saving anything
+        net.vi.fused = True
+        torch.testing.assert_close(net.plan(x)["q"], q1)
+
+
+@pytest.mark.parametrize("kind", ["safety", "reach_avoid"])
+def test_compiled_loop_gradients_against_finite_differences(kind):
+    torch.manual_seed(1)
+    b, c, h, w, k = 2, 4, 4, 5, 5
+    rq = torch.randn(b, c, h * w, dtype=torch.float64, requires_grad=True)
+    kernel = (0.3 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
+    l = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
+    g = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
+    pad = torch.tensor([-2.0, -3.0], dtype=torch.float64, requires_grad=True)
+    code = vi_loop.BACKUPS[kind]
+
+    def f(rq, kernel, l, g, pad):
+        return vi_loop.FusedValueIteration.apply(rq, kernel, l, g, pad, 0.9, code, (h, w), k)
+
+    assert torch.autograd.gradcheck(f, (rq, kernel, l, g, pad), eps=1e-6, atol=1e-6)
+
+
+def test_taps_equal_unfold():
+    v = torch.randn(3, 1, 5, 7)
+    pad = torch.tensor([-1.0, 0.5, -7.0]).view(3, 1, 1)
+    assert torch.equal(vi_loop.taps(v), F.unfold(v, 3, padding=1))
+    expected = F.unfold(v - pad.view(-1, 1, 1, 1), 3, padding=1) + pad
+    assert torch.equal(vi_loop.taps(v, pad), expected)
+
+
+def test_subnormals_are_flushed_only_inside_the_loop():
+    tiny = torch.tensor([1e-39])  # subnormal in float32
+    with vi_loop.flush_subnormals():
+        pass
+    assert (tiny * 1.0).item() != 0.0
