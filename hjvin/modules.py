@@ -73,17 +73,17 @@ class ValueIteration(nn.Module):
         Maps are kept flat (``B x C x (H * W)``) inside the loop; margins arrive flat too."""
         b, _, h, w = reward.shape
         flat = {key: m.flatten(2) for key, m in (margins or {}).items()}
-        rq = self.q(reward).flatten(2)  # conv(R, q), B x l_q x HW
         code = self.backup_code()
-        if self.fused and code is not None and available(rq):
-            zeros = rq.new_zeros(b, h * w)
+        if self.fused and code is not None and available(reward):
+            zeros = reward.new_zeros(b, h * w)
             l, g = (flat[key].reshape(b, -1) if key in flat else zeros for key in ("l", "g"))
             pad = self.off_grid(flat)
-            pad = rq.new_zeros(b) if pad is None else pad.reshape(b)
+            pad = reward.new_zeros(b) if pad is None else pad.reshape(b)
             lam = float(getattr(self, "lam", 0.0))
-            q, v = fused_loop(rq, self.w.view(-1, 9), l, g, pad, lam, code, (h, w), k)
+            q, v = fused_loop(reward.reshape(b, -1), self.q.weight.view(-1, 9), self.w.view(-1, 9),
+                              l, g, pad, lam, code, (h, w), k)
         else:
-            q, v = self.loop(rq, k, (h, w), flat)
+            q, v = self.loop(self.q(reward).flatten(2), k, (h, w), flat)  # conv(R, q) first
         return q.view(b, -1, h, w), v.view(b, 1, h, w)
 
     def loop(self, rq: torch.Tensor, k: int, shape: tuple[int, int], flat: dict):

@@ -120,27 +120,38 @@ def _fill_padded(padded, v, pad_value, h, w):
 
 
 @_jit
-def _forward(rq, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out, save):
-    """The K iterations and the last Q, map by map (shapes in :class:`FusedValueIteration`)."""
-    n_maps, n_ch, hw = rq.shape
-    padded = np.empty((h + 2, w + 2), rq.dtype)
-    q = np.empty((n_ch, hw), rq.dtype)
-    v = np.empty(hw, rq.dtype)
+def _conv(q, kern, padded, h, w):
+    """q[c, s] += sum_t kern[c, t] padded[s + t]: a 3x3 cross-correlation of one padded map."""
+    for ch in range(kern.shape[0]):
+        for r in range(h):
+            for c in range(w):
+                acc = q[ch, r * w + c]
+                for dr in range(3):
+                    for dc in range(3):
+                        acc += kern[ch, 3 * dr + dc] * padded[r + dr, c + dc]
+                q[ch, r * w + c] = acc
+
+
+@_jit
+def _forward(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out,
+             save):
+    """conv(R, q), the K iterations and the last Q, map by map (shapes in
+    :class:`FusedValueIteration`)."""
+    n_maps, hw = reward.shape
+    n_ch = kern.shape[0]
+    padded = np.empty((h + 2, w + 2), reward.dtype)
+    rq = np.empty((n_ch, hw), reward.dtype)
+    q = np.empty((n_ch, hw), reward.dtype)
+    v = np.empty(hw, reward.dtype)
     for b in range(n_maps):
+        rq[:, :] = 0.0
+        _fill_padded(padded, reward[b], 0.0, h, w)
+        _conv(rq, qw, padded, h, w)
         for i in range(k + 1):
-            if i == 0:
-                q[:, :] = rq[b]
-            else:
+            q[:, :] = rq
+            if i:
                 _fill_padded(padded, v, pad[b], h, w)
-                for ch in range(n_ch):
-                    for r in range(h):
-                        for c in range(w):
-                            s = r * w + c
-                            acc = rq[b, ch, s]
-                            for dr in range(3):
-                                for dc in range(3):
-                                    acc += kern[ch, 3 * dr + dc] * padded[r + dr, c + dc]
-                            q[ch, s] = acc
+                _conv(q, kern, padded, h, w)
             if i == k:
                 q_out[b] = q
                 break
@@ -157,8 +168,8 @@ def _forward(rq, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_o
 
 @_jit
 def _through_taps(d_padded, d_kern, padded, kern, d_q, h, w):
-    """Backward of the last Q[c, s] = rq[c, s] + sum_t kern[c, t] padded[s + t] (dense d Q):
-    accumulate d kern, and set ``d_padded`` to the gradient on the padded V."""
+    """Backward of :func:`_conv` for a dense d Q: accumulate d kern, and set ``d_padded`` to the
+    gradient on the padded map."""
     d_padded[:, :] = 0.0
     for ch in range(kern.shape[0]):
         for r in range(h):
@@ -187,15 +198,16 @@ def _through_max_taps(d_padded, d_kern, padded, kern, first, d_m, h, w):
 
 
 @_jit
-def _backward(d_q, d_v, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
-              d_rq, d_kern, d_l, d_g, d_pad):
+def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
+              d_reward, d_qw, d_kern, d_l, d_g, d_pad):
     k, n_maps, hw = ms.shape
     padded = np.empty((h + 2, w + 2), d_q.dtype)
     d_padded = np.empty((h + 2, w + 2), d_q.dtype)
+    d_rq = np.empty((kern.shape[0], hw), d_q.dtype)
     dv = np.empty(hw, d_q.dtype)
     dm = np.empty(hw, d_q.dtype)
     for b in range(n_maps):
-        d_rq[b] = d_q[b]
+        d_rq[:, :] = d_q[b]
         _fill_padded(padded, vs[k - 1, b], pad[b], h, w)
         _through_taps(d_padded, d_kern, padded, kern, d_q[b], h, w)
         for i in range(k - 1, -1, -1):
@@ -217,65 +229,66 @@ def _backward(d_q, d_v, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
                 d_l[b, s] += dl
                 d_g[b, s] += dg
                 dm[s] = d_m
-                d_rq[b, firsts[i, b, s], s] += d_m
+                d_rq[firsts[i, b, s], s] += d_m
             if i:
                 _fill_padded(padded, vs[i - 1, b], pad[b], h, w)
                 _through_max_taps(d_padded, d_kern, padded, kern, firsts[i, b], dm, h, w)
+        _fill_padded(padded, reward[b], 0.0, h, w)  # conv(R, q), zero padding
+        _through_taps(d_padded, d_qw, padded, qw, d_rq, h, w)
+        for r in range(h):
+            for c in range(w):
+                d_reward[b, r * w + c] = d_padded[r + 1, c + 1]
 
 
 class FusedValueIteration(torch.autograd.Function):
-    """``(rq, kernel, l, g, pad) -> (Q_K, V_{K-1})`` of ``ValueIteration.loop``, one node.
+    """``(R, q, w, l, g, pad) -> (Q_K, V_{K-1})`` of ``ValueIteration`` (conv(R, q) and
+    ``loop``), one node.
 
-    rq ``B x C x HW`` (conv(R, q)), kernel ``C x 9`` (w), l and g ``B x HW`` (margins; zeros for
-    VIN), pad ``B`` (the off-grid value; zeros: zero padding), lam a float, kind a backup code."""
+    R ``B x HW`` (the reward), q and w ``C x 9`` (the two 3x3 kernels), l and g ``B x HW``
+    (margins; zeros for VIN), pad ``B`` (the off-grid value; zeros: zero padding), lam a float,
+    kind a backup code. Q is ``B x C x HW``, V ``B x 1 x HW``."""
 
     @staticmethod
-    def forward(ctx, rq, kernel, l, g, pad, lam: float, kind: int, shape: tuple[int, int],
-                k: int):
-        h, w = shape
-        b, c, hw = rq.shape
-        arrays = [t.detach().contiguous().numpy() for t in (rq, kernel, l, g, pad)]
-        save = any(ctx.needs_input_grad[:5])
-        n = k if save else 0
-        ms = np.empty((n, b, hw), arrays[0].dtype)
-        vs = np.empty((n, b, hw), arrays[0].dtype)
-        firsts = np.empty((n, b, hw), np.uint8)
-        q = np.empty((b, c, hw), arrays[0].dtype)
-        v = np.empty((b, hw), arrays[0].dtype)
-        with flush_subnormals():
-            _forward(*arrays, lam, kind, h, w, k, ms, vs, firsts, q, v, save)
-        ctx.arrays, ctx.saved = arrays[1:], (ms, vs, firsts)
+    def forward(ctx, reward, qw, kernel, l, g, pad, lam: float, kind: int,
+                shape: tuple[int, int], k: int):
+        arrays = [t.detach().contiguous().numpy() for t in (reward, qw, kernel, l, g, pad)]
+        save = any(ctx.needs_input_grad[:6])
+        q, v, saved = _run(arrays, lam, kind, shape, k, save)
+        ctx.arrays, ctx.saved = arrays, saved
         ctx.lam, ctx.kind, ctx.shape = lam, kind, shape
-        return torch.from_numpy(q), torch.from_numpy(v).view(b, 1, hw)
+        return q, v
 
     @staticmethod
     def backward(ctx, d_q, d_v):
-        kernel, l, g, pad = ctx.arrays
         ms, vs, firsts = ctx.saved
-        h, w = ctx.shape
-        b, hw = l.shape
+        b, hw = ctx.arrays[0].shape
         d_q = d_q.detach().contiguous().numpy()
         d_v = (np.zeros((b, hw), d_q.dtype) if d_v is None
                else d_v.detach().reshape(b, hw).contiguous().numpy())
-        d_rq = np.empty_like(d_q)
-        d_kern, d_l, d_g, d_pad = (np.zeros_like(x) for x in (kernel, l, g, pad))
+        grads = [np.zeros_like(x) for x in ctx.arrays]
         with flush_subnormals():
-            _backward(d_q, d_v, kernel, l, g, pad, ctx.lam, ctx.kind, h, w, ms, vs, firsts,
-                      d_rq, d_kern, d_l, d_g, d_pad)
-        out = [torch.from_numpy(x) for x in (d_rq, d_kern, d_l, d_g, d_pad)]
-        return (*out, None, None, None, None)
+            _backward(d_q, d_v, *ctx.arrays, ctx.lam, ctx.kind, *ctx.shape, ms, vs, firsts,
+                      *grads)
+        return (*(torch.from_numpy(x) for x in grads), None, None, None, None)
 
 
-def fused_loop(rq, kernel, l, g, pad, lam: float, kind: int, shape: tuple[int, int], k: int):
-    """The loop of :class:`FusedValueIteration`; without autograd (evaluation) nothing is saved."""
-    if torch.is_grad_enabled():
-        return FusedValueIteration.apply(rq, kernel, l, g, pad, lam, kind, shape, k)
-    b, c, hw = rq.shape
-    arrays = [t.detach().contiguous().numpy() for t in (rq, kernel, l, g, pad)]
-    q = np.empty((b, c, hw), arrays[0].dtype)
-    v = np.empty((b, hw), arrays[0].dtype)
-    empty = np.empty((0, b, hw), arrays[0].dtype)
+def _run(arrays, lam, kind, shape, k, save):
+    reward, qw = arrays[:2]
+    (b, hw), c = reward.shape, qw.shape[0]
+    n = k if save else 0
+    saved = (np.empty((n, b, hw), reward.dtype), np.empty((n, b, hw), reward.dtype),
+             np.empty((n, b, hw), np.uint8))  # m, V and the first maximal channel
+    q = np.empty((b, c, hw), reward.dtype)
+    v = np.empty((b, hw), reward.dtype)
     with flush_subnormals():
-        _forward(*arrays, lam, kind, *shape, k, empty, empty, np.empty((0, b, hw), np.uint8), q,
-                 v, False)
-    return torch.from_numpy(q), torch.from_numpy(v).view(b, 1, hw)
+        _forward(*arrays, lam, kind, *shape, k, *saved, q, v, save)
+    return torch.from_numpy(q), torch.from_numpy(v).view(b, 1, hw), saved
+
+
+def fused_loop(reward, qw, kernel, l, g, pad, lam: float, kind: int, shape: tuple[int, int],
+               k: int):
+    """:class:`FusedValueIteration`; without autograd (evaluation) nothing is saved."""
+    if torch.is_grad_enabled():
+        return FusedValueIteration.apply(reward, qw, kernel, l, g, pad, lam, kind, shape, k)
+    arrays = [t.detach().contiguous().numpy() for t in (reward, qw, kernel, l, g, pad)]
+    return _run(arrays, lam, kind, shape, k, False)[:2]

@@ -83,17 +83,18 @@ def test_compiled_loop_float32_and_no_grad(cls, kw):
 def test_compiled_loop_gradients_against_finite_differences(kind):
     torch.manual_seed(1)
     b, c, h, w, k = 2, 4, 4, 5, 5
-    rq = torch.randn(b, c, h * w, dtype=torch.float64, requires_grad=True)
+    r = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
+    qw = (0.5 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
     kernel = (0.3 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
     l = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
     g = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
     pad = torch.tensor([-2.0, -3.0], dtype=torch.float64, requires_grad=True)
     code = vi_loop.BACKUPS[kind]
 
-    def f(rq, kernel, l, g, pad):
-        return vi_loop.FusedValueIteration.apply(rq, kernel, l, g, pad, 0.9, code, (h, w), k)
+    def f(r, qw, kernel, l, g, pad):
+        return vi_loop.FusedValueIteration.apply(r, qw, kernel, l, g, pad, 0.9, code, (h, w), k)
 
-    assert torch.autograd.gradcheck(f, (rq, kernel, l, g, pad), eps=1e-6, atol=1e-6)
+    assert torch.autograd.gradcheck(f, (r, qw, kernel, l, g, pad), eps=1e-6, atol=1e-6)
 
 
 def test_taps_equal_unfold():
