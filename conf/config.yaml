@@ -38,6 +38,8 @@ stage2:
 eval:
   splits: [test]        # which of test, detour to evaluate on after training
   monitor_splits: []    # test / detour evaluated after every epoch too (TensorBoard monitor/*; not used to pick checkpoints)
+  plan_sizes: []        # after training, also evaluate eval.splits at other sizes / K: [{grid_size: 28, k: 36, max_maps: 200}, ...]
+                        # (k: default the size's K; max_maps: caps data.n_test / n_detour there; rows record grid_size and k)
   horizon_factor: 2.0   # rollout horizon = factor x expert path length (public VIN: 2)
   image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch
   checkpoint: null      # python -m hjvin.evaluate eval.checkpoint=PATH (a vin/ or hjvin/ *.ckpt)

@@ -3,12 +3,14 @@ allowed, and the resolver that lets K follow the grid size."""
 
 from __future__ import annotations
 
+import copy
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from functools import wraps
 from typing import Any
 
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from hjvin.datasets import DataParams
 from hjvin.errors import ConfigError
@@ -143,3 +145,77 @@ def one_line_errors(fn: Callable) -> Callable:
             sys.exit(2)
 
     return wrapper
+
+
+# ---------------------------------------------------------------- eval.plan_sizes
+
+PLAN_KEYS = ("grid_size", "k", "max_maps")
+
+
+@dataclass(frozen=True)
+class PlanSize:
+    """One entry of ``eval.plan_sizes``: evaluate the trained planners on maps of ``grid_size``
+    planning with ``k`` steps. ``cfg`` is the run's config with the data node at that size (the
+    keys that follow the size through a resolver, such as ``data.max_obstacles``, follow it);
+    ``own`` is True for the run's own size and K, whose rows the run's evaluation already has."""
+
+    grid_size: int
+    k: int
+    cfg: DictConfig
+    own: bool
+
+
+def _entry_int(entry: dict, where: str, name: str, lo: int, hi: int | None = None,
+               default: Any = None) -> int:
+    value = entry.get(name, default)
+    if isinstance(value, bool) or not isinstance(value, int) or value < lo or (
+            hi is not None and value > hi):
+        bounds = f"in [{lo}, {hi}]" if hi is not None else f">= {lo}"
+        raise ConfigError(f"{where}: {name}={value!r} must be an integer {bounds}")
+    return value
+
+
+def plan_sizes(cfg: DictConfig) -> list[PlanSize]:
+    """``eval.plan_sizes``: a list of ``{grid_size: 8..64, k: >= 1, max_maps: >= 1}`` (k defaults
+    to the size's K, ``k_for_grid``; ``max_maps`` caps ``data.n_test`` and ``data.n_detour`` at
+    that size), checked; a bad entry is a one-line ConfigError naming it."""
+    entries = OmegaConf.select(cfg, "eval.plan_sizes")
+    if entries is None:
+        return []
+    if not isinstance(entries, ListConfig | list):
+        raise ConfigError(f"eval.plan_sizes={entries!r}: must be a list of "
+                          "{grid_size: N, k: K} entries (e.g. [{grid_size: 28, k: 36}])")
+    own_size, own_k = check_int(cfg, "data.grid_size", 8, 64), check_int(cfg, "model.k", 1, 1000)
+    out: list[PlanSize] = []
+    for i, entry in enumerate(entries):
+        plain = OmegaConf.to_container(entry) if isinstance(entry, DictConfig) else entry
+        where = f"eval.plan_sizes[{i}]={plain!r}"
+        if not isinstance(plain, dict) or "grid_size" not in plain or set(plain) - set(PLAN_KEYS):
+            raise ConfigError(f"{where}: must be a mapping with grid_size and optionally k, "
+                              "max_maps (nothing else)")
+        size = _entry_int(plain, where, "grid_size", 8, 64)
+        k = _entry_int(plain, where, "k", 1, 1000, k_for_grid(size))
+        if any((p.grid_size, p.k) == (size, k) for p in out):
+            raise ConfigError(f"{where}: {size}x{size} with K={k} is listed twice")
+        own = (size, k) == (own_size, own_k)
+        if own and "max_maps" in plain:
+            raise ConfigError(f"{where}: is the run's own grid size and K, evaluated on "
+                              "data.n_test / data.n_detour maps; leave out max_maps")
+        sub = copy.deepcopy(cfg)
+        with open_dict(sub):
+            sub.data.grid_size = size
+            if size != own_size:
+                # the planners never trained at this size, so no training maps need keeping apart
+                # from its test maps (the splits are built in order, each excluding the maps of
+                # train and val): one map each keeps that cheap
+                sub.data.n_train = sub.data.n_val = 1
+            if "max_maps" in plain:
+                cap = _entry_int(plain, where, "max_maps", 1)
+                sub.data.n_test = min(cap, check_int(cfg, "data.n_test", 1))
+                sub.data.n_detour = min(cap, check_int(cfg, "data.n_detour", 1))
+        try:
+            data_params(sub)
+        except ConfigError as err:
+            raise ConfigError(f"{where}: {err}") from None
+        out.append(PlanSize(size, k, sub, own))
+    return out

@@ -1,6 +1,10 @@
 """``python -m hjvin.evaluate eval.checkpoint=PATH``: evaluate a saved planner checkpoint on the
 configured splits (``eval.splits``) or on a VIN-format ``.npz`` (``eval.npz=FILE``), and write
-the same ``metrics.json`` result rows as training (plus the expert's sanity row)."""
+the same ``metrics.json`` result rows as training (plus the expert's sanity row).
+
+Train small, plan big: the maps are those the data config asks for, at any grid size
+(``data.grid_size=28``, with ``max_obstacles`` following it), and the planner plans with the
+command line's ``model.k=36`` if given, else with its checkpoint's K. Every row records both."""
 
 from __future__ import annotations
 
@@ -11,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import evaluate_planners, headline
+from hjvin.evaluation import evaluate_planners, headline, planning_k
 from hjvin.lit import load_module
 from hjvin.results import RunRecord, overrides, run_dir
 
@@ -30,15 +34,34 @@ def datasets(cfg: DictConfig) -> dict:
     return dm.data
 
 
-def ran_config(cfg: DictConfig, module) -> DictConfig:
+def typed_overrides() -> dict[str, str]:
+    """{key: value} of the command line's overrides (``+``/``~`` prefixes dropped)."""
+    return {o.split("=", 1)[0].lstrip("+~"): o.split("=", 1)[1] for o in overrides() if "=" in o}
+
+
+def asked_k(cfg: DictConfig, module) -> int | None:
+    """The K to plan with: ``model.k`` (or ``planner.<name>.net.k``) when the command line
+    gives it, else None, the checkpoint's own. K is how long the planner plans, not part of its
+    weights, so a model trained at one grid size can plan on larger maps with a larger K."""
+    keys = [k for k in typed_overrides() if k in ("model.k", f"planner.{module.hparams.name}.net.k")]
+    if not keys or planning_k(module.net) is None:
+        return None  # a planner without a K: said by ran_config, like any other model.* key
+    return C.check_int(cfg, keys[-1], 1, 1000)
+
+
+def ran_config(cfg: DictConfig, module, k: int | None = None) -> DictConfig:
     """The config to record: the evaluation data's, with the planner and the ``model.*`` keys
-    of the checkpoint that ran, not the command line's. A ``model.*`` or planner override that
-    the checkpoint contradicts is said in one line (it cannot apply: the network is fixed)."""
+    of the checkpoint that ran, not the command line's, and ``k`` (when given) as the K it
+    planned with. A ``model.*`` or planner override that the checkpoint contradicts is said in
+    one line (it cannot apply: the network is fixed)."""
     name, net = module.hparams.name, dict(module.hparams.net)
-    typed = {o.split("=", 1)[0].lstrip("+~"): o.split("=", 1)[1] for o in overrides() if "=" in o}
+    trained_k = net.get("k")
+    if k is not None:
+        net["k"] = k
+    typed = typed_overrides()
     cfg = OmegaConf.create(OmegaConf.to_container(cfg, resolve=True))
-    model = {k: v for k, v in net.items() if not k.startswith("_") and k in cfg.model}
-    for key in (k for k in typed if k.startswith(("model.", f"planner.{name}.net."))):
+    model = {arg: v for arg, v in net.items() if not arg.startswith("_") and arg in cfg.model}
+    for key in (t for t in typed if t.startswith(("model.", f"planner.{name}.net."))):
         arg = key.rsplit(".", 1)[1]
         if arg not in model:
             log.warning("%s=%s ignored: %s has no %s; not recorded", key, typed[key],
@@ -48,7 +71,7 @@ def ran_config(cfg: DictConfig, module) -> DictConfig:
                         key, typed[key], arg, model[arg])
     cfg.model = model  # only what the network that ran has, as it ran
     cfg.planner = {name: {"display": module.display, "role": "checkpoint", "net": net,
-                          "checkpoint": str(cfg.eval.checkpoint)}}
+                          "checkpoint": str(cfg.eval.checkpoint), "trained_k": trained_k}}
     return cfg
 
 
@@ -58,12 +81,16 @@ def main(cfg: DictConfig) -> None:
     if cfg.eval.checkpoint is None:
         raise C.ConfigError("eval.checkpoint is not set: eval.checkpoint=PATH/best.ckpt")
     module = load_module(cfg.eval.checkpoint)
-    record = RunRecord(ran_config(cfg, module), run_dir() / "metrics.json")
+    k = asked_k(cfg, module)
+    record = RunRecord(ran_config(cfg, module, k), run_dir() / "metrics.json")
     try:
         horizon = C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
         name = module.hparams.name
         record.planners = {name: module.display}
-        for row in evaluate_planners({name: module.net}, datasets(cfg), horizon):
+        data = datasets(cfg)
+        if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
+            record.payload["config"]["data"]["grid_size"] = int(data["test"].obstacles.shape[-1])
+        for row in evaluate_planners({name: module.net}, data, horizon, k):
             record.add(row)
         print(headline(record.display_rows()))
         record.finish()

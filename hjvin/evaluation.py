@@ -6,7 +6,8 @@ The one home of the metric schema and of the evaluation splits. Hydra-free: trai
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
@@ -42,6 +43,11 @@ METRICS = (
 )
 METRIC = {m.name: m for m in METRICS}
 HEADLINE = ("accuracy", "success_rate", "violation_rate")  # the thesis' three columns
+# What a result row ran at, beside its model and split: the evaluated maps' grid size and the
+# K the planners planned with (the expert's row: the planners' common K, so that it belongs to
+# that evaluation). A row is identified by all four.
+SETTING = ("grid_size", "k")
+ROW_KEY = ("model", "split", *SETTING)
 
 
 def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) -> tuple[str, ...]:
@@ -84,21 +90,58 @@ def expert_table(data: GridData) -> np.ndarray:
     return np.maximum(expert_policy(optimal_actions(dist, allowed)), 0)
 
 
+def planning_k(net: torch.nn.Module) -> int | None:
+    """The K a planner plans with (its value-iteration or recurrence steps), None if it has none."""
+    k = getattr(net, "k", None)
+    return k if isinstance(k, int) and not isinstance(k, bool) else None
+
+
+@contextmanager
+def planning_with(nets: Mapping[str, torch.nn.Module], k: int | None) -> Iterator[None]:
+    """Plan with ``k`` steps inside the block (None: each net's own K), then restore each K.
+
+    K is a property of planning, not of the weights: the VIN family's layers are convolutions
+    (docs/method.md#vin), so a planner trained at one grid size and K runs at any other. A net
+    without a K cannot be told one: ConfigError."""
+    if k is None:
+        yield
+        return
+    before = {}
+    for name, net in nets.items():
+        if planning_k(net) is None:
+            raise ConfigError(f"k={k}: planner {name!r} has no K to plan with")
+        before[name] = net.k
+    try:
+        for net in nets.values():
+            net.k = k
+        yield
+    finally:
+        for name, net in nets.items():
+            net.k = before[name]
+
+
 def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str, GridData],
-                      horizon_factor: float) -> list[dict]:
-    """Result rows ``{"model", "split", *metrics}``: the expert, then each net, on each split."""
+                      horizon_factor: float, k: int | None = None) -> list[dict]:
+    """Result rows ``{"model", "split", "grid_size", "k", *metrics}``: the expert, then each net,
+    on each split. ``k``: plan with this K instead of each net's own (see :func:`planning_with`)."""
     rows = []
-    for split, data in datasets.items():
-        tables = {EXPERT: expert_table(data)} | {n: greedy_policy(net, data) for n, net in nets.items()}
-        for name, policy in tables.items():
-            rows.append({"model": name, "split": split,
-                         **evaluate_policy(policy, data, horizon_factor)})
+    with planning_with(nets, k):
+        ks = {name: planning_k(net) for name, net in nets.items()}
+        common = set(ks.values())
+        ks[EXPERT] = common.pop() if len(common) == 1 else None
+        for split, data in datasets.items():
+            tables = {EXPERT: expert_table(data)} | {n: greedy_policy(net, data)
+                                                     for n, net in nets.items()}
+            size = int(data.obstacles.shape[-1])
+            for name, policy in tables.items():
+                rows.append({"model": name, "split": split, "grid_size": size, "k": ks[name],
+                             **evaluate_policy(policy, data, horizon_factor)})
     return rows
 
 
 def json_row(row: Mapping) -> dict:
     """A result row with exactly the schema's keys; NaN (not JSON) becomes null."""
-    out = {"model": row["model"], "split": row["split"]}
+    out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING}}
     for name in METRIC:
         value = row[name]
         out[name] = None if isinstance(value, float) and value != value else value
@@ -108,7 +151,13 @@ def json_row(row: Mapping) -> dict:
 def headline(rows: Sequence[Mapping]) -> str:
     """The thesis' three metrics side by side, one line per planner, one block per split:
 
-    ``         test: acc  success  violations | detour: ...``; rows may carry a ``display``."""
+    ``         test: acc  success  violations | detour: ...``; rows may carry a ``display``.
+    Rows of several grid sizes or K (``eval.plan_sizes``) get one such table each, titled."""
+    settings = list(dict.fromkeys(tuple(r.get(s) for s in SETTING) for r in rows))
+    if len(settings) > 1:
+        return "\n\n".join(f"{size}x{size}, K={k}:\n" + headline(
+            [r for r in rows if tuple(r.get(s) for s in SETTING) == (size, k)])
+            for size, k in settings)
     splits = list(dict.fromkeys(r["split"] for r in rows))
     ordered = sorted(rows, key=lambda r: r["model"] == EXPERT)  # the sanity row last
     models = list(dict.fromkeys(r.get("display", r["model"]) for r in ordered))

@@ -25,7 +25,7 @@ from hjvin.atomic import atomic_path
 from hjvin.datasets import GridData
 from hjvin.evaluation import EXPERT, HEADLINE, METRIC, expert_table
 from hjvin.gridworld import DELTAS, network_input
-from hjvin.plots import draw_map, draw_path, paths_of, plt, subset
+from hjvin.plots import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
 from hjvin.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
 
 SEARCHED_MAPS = 200  # figs. 4.1/4.2 choose their instances among the first maps of a split
@@ -34,6 +34,7 @@ PALETTE = ("tab:orange", "tab:green", "tab:purple", "tab:red", "tab:brown", "tab
 EXPERT_LINE = {"linewidth": 6, "alpha": 0.45}  # wide and pale: a network path on top stays visible
 SPLIT_STYLE = {"test": "-", "detour": "--"}
 SWEEP_METRICS = tuple((m, METRIC[m].display) for m in HEADLINE)
+TICK_NAMES = {"model.k": "K", "data.max_obstacles": "obstacles"}  # keys that follow the swept one
 TRAIN_HINT = "python -m hjvin.train +experiment=case1"
 CKPT = "checkpoints/best.ckpt"
 
@@ -278,18 +279,20 @@ def _maps(sub: GridData, trajs: list[int]) -> str:
 
 def sweep_figures(roots: Sequence[str], out: Path) -> list[Path]:
     """sweep_<key>.png for every SWEEP_KEY with several values among ok runs that agree on
-    every other varying config key (so a grid sweep, where K follows the size, makes no K plot).
-    Where several such sets of runs exist, the one with the most values of the key is drawn."""
+    every other varying config key but those that follow it (in a grid sweep K and the obstacle
+    count follow the size: they label its ticks, and make no K plot). Where several such sets of
+    runs exist, the one with the most values of the key is drawn. Only rows at their run's own
+    grid size and K count (not those of eval.plan_sizes)."""
     df, _ = records.load_runs(roots)
-    ok = df[(df["status"] == "ok") & df["model"].notna() & (df["model"] != EXPERT)]
+    ok = df[(df["status"] == "ok") & df["model"].notna() & (df["model"] != EXPERT) & df["native"]]
     if ok.empty:
         return []
     config_keys = [c for c in ok.columns if c not in (*records.RUN_COLUMNS, *records.RESULT_COLUMNS)]
     varying = records.varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
     stats = records.aggregate(ok, varying)  # mean and std over seeds per config, model and split
     written = []
-    for key in (k for k in records.SWEEP_KEYS if k in varying):
-        others = [k for k in varying if k != key]
+    for key, follow in records.sweeps(stats, varying):
+        others = [k for k in varying if k != key and k not in follow]
         context = [", ".join(f"{k}={records.text(row[k])}" for k in others)
                    for _, row in stats.iterrows()]
         stats = stats.assign(_context=context, _x=pd.to_numeric(stats[key], errors="coerce"))
@@ -298,12 +301,15 @@ def sweep_figures(roots: Sequence[str], out: Path) -> list[Path]:
         rows = stats[stats["_context"] == best].sort_values("_x")
         if rows["_x"].nunique() > 1:
             path = out / f"sweep_{key.split('.')[-1]}.png"
-            written.append(save(sweep_figure(rows, key, best), path))
+            written.append(save(sweep_figure(rows, key, best, follow), path))
     return written
 
 
-def sweep_figure(rows: pd.DataFrame, key: str, context: str) -> plt.Figure:
-    """One panel per metric, one line per (model, split), error bars = std over seeds."""
+def sweep_figure(rows: pd.DataFrame, key: str, context: str,
+                 follow: Sequence[str] = ()) -> plt.Figure:
+    """One panel per metric, one line per (model, split), error bars = std over seeds; the
+    ticks name the keys that `follow` the swept one. Over the grid size, the success panel
+    marks the published VIN success rates (GRID_ANCHORS)."""
     fig, axes = plt.subplots(1, len(SWEEP_METRICS), figsize=(4.2 * len(SWEEP_METRICS), 3.6))
     order = list(dict.fromkeys(rows.sort_values("_model")["model"]))
     for (model, split), line in rows.groupby(["model", "split"], sort=False):
@@ -313,16 +319,32 @@ def sweep_figure(rows: pd.DataFrame, key: str, context: str) -> plt.Figure:
                         yerr=100 * line[f"{metric}_std"].fillna(0.0), color=color,
                         ls=SPLIT_STYLE.get(split, ":"), marker="o", capsize=3,
                         label=f"{line['display'].iloc[0]}, {split}")
+    if key == "data.grid_size":
+        ax = axes[[m for m, _ in SWEEP_METRICS].index("success_rate")]
+        for (source, success), marker in zip(GRID_ANCHORS.items(), ("*", "P"), strict=True):
+            ax.plot(list(success), list(success.values()), ls="", marker=marker, ms=10,
+                    color="k", mfc="none", label=f"{source}, success")
+    ticks = sorted(rows["_x"].unique())
+    first = rows.drop_duplicates("_x").set_index("_x")
+    labels = ["\n".join([f"{x:g}", *(f"{TICK_NAMES.get(k, k.split('.')[-1])}="
+                                      f"{records.text(first.loc[x, k])}" for k in follow)])
+              for x in ticks]
     for ax, (_, label) in zip(axes, SWEEP_METRICS, strict=True):
-        ax.set(xlabel=key, ylabel="%", title=label, xticks=sorted(rows["_x"].unique()))
+        ax.set(xlabel=key, ylabel="%", title=label)
+        ax.set_xticks(ticks, labels, fontsize=7 if follow else None)
         ax.grid(alpha=0.3)
     low, high = int(rows["n"].min()), int(rows["n"].max())
     seeds = f"n = {low} seeds" if low == high else f"n = {low} to {high} seeds per point"
     fig.suptitle(f"Sweep over {key}: mean ± std over seeds ({seeds})"
                  + (f"; fixed {context}" if context else ""), fontsize=10)
-    handles, labels = axes[0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=len(labels), fontsize=9, frameon=False)
-    fig.tight_layout(rect=(0, 0.08, 1, 0.95))
+    entries = {}  # every panel's legend entries, once (the anchors are on one panel only)
+    for ax in axes:
+        entries |= dict(zip(*reversed(ax.get_legend_handles_labels()), strict=True))
+    ncol = min(len(entries), 4)
+    fig.legend(list(entries.values()), list(entries), loc="lower center", ncol=ncol, fontsize=9,
+               frameon=False)
+    rows_of_legend = -(-len(entries) // ncol)
+    fig.tight_layout(rect=(0, 0.05 + 0.05 * rows_of_legend, 1, 0.95))
     return fig
 
 

@@ -17,6 +17,13 @@ from hjvin.gridworld import network_input  # noqa: E402
 from hjvin.rollout import OUTCOME_NAMES, greedy_policy, rollout_split  # noqa: E402
 
 PANELS = (("reward", "reward R"), ("l", "safety margin l"), ("value", "value V"))  # if planned
+# Published VIN success rates (%) by grid size, marked on the grid-size sweep plot
+# (docs/method.md#vin-by-grid-size): the VIN paper (Tamar et al. 2016, Table 1; K = 10 / 20 / 36)
+# and the README of the public PyTorch VIN (kentsommer/pytorch-value-iteration-networks).
+GRID_ANCHORS = {
+    "VIN paper (Tamar et al. 2016)": {8: 99.6, 16: 99.3, 28: 97.0},
+    "public PyTorch VIN": {8: 99.69, 16: 96.99, 28: 91.07},
+}
 
 
 def subset(data: GridData, maps: Iterable[int]) -> GridData:

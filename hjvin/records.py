@@ -17,7 +17,7 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
-from hjvin.evaluation import EVAL_SPLITS, EXPERT, HEADLINE
+from hjvin.evaluation import EVAL_SPLITS, EXPERT, HEADLINE, SETTING
 from hjvin.evaluation import METRICS as SCHEMA
 
 # Config keys that describe where or how a job ran, not what was trained: runs differing only
@@ -25,15 +25,23 @@ from hjvin.evaluation import METRICS as SCHEMA
 IGNORED_PREFIXES = (
     "seed", "data.seed", "data.dir", "hydra", "paths", "launcher", "trainer.devices",
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
-    "stage2.vin_checkpoint",
+    "eval.plan_sizes", "stage2.vin_checkpoint",
 )
 # Display names of records written before metrics.json named its planners.
 LEGACY_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", EXPERT: "Expert"}
 METRICS = tuple(m.name for m in SCHEMA if m.name != "n_trajectories")  # averaged over seeds
-SWEEP_KEYS = ("model.k", "model.lam", "data.grid_size")  # the sweeps tabulated and plotted
+# The sweeps tabulated and plotted, in this order: a key whose values follow an earlier one's
+# (model.k in a grid sweep, through its resolver) is shown beside it, not swept on its own.
+SWEEP_KEYS = ("data.grid_size", "model.k", "model.lam")
+FOLLOWS = {"data.grid_size": ("data.max_obstacles", "model.k")}  # conf/: ${..._for_grid:...}
+# Where a result row's grid size and K live in the config (rows written before they carried
+# their own are read as these; a row that differs was evaluated elsewhere: eval.plan_sizes).
+SETTING_KEYS = {"grid_size": "data.grid_size", "k": "model.k"}
 RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "seed", "finished", "group", "label",
                "label_keys")
-RESULT_COLUMNS = ("model", "display", "rank", "split", *METRICS, "n_trajectories")
+# `native`: the row ran at its run's own data.grid_size and model.k
+RESULT_COLUMNS = ("model", "display", "rank", "split", *SETTING, "native", *METRICS,
+                  "n_trajectories")
 STATUSES = ("ok", "failed")  # what RunRecord.finish writes
 
 
@@ -82,17 +90,47 @@ def is_ignored(key: str) -> bool:
     return has_prefix(key, IGNORED_PREFIXES)
 
 
+def mirrors_model(key: str, configs: Sequence[dict]) -> bool:
+    """True for a planner argument that is a ``model.*`` key in every config (``planner.vin.net.k``
+    is ``${model.k}``): it says nothing the model key does not."""
+    parts = key.split(".")
+    if len(parts) != 4 or parts[0] != "planner" or parts[2] != "net":
+        return False
+    return all(text(c.get(key)) == text(c.get(f"model.{parts[3]}")) for c in configs)
+
+
 def varying_keys(configs: Sequence[dict]) -> list[str]:
-    """Non-ignored keys whose value differs across `configs` ("name" first, then sorted)."""
+    """Non-ignored keys whose value differs across `configs` ("name" first, then sorted),
+    without planner arguments that mirror a model key."""
     keys = {k for c in configs for k in c if not is_ignored(k)}
-    varying = [k for k in keys if len({text(c.get(k)) for c in configs}) > 1]
+    varying = [k for k in keys if len({text(c.get(k)) for c in configs}) > 1
+               and not mirrors_model(k, configs)]
     return sorted(varying, key=lambda k: (k != "name", k))
+
+
+def followers(rows: pd.DataFrame, key: str, keys: Sequence[str]) -> list[str]:
+    """The keys of `keys` that follow `key` (FOLLOWS) and are a function of it across `rows`:
+    in a grid sweep, model.k and data.max_obstacles follow data.grid_size through their
+    resolvers. A table or plot over `key` shows them beside it, not as groups of their own."""
+    keys = [k for k in keys if k in FOLLOWS.get(key, ()) and k in rows]
+    cells = rows[[key, *keys]].map(text)
+    return [k for k in keys if cells.groupby(key)[k].nunique().max() <= 1]
+
+
+def sweeps(rows: pd.DataFrame, varying: Sequence[str]) -> list[tuple[str, list[str]]]:
+    """(sweep key, its followers) for every SWEEP_KEY that varies, in order, without a key that
+    follows an earlier sweep key (a grid sweep makes no sweep over the K that follows it)."""
+    out: list[tuple[str, list[str]]] = []
+    for key in (k for k in SWEEP_KEYS if k in varying):
+        if not any(key in follow for _, follow in out):
+            out.append((key, followers(rows, key, [k for k in varying if k != key])))
+    return out
 
 
 def text(value) -> str:
     """A config value as label/comparison text (numpy scalars from a DataFrame included)."""
     value = value.item() if hasattr(value, "item") else value
-    if value is None or (isinstance(value, float) and math.isnan(value)):
+    if value is None or value is pd.NA or (isinstance(value, float) and math.isnan(value)):
         return "null"
     return value if isinstance(value, str) else json.dumps(value, default=str)
 
@@ -139,6 +177,10 @@ def _check_types(metrics: dict, seed) -> None:
         for key in ("model", "split"):
             if not isinstance(row.get(key), str):
                 raise bad(f"results[{i}].{key}", row.get(key), "a string")
+        for key in SETTING:
+            value = row.get(key)
+            if value is not None and not (isinstance(value, int) and not isinstance(value, bool)):
+                raise bad(f"results[{i}].{key}", value, "an integer")
         for metric in SCHEMA:
             value = row.get(metric.name)
             if value is not None and not _is_number(value):
@@ -162,12 +204,29 @@ def _row_problem(row: dict) -> str | None:
     return None
 
 
+def _with_setting(row: dict, flat: dict) -> dict:
+    """A (type-checked) result row with its grid size and K (from the config where the row has
+    none) and `native`: whether they are the run's own."""
+    row, native = dict(row), True
+    for field, key in SETTING_KEYS.items():
+        own = flat.get(key)
+        own = own if isinstance(own, int) and not isinstance(own, bool) else None
+        if row.get(field) is None:
+            row[field] = own
+        native = native and (own is None or row[field] == own)
+    return {**row, "native": native}
+
+
 def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
-    """The rows that fit the schema (one per model and split), and why each other was dropped."""
+    """The rows that fit the schema (one per model, split, grid size and K), and why each other
+    was dropped."""
     kept, dropped, seen = [], [], set()
     for row in results:
-        key = (row["model"], row["split"])
-        twice = f"{key[0]}/{key[1]}: a second row for this model and split"
+        key = (row["model"], row["split"], *(row.get(s) for s in SETTING))
+        size = row.get("grid_size")
+        at = "" if row.get("native", True) else f" at {size}x{size}, K={row.get('k')}"
+        twice = (f"{key[0]}/{key[1]}{at}: a second row for this model and split"
+                 + (" at this grid size and K" if at else ""))
         why = _row_problem(row) or (twice if key in seen else None)  # would count twice
         if why:
             dropped.append(why)
@@ -193,7 +252,7 @@ def _read_run(path: Path) -> dict:
     _check_types(metrics, seed)
     flat = flatten(config)
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
-    results, dropped = _check_rows(metrics.get("results") or [])
+    results, dropped = _check_rows([_with_setting(r, flat) for r in metrics.get("results") or []])
     planners = metrics.get("planners") or {}
     if not isinstance(planners, dict):
         raise Rejected("'planners' is not an object")
@@ -321,15 +380,19 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
             df[column] = None
     for column in METRICS:
         df[column] = pd.to_numeric(df[column], errors="coerce")
+    for column in SETTING:
+        df[column] = pd.to_numeric(df[column], errors="coerce").astype("Int64")
+    df["native"] = df["native"].fillna(True).astype(bool)
     return df, problems
 
 
 def aggregate(ok: pd.DataFrame, config_keys: Sequence[str]) -> pd.DataFrame:
-    """Per (group, model, split): {metric}_mean, {metric}_std (sample std, ddof=1; NaN, shown
-    blank, when only one value) and {metric}_n (the values averaged: runs with that metric),
-    n (the headline metrics' count), seeds, label and the group's `config_keys`."""
+    """Per (group, model, split, grid_size, k): {metric}_mean, {metric}_std (sample std,
+    ddof=1; NaN, shown blank, when only one value) and {metric}_n (the values averaged: runs
+    with that metric), n (the headline metrics' count), seeds, native, label and the group's
+    `config_keys`."""
     rows = ok.dropna(subset=["model", "split"])
-    grouped = rows.groupby(["group", "model", "split"], sort=False)
+    grouped = rows.groupby(["group", "model", "split", *SETTING], sort=False, dropna=False)
     stats = grouped[list(METRICS)].agg(["mean", "std", "count"])
     stats.columns = [f"{metric}_{'n' if stat == 'count' else stat}" for metric, stat in stats.columns]
     # Rows without a metric (null) do not count; where the headline metrics disagree, the
@@ -337,8 +400,12 @@ def aggregate(ok: pd.DataFrame, config_keys: Sequence[str]) -> pd.DataFrame:
     stats["n"] = stats[[f"{m}_n" for m in HEADLINE]].max(axis=1)
     stats["seeds"] = grouped["seed"].agg(lambda s: tuple(sorted({int(x) for x in s.dropna()})))
     stats["display"] = grouped["display"].first()
+    stats["native"] = grouped["native"].all()
     stats["_model"] = grouped["rank"].min()  # the run's planner order, expert last
+    config_keys = [k for k in dict.fromkeys(config_keys) if k in ok]
     per_group = ok.groupby("group")[["label", "label_keys", *config_keys]].first()
     stats = stats.reset_index().merge(per_group, left_on="group", right_index=True)
     stats["_split"] = stats["split"].map({s: i for i, s in enumerate(EVAL_SPLITS)}).fillna(9)
-    return stats.sort_values(["label", "_model", "_split"])
+    # labels in natural order (data.grid_size=8 before 16), then the run's planner order, splits
+    padded = stats["label"].astype(str).str.replace(r"\d+", lambda m: m.group().zfill(12), regex=True)
+    return stats.assign(_label=padded).sort_values(["_label", "_model", "_split"])

@@ -14,7 +14,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin.atomic import write_json_atomic
 from hjvin.errors import ConfigError
-from hjvin.evaluation import EXPERT, json_row
+from hjvin.evaluation import EXPERT, ROW_KEY, json_row
 from hjvin.records import flatten, has_prefix
 
 
@@ -138,11 +138,12 @@ class RunRecord:
         self.payload["planners"] = {**names, EXPERT: "Expert"}
 
     def add(self, row: dict) -> None:
-        """One result row of :func:`hjvin.evaluation.evaluate_planners` (replacing an older one)."""
+        """One result row of :func:`hjvin.evaluation.evaluate_planners`, replacing an older one
+        of the same model, split, grid size and K."""
         row = json_row(row)
-        key = (row["model"], row["split"])
+        key = tuple(row.get(k) for k in ROW_KEY)
         self.payload["results"] = [
-            r for r in self.payload["results"] if (r["model"], r["split"]) != key
+            r for r in self.payload["results"] if tuple(r.get(k) for k in ROW_KEY) != key
         ] + [row]
 
     def display_rows(self) -> list[dict]:

@@ -1,4 +1,5 @@
-"""Tables 4.1 and 4.2, the sweep tables and the ablation table, from every metrics.json below ROOT.
+"""Tables 4.1 and 4.2, the sweep tables, the ablation table and the table of planning at other
+grid sizes and K (eval.plan_sizes), from every metrics.json below ROOT.
 
 Reads result files only and never imports training code, so it runs wherever pandas does.
 Usage: python -m hjvin.tables [ROOT ...] [--out DIR]
@@ -20,11 +21,12 @@ from hjvin.records import (
     METRICS,
     RESULT_COLUMNS,
     RUN_COLUMNS,
-    SWEEP_KEYS,
+    SETTING_KEYS,
     Problem,
     aggregate,
     find_metrics,
     load_runs,
+    sweeps,
     text,
     varying_keys,
 )
@@ -40,6 +42,7 @@ THESIS = {
 THESIS_HEADERS = ("Thesis accuracy", "Thesis success", "Thesis violation")  # beside MAIN's
 MAIN = tuple((METRIC[m].display, m) for m in HEADLINE)
 EXTRA = tuple((METRIC[m].display, m) for m in ("optimal_accuracy", "timeout_rate"))
+PLAN = (("success", "success_rate"), ("violations", "violation_rate"))  # per planner, plan_sizes
 HINT = ("Produce results with `python -m hjvin.train +experiment=case1` (one run) "
         "or `make reproduce` (the paper sweep).")
 
@@ -107,10 +110,10 @@ def _pct(mean: float, std: float) -> str:
     return f"{100 * mean:.2f}" if pd.isna(std) else f"{100 * mean:.2f} ± {100 * std:.2f}"
 
 
-def _cell(row: pd.Series, metric: str) -> str:
-    """A metric's mean ± std, with its own count where that differs from the row's n."""
+def _cell(row: pd.Series, metric: str, n: int | None = None) -> str:
+    """A metric's mean ± std, with its own count where that differs from the row's n (or `n`)."""
     shown, count = _pct(row[f"{metric}_mean"], row[f"{metric}_std"]), int(row[f"{metric}_n"])
-    return f"{shown} (n={count})" if shown and count != row["n"] else shown
+    return f"{shown} (n={count})" if shown and count != (row["n"] if n is None else n) else shown
 
 
 def markdown_grid(frame: pd.DataFrame) -> str:
@@ -164,7 +167,8 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
     config_keys = [c for c in df.columns if c not in (*RUN_COLUMNS, *RESULT_COLUMNS)]
     ok, duplicates = _drop_duplicate_seeds(df[df["status"] == "ok"])
     varying = varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
-    stats = aggregate(ok, varying)
+    every = aggregate(ok, [*varying, *SETTING_KEYS.values()])
+    stats = every[every["native"]]  # rows at their run's own grid size and K
     expected = {int(s) for s in df["seed"].dropna()}
     run_notes = _run_notes(df, problems) + duplicates
 
@@ -182,12 +186,13 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
                                ("table_4_2", "detour", "Table 4.2: detour case (detour split)")):
         rows = stats[stats["split"] == split].assign(context=lambda s: s["label"])
         tables[name] = _table(name, title, rows, [], MAIN + EXTRA, notes(rows), THESIS[name])
-    for key in (k for k in SWEEP_KEYS if k in varying):
-        rows = context(stats, [key])
+    for key, follow in sweeps(stats, varying):  # a grid sweep: one row group per grid size
+        rows = context(stats, [key, *follow])
         rows = rows.assign(_v=pd.to_numeric(rows[key], errors="coerce"))
         rows = rows.sort_values(["context", "_v"], kind="stable")
         name = "sweep_" + key.split(".")[-1]
-        tables[name] = _table(name, f"Sweep over {key}", rows, [key], MAIN, notes(rows))
+        title = f"Sweep over {key}" + (f" ({', '.join(follow)} following it)" if follow else "")
+        tables[name] = _table(name, title, rows, [key, *follow], MAIN, notes(rows))
     variants = [k for k in VARIANT_KEYS if k in varying]
     if variants:
         rows = context(stats[stats["model"] != EXPERT], variants)
@@ -196,7 +201,56 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
         tables["ablation"] = _table(
             "ablation", "Ablation: which HJ-VIN ingredient buys safety (VIN rows for reference)",
             rows, variants, MAIN, notes(rows))
+    planned = every[every["group"].isin(every.loc[~every["native"], "group"])]
+    if not planned.empty:
+        rows = planned[planned["model"] != EXPERT].assign(context=lambda s: s["label"])
+        tables["plan_sizes"] = plan_table(rows, notes(rows))
     return tables
+
+
+def _whole(value) -> int | None:
+    """A grid size or K from a table cell (numpy, pandas or plain), None if there is none."""
+    try:
+        return None if pd.isna(value) else int(value)
+    except (TypeError, ValueError):
+        return None
+
+
+def _size(value) -> str:
+    size = _whole(value)
+    return "" if size is None else f"{size}x{size}"
+
+
+def plan_table(stats: pd.DataFrame, notes: list[str]) -> Table:
+    """Planning at other grid sizes and K (``eval.plan_sizes``): one row per group, split, grid
+    size and K; per planner its success and violation rates. A row's n is its planners' largest;
+    a cell averaged over fewer seeds says its own n."""
+    keys = ["group", "split", "grid_size", "k"]
+    ordered = stats.sort_values(["_label", "_split", "grid_size", "k", "_model"], kind="stable")
+    planners = list(dict.fromkeys(ordered.sort_values("_model", kind="stable")["display"]))
+    with_group = ordered["context"].nunique() > 1
+    shown, numbers = [], []
+    for _, rows in ordered.groupby(keys, sort=False, dropna=False):
+        first, n = rows.iloc[0], int(rows["n"].max())
+        trained, own_k = first.get(SETTING_KEYS["grid_size"]), first.get(SETTING_KEYS["k"])
+        cells = {"Group": first["context"]} if with_group else {}
+        cells |= {"Trained at": f"{_size(trained)}, K={text(own_k)}", "Split": first["split"],
+                  "Grid": _size(first["grid_size"]), "K": text(_whole(first["k"]))}
+        by_display = {r["display"]: r for _, r in rows.iterrows()}
+        for planner in planners:
+            for header, metric in PLAN:
+                row = by_display.get(planner)
+                cells[f"{planner} {header}"] = "" if row is None else _cell(row, metric, n)
+        shown.append({**cells, "n": n})
+        for _, row in rows.iterrows():
+            number = {"label": row["label"], "model": row["model"], "split": row["split"],
+                      "grid_size": row["grid_size"], "k": row["k"],
+                      "trained_grid_size": trained, "trained_k": own_k, "n": int(row["n"])}
+            number |= {f"{m}_{s}": row[f"{m}_{s}"] for m in METRICS for s in ("mean", "std", "n")}
+            numbers.append(number)
+    title = ("Planning at other grid sizes and K (eval.plan_sizes): success and violation "
+             "rates, mean ± std over seeds")
+    return Table("plan_sizes", title, pd.DataFrame(shown), pd.DataFrame(numbers), notes)
 
 
 def write_tables(tables: dict[str, Table], out_dir: str | Path) -> list[Path]:

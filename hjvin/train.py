@@ -67,6 +67,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
     C.eval_splits(cfg)
     C.monitor_splits(cfg)
+    C.plan_sizes(cfg)
     ckpt = cfg.stage2.vin_checkpoint
     if ckpt is not None and not Path(ckpt).is_file():
         raise C.ConfigError(f"stage2.vin_checkpoint={ckpt!r}: no such checkpoint file")
@@ -197,6 +198,16 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     return best
 
 
+def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
+    """The evaluation splits at an ``eval.plan_sizes`` entry's grid size (the run's own when
+    its data config is the run's)."""
+    if C.data_params(plan.cfg) == dm.params:
+        return {s: dm.data[s] for s in splits}
+    at_size = GridDataModule(plan.cfg, splits=tuple(splits))
+    at_size.setup()
+    return at_size.data
+
+
 def log_hparams(cfg: DictConfig, out: Path, record: RunRecord) -> None:
     """Hyperparameters with final metrics, for TensorBoard's HParams tab."""
     from torch.utils.tensorboard import SummaryWriter
@@ -206,10 +217,18 @@ def log_hparams(cfg: DictConfig, out: Path, record: RunRecord) -> None:
                 "model.lam", "model.margin", "model.backup", "model.failure_padding",
                 "model.lam_schedule", "optim.lr", "trainer.max_epochs"):
         flat[key] = OmegaConf.select(cfg, key)
-    metrics = {f"hp/{r['model']}/{r['split']}/{m}": r[m] for r in record.payload["results"]
-               for m in HEADLINE}
+    own = (cfg.data.grid_size, cfg.model.k)
+    metrics = {f"hp/{r['model']}/{r['split']}{setting_tag(r, own)}/{m}": r[m]
+               for r in record.payload["results"] for m in HEADLINE}
     with SummaryWriter(str(out / "tb" / "hparams")) as writer:
         writer.add_hparams(flat, metrics, run_name=".")
+
+
+def setting_tag(row: dict, own: tuple) -> str:
+    """A row's tag suffix: none at the run's own grid size and K, else "/<size>x<size>_k<K>"
+    (an eval.plan_sizes row)."""
+    size, k = row.get("grid_size"), row.get("k")
+    return "" if size in (own[0], None) and k in (own[1], None) else f"/{size}x{size}_k{k}"
 
 
 def resume_command(out: Path) -> str:
@@ -246,8 +265,10 @@ def run(cfg: DictConfig) -> float:
         order = [*(n for n in checkpoints if n not in displays), *displays]  # external source first
         nets = {n: load_module(checkpoints[n]).net for n in order}
         record.planners = {n: displays.get(n, n) for n in order}
-        rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits},
-                                 cfg.eval.horizon_factor)  # checked by validate
+        horizon = cfg.eval.horizon_factor  # checked by validate
+        rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits}, horizon)
+        for plan in (p for p in C.plan_sizes(cfg) if not p.own):  # the same weights, other maps
+            rows += evaluate_planners(nets, plan_data(plan, dm, cfg.eval.splits), horizon, plan.k)
         for row in rows:
             record.add(row)
         record.finish()

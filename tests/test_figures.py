@@ -46,6 +46,7 @@ def with_k(metrics: dict, k: int, shift: float) -> dict:
     new = copy.deepcopy(metrics)
     new["config"]["model"]["k"] = k
     for row in new["results"]:
+        row["k"] = k  # each row records the K it ran at
         for name in ("accuracy", "success_rate", "violation_rate"):
             row[name] = min(1.0, max(0.0, row[name] + shift))
     return new
@@ -158,3 +159,64 @@ def test_pick_run_prefers_16x16_then_newest(tmp_path):
     assert figures.pick_run([tmp_path]) == new16
     assert figures.pick_run([tmp_path / "newest8"]) == tmp_path / "newest8"
     assert figures.pick_run([tmp_path / "broken16"]) is None
+
+
+def test_grid_sweep_plot_marks_the_published_success_rates(tmp_path, monkeypatch):
+    # +experiment=sweep_grid as its records look: K and the obstacle count follow the grid size
+    follow = {8: (10, 12), 16: (20, 50), 28: (36, 153)}
+    success = {}
+    for size, (k, obstacles) in follow.items():
+        for seed in (0, 1):
+            metrics = {"status": "ok", "finished": "2024-01-01T00:00:00", "seed": seed, "config": {
+                "seed": seed, "name": "sweep_grid", "model": {"k": k, "lam": 0.99},
+                "data": {"grid_size": size, "max_obstacles": obstacles, "seed": seed},
+                "planner": {p: {"net": {"k": k}} for p in ("vin", "hjvin", "gppn")}}}
+            metrics["planners"] = {"vin": "VIN", "hjvin": "HJ-VIN", "gppn": "GPPN", "expert": "Expert"}
+            metrics["results"] = []
+            for m, model in enumerate(("vin", "hjvin", "gppn", "expert")):
+                for split in ("test", "detour"):
+                    rate = 0.9 - 0.005 * size - 0.01 * seed + 0.02 * m
+                    success.setdefault((model, split, size), []).append(rate)
+                    metrics["results"].append({"model": model, "split": split, "accuracy": rate,
+                                               "success_rate": rate, "violation_rate": 1 - rate,
+                                               "grid_size": size, "k": k})
+            (tmp_path / f"g{size}s{seed}").mkdir()
+            (tmp_path / f"g{size}s{seed}" / "metrics.json").write_text(json.dumps(metrics))
+    shown = []
+    monkeypatch.setattr(figures, "save", lambda fig, path: shown.append((fig, path)) or path)
+    figures.sweep_figures([tmp_path], tmp_path / "fig")
+    assert [path.name for _, path in shown] == ["sweep_grid_size.png"]  # no K plot: K follows
+    fig = shown[0][0]
+    panels = {ax.get_title(): ax for ax in fig.axes}
+    success_panel, violations = panels["Success rate"], panels["Safety violation rate"]
+    lines = {c.get_label(): c for c in success_panel.containers}
+    assert set(lines) == {f"{p}, {s}" for p in ("VIN", "HJ-VIN", "GPPN") for s in ("test", "detour")}
+    data_line = lines["HJ-VIN, detour"][0]
+    assert list(data_line.get_xdata()) == [8, 16, 28]
+    assert np.allclose(data_line.get_ydata(),
+                       [100 * statistics.mean(success[("hjvin", "detour", g)]) for g in follow])
+    assert {c.get_label() for c in violations.containers} == set(lines)
+    anchors = {line.get_label(): line for line in success_panel.get_lines()
+               if line.get_label().endswith(", success")}
+    paper = anchors["VIN paper (Tamar et al. 2016), success"]
+    pytorch = anchors["public PyTorch VIN, success"]
+    assert list(paper.get_xdata()) == [8, 16, 28] and list(paper.get_ydata()) == [99.6, 99.3, 97.0]
+    assert list(pytorch.get_ydata()) == [99.69, 96.99, 91.07]
+    ticks = [t.get_text() for t in success_panel.get_xticklabels()]
+    assert ticks == ["8\nobstacles=12\nK=10", "16\nobstacles=50\nK=20", "28\nobstacles=153\nK=36"]
+    legend = {t.get_text() for t in fig.legends[0].get_texts()}
+    assert {"GPPN, test", "VIN paper (Tamar et al. 2016), success"} <= legend
+
+
+def test_plan_sizes_rows_make_no_sweep_plot(tmp_path, monkeypatch):
+    # a plan_big run: its rows at 28x28 and 64x64 are not a grid sweep of configurations
+    metrics = {"status": "ok", "finished": "2024-01-01T00:00:00", "seed": 0, "config": {
+        "seed": 0, "name": "plan_big", "model": {"k": 20}, "data": {"grid_size": 16, "seed": 0}}}
+    metrics["results"] = [{"model": m, "split": "test", "accuracy": 0.9, "success_rate": 0.9,
+                           "violation_rate": 0.1, "grid_size": g, "k": k}
+                          for m in ("vin", "hjvin") for g, k in ((16, 20), (28, 36), (64, 80))]
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "metrics.json").write_text(json.dumps(metrics))
+    shown = []
+    monkeypatch.setattr(figures, "save", lambda fig, path: shown.append((fig, path)) or path)
+    assert figures.sweep_figures([tmp_path], tmp_path / "fig") == []

@@ -36,14 +36,15 @@ def test_evaluate_records_the_checkpoints_network_and_matches_training(trained, 
     out, record = trained
     data_dir = out.parent / "data"
     done = cli("evaluate", *TINY, f"data.dir={data_dir}", f"eval.checkpoint={out}/vin/checkpoints/best.ckpt",
-               "model.k=3", "model.lam=0.5", f"hydra.run.dir={tmp_path}/ev")
+               "model.l_h=3", "model.lam=0.5", f"hydra.run.dir={tmp_path}/ev")
     assert done.returncode == 0, done.stderr[-2000:]
     ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())
     assert ev["status"] == "ok"
-    assert ev["config"]["model"]["k"] == 4  # the K that ran (TINY trains with model.k=4), not 3
+    assert ev["config"]["model"]["l_h"] == 4  # the network that ran (TINY: model.l_h=4), not 3
+    assert ev["config"]["model"]["k"] == 4  # and its K (model.k, not given, would change it)
     assert "lam" not in ev["config"]["model"]  # a VIN has no lam: not filed under lam=0.5
     said = done.stdout + done.stderr
-    assert "model.k=3 ignored" in said and "model.lam=0.5 ignored" in said
+    assert "model.l_h=3 ignored" in said and "model.lam=0.5 ignored" in said
     train_rows = {(r["model"], r["split"]): r for r in record["results"]}
     for row in ev["results"]:  # the same checkpoint on the same split: training's numbers
         assert row == train_rows[row["model"], row["split"]]

@@ -291,3 +291,142 @@ def test_n_counts_the_values_averaged(tmp_path):
     assert shown.loc["VIN", "Timeout rate"].endswith("(n=5)")
     assert "(n=" not in shown.loc["VIN", "Testing accuracy"]
     assert list(table.shown["n"]) == [3, 5, 5]
+
+
+# ---------------------------------------------------------------- planning at other sizes, grid sweeps
+
+PLAN = ((16, 20), (28, 36), (28, 48), (64, 80), (64, 100))  # (grid size, K), +experiment=plan_big
+
+
+def plan_results(seed: int) -> list[dict]:
+    """results(seed) at every (grid size, K) of PLAN, each moved by a known amount."""
+    rows = []
+    for i, (size, k) in enumerate(PLAN):
+        for row in results(seed, shift=-0.04 * i):
+            rows.append({**row, "grid_size": size, "k": k})
+    return rows
+
+
+def plan_config() -> dict:
+    return config(**{"name": "plan_big", "data.grid_size": 16, "model.k": 20,
+                     "eval.plan_sizes": [{"grid_size": g, "k": k} for g, k in PLAN]})
+
+
+def write_plan_runs(root: Path, seeds=(0, 1, 2)) -> list[list[dict]]:
+    inputs = [plan_results(seed) for seed in seeds]
+    for seed, rows in zip(seeds, inputs, strict=True):
+        write_run(root, f"plan/{seed}", seed, plan_config(), rows)
+    return inputs
+
+
+def at(inputs: list[list[dict]], size: int, k: int) -> list[list[dict]]:
+    return [[r for r in rows if (r["grid_size"], r["k"]) == (size, k)] for rows in inputs]
+
+
+def test_plan_sizes_table_has_a_row_per_size_and_k(tmp_path):
+    inputs = write_plan_runs(tmp_path)
+    built_tables = built(tmp_path)
+    table = built_tables["plan_sizes"]
+    shown = table.shown
+    assert list(shown.columns) == ["Trained at", "Split", "Grid", "K", "VIN success",
+                                   "VIN violations", "HJ-VIN success", "HJ-VIN violations", "n"]
+    assert list(zip(shown["Split"], shown["Grid"], shown["K"], strict=True)) == [
+        (split, f"{g}x{g}", str(k)) for split in ("test", "detour") for g, k in PLAN]
+    assert set(shown["Trained at"]) == {"16x16, K=20"} and set(shown["n"]) == {3}
+    row = shown[(shown["Split"] == "detour") & (shown["Grid"] == "64x64") & (shown["K"] == "100")]
+    values = expected(at(inputs, 64, 100), "hjvin", "detour", "violation_rate")
+    assert row["HJ-VIN violations"].item() == (
+        f"{100 * statistics.mean(values):.2f} ± {100 * statistics.stdev(values):.2f}")
+    numbers = table.numbers
+    assert len(numbers) == 2 * 2 * len(PLAN)  # planners x splits x settings; no expert
+    one = numbers[(numbers["model"] == "vin") & (numbers["split"] == "test")
+                  & (numbers["grid_size"] == 28) & (numbers["k"] == 48)]
+    assert one["success_rate_mean"].item() == pytest.approx(
+        statistics.mean(expected(at(inputs, 28, 48), "vin", "test", "success_rate")))
+    assert set(numbers["trained_grid_size"]) == {16} and set(numbers["trained_k"]) == {20}
+    # Tables 4.1 and 4.2 hold the runs' own setting only (16x16, K = 20), never a mean over sizes
+    t41 = built_tables["table_4_1"].numbers.set_index("model")
+    assert t41.loc["vin", "accuracy_mean"] == pytest.approx(
+        statistics.mean(expected(at(inputs, 16, 20), "vin", "test", "accuracy")))
+    assert list(built_tables["table_4_1"].shown["n"]) == [3, 3, 3]
+    assert not any(name.startswith("sweep_") for name in built_tables)
+
+
+def test_plan_sizes_missing_seed_and_duplicate_rows_are_noted(tmp_path):
+    inputs = write_plan_runs(tmp_path, seeds=(0, 1))
+    rows = plan_results(2)
+    rows = [r for r in rows if (r["grid_size"], r["k"]) != (64, 100)]  # this seed lacks one
+    rows.append(dict(rows[-1]))  # and has another twice
+    write_run(tmp_path, "plan/2", 2, plan_config(), rows)
+    assert len(inputs) == 2
+    df, problems = tables.load_runs([tmp_path])
+    table = tables.build_tables(df, problems)["plan_sizes"]
+    shown = table.shown.set_index(["Split", "Grid", "K"])
+    assert shown.loc[("test", "64x64", "100"), "n"] == 2
+    assert shown.loc[("test", "64x64", "80"), "n"] == 3
+    assert any(n.startswith("dropped:") and "at 64x64, K=80: a second row" in n for n in table.notes)
+    assert any(n.startswith("missing seeds 2 in") for n in table.notes)
+
+
+def test_rows_without_grid_size_and_k_are_read_at_the_runs_own(tmp_path):
+    # records written before rows carried their setting: one row per model and split, as before
+    write_run(tmp_path, "old", 0, config(**{"model.k": 12}))
+    df, problems = tables.load_runs([tmp_path])
+    assert problems == [] and df["native"].all()
+    assert set(df["grid_size"]) == {8} and set(df["k"]) == {12}
+    assert "plan_sizes" not in tables.build_tables(df)
+
+
+def test_a_grid_size_that_is_not_an_integer_rejects_the_record(tmp_path):
+    write_run(tmp_path, "bad", 0, config(), [{**results(0)[0], "grid_size": "28"}])
+    _, problems = tables.load_runs([tmp_path])
+    assert [p.reason for p in problems] == ["results[0].grid_size '28' is not an integer"]
+
+
+GRID = {8: (10, 12), 16: (20, 50), 28: (36, 153)}  # size: (K, max_obstacles), as the resolvers give
+
+
+def write_grid_sweep(root: Path, seeds=(0, 1, 2)) -> dict[int, list[list[dict]]]:
+    """+experiment=sweep_grid as its records look: K, obstacles and the planners' k follow the size."""
+    inputs = {}
+    for size, (k, obstacles) in GRID.items():
+        inputs[size] = [results(seed, shift=-0.01 * size) for seed in seeds]
+        cfg = config(**{"name": "sweep_grid", "data.grid_size": size, "model.k": k,
+                        "data.max_obstacles": obstacles})
+        cfg["planner"] = {p: {"net": {"k": k, "l_h": 150}} for p in ("vin", "hjvin")}
+        for seed, rows in zip(seeds, inputs[size], strict=True):
+            write_run(root, f"grid/{size}/{seed}", seed, cfg, rows)
+    return inputs
+
+
+def test_grid_sweep_table_has_one_row_group_per_grid_size(tmp_path):
+    inputs = write_grid_sweep(tmp_path)
+    built_tables = built(tmp_path)
+    assert "sweep_grid_size" in built_tables
+    assert "sweep_k" not in built_tables  # K follows the size: not a sweep of its own
+    table = built_tables["sweep_grid_size"]
+    assert "data.max_obstacles, model.k following it" in table.title
+    shown = table.shown
+    assert "Group" not in shown  # the keys that follow the size are columns, not groups
+    assert list(shown.columns[:5]) == ["data.grid_size", "data.max_obstacles", "model.k", "Model",
+                                       "Split"]
+    assert list(shown["data.grid_size"]) == [str(g) for g in GRID for _ in range(6)]
+    assert list(shown["model.k"]) == [str(GRID[g][0]) for g in GRID for _ in range(6)]
+    assert list(shown["Model"][:6]) == ["VIN", "VIN", "HJ-VIN", "HJ-VIN", "Expert", "Expert"]
+    assert list(shown["Split"][:2]) == ["test", "detour"] and set(shown["n"]) == {3}
+    numbers = table.numbers
+    row = numbers[(numbers["data.grid_size"] == 28) & (numbers["model"] == "hjvin")
+                  & (numbers["split"] == "detour")]
+    values = expected(inputs[28], "hjvin", "detour", "success_rate")
+    assert row["success_rate_mean"].item() == pytest.approx(statistics.mean(values))
+    assert row["success_rate_std"].item() == pytest.approx(statistics.stdev(values))
+    # the labels name the size, K and obstacles, not the planner arguments that mirror model.k
+    assert "planner." not in "".join(built_tables["table_4_1"].shown["Group"])
+
+
+def test_grid_sweep_with_k_swept_too_keeps_both(tmp_path):
+    for size, k in ((8, 10), (8, 20), (16, 10), (16, 20)):
+        write_run(tmp_path, f"{size}/{k}", 0, config(**{"data.grid_size": size, "model.k": k}))
+    built_tables = built(tmp_path)
+    assert {"sweep_grid_size", "sweep_k"} <= set(built_tables)
+    assert set(built_tables["sweep_grid_size"].shown["Group"]) == {"model.k=10", "model.k=20"}

@@ -1,0 +1,139 @@
+"""Train small, plan big: a checkpoint trained on 8x8 maps evaluated on 12x12 maps with another
+K (``python -m hjvin.evaluate data.grid_size=12 model.k=15``) and, after training, at every entry
+of ``eval.plan_sizes``; every row records the grid size and K it ran at."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from hydra import compose, initialize_config_dir
+from hydra.core.hydra_config import HydraConfig
+from omegaconf import open_dict
+from test_train import CONF, TINY, run_in
+
+import hjvin.evaluation
+from hjvin import evaluate
+
+SPLITS = "eval.splits=[test,detour]"
+RATES = ("accuracy", "optimal_accuracy", "success_rate", "violation_rate", "timeout_rate")
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory) -> tuple[Path, dict]:
+    """A tiny VIN + HJ-VIN run on 8x8 maps with K = 4 (TINY), evaluated on test and detour."""
+    out = tmp_path_factory.mktemp("plan_big") / "run"
+    record = run_in(out, "trainer.max_epochs=1", SPLITS)
+    assert record["status"] == "ok", record["error"]
+    return out, record
+
+
+def evaluate_in(out: Path, data_dir: Path, *overrides: str) -> dict:
+    """``python -m hjvin.evaluate`` in this process (Hydra's main takes a composed config)."""
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config", return_hydra_config=True,
+                      overrides=[*TINY, f"data.dir={data_dir}", *overrides])
+    with open_dict(cfg):
+        cfg.hydra.runtime.output_dir = str(out)
+    HydraConfig.instance().set_config(cfg)
+    with open_dict(cfg):
+        del cfg["hydra"]
+    evaluate.main(cfg)
+    return json.loads((out / "metrics.json").read_text())
+
+
+@pytest.fixture
+def planned(monkeypatch) -> list[tuple[int | None, tuple]]:
+    """(K, maps' shape) of every network policy the evaluation computes."""
+    calls = []
+    greedy = hjvin.evaluation.greedy_policy
+
+    def spy(net, data):
+        calls.append((net.k, data.obstacles.shape))
+        return greedy(net, data)
+
+    monkeypatch.setattr(hjvin.evaluation, "greedy_policy", spy)
+    return calls
+
+
+def assert_sane(rows: list[dict]) -> None:
+    for row in rows:
+        assert all(0.0 <= row[m] <= 1.0 for m in RATES), row
+        total = row["success_rate"] + row["violation_rate"] + row["timeout_rate"]
+        assert total == pytest.approx(1.0), row
+        assert row["n_trajectories"] > 0
+        if row["model"] == "expert":
+            assert row["success_rate"] == 1.0 and row["violation_rate"] == 0.0
+
+
+def test_evaluate_on_bigger_maps_with_the_command_lines_k(trained, tmp_path, planned, caplog):
+    out, _ = trained
+    ckpt = out / "vin" / "checkpoints" / "best.ckpt"
+    ev = evaluate_in(tmp_path / "ev", out.parent / "data", f"eval.checkpoint={ckpt}",
+                     "data.grid_size=12", "model.k=15", SPLITS)
+    assert ev["status"] == "ok", ev["error"]
+    rows = ev["results"]
+    assert {(r["model"], r["split"]) for r in rows} == {
+        (m, s) for m in ("vin", "expert") for s in ("test", "detour")}
+    assert {(r["grid_size"], r["k"]) for r in rows} == {(12, 15)}  # the expert's row too
+    assert_sane(rows)
+    # the network really planned 12x12 maps with 15 steps
+    assert planned and all(k == 15 and shape[1:] == (12, 12) for k, shape in planned)
+    assert ev["config"]["data"]["grid_size"] == 12
+    assert ev["config"]["data"]["max_obstacles"] == 28  # follows the size: 50 x (12/16)^2
+    assert ev["config"]["model"]["k"] == 15
+    node = ev["config"]["planner"]["vin"]
+    assert node["net"]["k"] == 15 and node["trained_k"] == 4
+    assert not any("ignored" in r.getMessage() for r in caplog.records)  # K is not ignored
+    assert list((out.parent / "data").glob("test-12x12-*.npz"))
+
+
+def test_evaluate_on_bigger_maps_keeps_the_checkpoints_k_by_default(trained, tmp_path, planned):
+    out, _ = trained
+    ckpt = out / "hjvin" / "checkpoints" / "best.ckpt"
+    ev = evaluate_in(tmp_path / "ev", out.parent / "data", f"eval.checkpoint={ckpt}",
+                     "data.grid_size=12")
+    assert ev["status"] == "ok", ev["error"]
+    rows = ev["results"]
+    assert {(r["model"], r["split"]) for r in rows} == {("hjvin", "test"), ("expert", "test")}
+    assert {(r["grid_size"], r["k"]) for r in rows} == {(12, 4)}  # TINY trains with K = 4
+    assert_sane(rows)
+    assert planned and all(k == 4 and shape[1:] == (12, 12) for k, shape in planned)
+    assert ev["config"]["model"]["k"] == 4  # not the 16 that K's resolver gives 12x12
+
+
+def test_training_evaluates_at_every_plan_size(trained, tmp_path, capsys):
+    out, before = trained
+    sizes = "[{grid_size:12,k:15,max_maps:3},{grid_size:8,k:6},{grid_size:8,k:4}]"
+    record = run_in(tmp_path / "run", "trainer.max_epochs=1", SPLITS, f"eval.plan_sizes={sizes}")
+    assert record["status"] == "ok", record["error"]
+    rows = record["results"]
+    settings = {(8, 4), (12, 15), (8, 6)}  # {8, 4} is the run's own: its evaluation, once
+    assert sorted((r["model"], r["split"], r["grid_size"], r["k"]) for r in rows) == sorted(
+        (m, s, g, k) for m in ("vin", "hjvin", "expert") for s in ("test", "detour")
+        for g, k in settings)
+    assert_sane(rows)
+    own = [r for r in rows if (r["grid_size"], r["k"]) == (8, 4)]
+    assert own == before["results"]  # the plan sizes leave the run's own evaluation alone
+    big = {r["split"]: r for r in rows if r["grid_size"] == 12 and r["model"] == "expert"}
+    assert big["test"]["n_trajectories"] == 3 * 7  # max_maps: 3 of the 4 test maps (TINY)
+    assert big["detour"]["n_trajectories"] <= 3 * 7
+    printed = capsys.readouterr().out
+    assert "12x12, K=15:" in printed and "8x8, K=6:" in printed
+
+
+@pytest.mark.parametrize("sizes, said", [
+    ("[{grid_size:100,k:3}]", "eval.plan_sizes[0]={'grid_size': 100, 'k': 3}: grid_size=100"),
+    ("[{grid_size:12,K:3}]", "eval.plan_sizes[0]={'grid_size': 12, 'K': 3}: must be a mapping"),
+    ("[{grid_size:12},{grid_size:12}]", "eval.plan_sizes[1]={'grid_size': 12}: 12x12 with K=16"),
+    ("[{grid_size:12,max_maps:0}]", "max_maps=0 must be an integer >= 1"),
+    ("12", "eval.plan_sizes=12: must be a list"),
+])
+def test_a_bad_plan_size_fails_in_one_line_before_training(tmp_path, capsys, sizes, said):
+    with pytest.raises(SystemExit) as stopped:
+        run_in(tmp_path / "run", f"eval.plan_sizes={sizes}")
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("error: eval.plan_sizes") and said in err
+    assert not (tmp_path / "run" / "vin").exists()  # nothing trained
