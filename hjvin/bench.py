@@ -29,8 +29,10 @@ from hjvin.store import load_splits
 
 BENCHES: dict[str, Callable[[argparse.Namespace], None]] = {}
 
-# the issue's targets for the training split at the default parameters (5000 16x16 domains)
-DATA_TARGETS = {"train": (3.0, 300.0)}  # split: (seconds, MB)
+# the issues' targets for the training split (5000 domains): at the default parameters (16x16;
+# MB: numpy peak or RSS growth) and at 64x64 (MB: RSS growth, the peak RSS that
+# `python -m hjvin.data` adds to its 40 MB of imports; this process's torch adds ~400 MB more)
+DATA_TARGETS = {("train", 16): (3.0, 300.0), ("train", 64): (60.0, 1000.0)}  # (seconds, MB)
 
 
 def bench(name: str):
@@ -45,28 +47,34 @@ def max_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # Linux: KiB
 
 
-def measure_split(split: str, repeats: int) -> dict:
-    """Time ``repeats`` generations of one split (no cache), then one more under tracemalloc.
-    Run in a fresh process, so the RSS growth of the first run is this split's alone."""
+def measure_split(split: str, repeats: int, grid_size: int = 16, traced: bool = True) -> dict:
+    """Time ``repeats`` generations of one split (no cache), then one more under tracemalloc
+    (if ``traced``). Run in a fresh process, so the RSS growth of the first run is this split's
+    alone. A ``grid_size`` other than 16: the default parameters at that size, with obstacles
+    as conf/data scales them (the same density)."""
+    from hjvin.config import obstacles_for_grid
+
     params = DataParams()
+    if grid_size != params.grid_size:
+        params = DataParams(grid_size=grid_size, max_obstacles=obstacles_for_grid(grid_size))
     before = max_rss_mb()
-    times, rss = [], 0.0
+    times = []
     for i in range(repeats):
         start = time.perf_counter()
         data = generate_split(params, split)
         times.append(time.perf_counter() - start)
         if i == 0:
-            rss = max_rss_mb() - before
+            first = {"domains": data.n_maps, "pairs": len(data.pair_map), "draws": data.draws,
+                     "rss_growth_mb": max_rss_mb() - before, "peak_rss_mb": max_rss_mb()}
         del data
-    tracemalloc.start()  # numpy reports its buffers to tracemalloc
-    data = generate_split(params, split)
-    peak = tracemalloc.get_traced_memory()[1] / 2**20
-    tracemalloc.stop()
-    return {
-        "split": split, "domains": data.n_maps, "pairs": len(data.pair_map),
-        "draws": data.draws, "times": times, "median": statistics.median(times),
-        "numpy_peak_mb": peak, "rss_growth_mb": rss,
-    }
+    peak = None
+    if traced:
+        tracemalloc.start()  # numpy reports its buffers to tracemalloc
+        generate_split(params, split)
+        peak = tracemalloc.get_traced_memory()[1] / 2**20
+        tracemalloc.stop()
+    return {"split": split, "grid": grid_size, **first, "times": times,
+            "median": statistics.median(times), "numpy_peak_mb": peak}
 
 
 def verdict(value: float, target: float | None) -> str:
@@ -77,27 +85,36 @@ def verdict(value: float, target: float | None) -> str:
 
 @bench("data")
 def bench_data(args: argparse.Namespace) -> None:
-    """Generation of the default train split (5000 maps x 7 paths) and the detour split."""
+    """Generation of the default train split (5000 maps x 7 paths), the detour split, and the
+    train split at a larger grid (``--grid``, 64 by default; 0: not)."""
     p = DataParams()
     print(f"data generation, no cache: {p.grid_size}x{p.grid_size}, "
           f"max_obstacles={p.max_obstacles}, {p.paths_per_domain} paths per domain, "
           f"median of {args.repeats} runs, each split in a fresh process")
+    jobs = [("train", args.repeats, 16, True), ("detour", args.repeats, 16, True)]
+    if args.grid and args.grid != 16:  # the same density of obstacles
+        print(f"{args.grid}x{args.grid}: the same parameters, obstacles at the same density, "
+              f"median of {args.grid_repeats} run(s), no tracemalloc run")
+        jobs.append(("train", args.grid_repeats, args.grid, False))
     rows = []
-    for split in ("train", "detour"):
+    for job in jobs:
         with ProcessPoolExecutor(1, mp_context=mp.get_context("spawn")) as pool:
-            rows.append(pool.submit(measure_split, split, args.repeats).result())
-    head = (f"{'split':<7}{'domains':>8}{'pairs':>8}{'draws':>7}{'median s':>10}  {'target':<10}"
-            f"{'numpy peak MB':>14}{'RSS growth MB':>14}  {'target':<10}  runs s")
+            rows.append(pool.submit(measure_split, *job).result())
+    head = (f"{'split':<7}{'grid':>6}{'domains':>8}{'pairs':>9}{'draws':>7}{'median s':>10}  "
+            f"{'target':<10}{'numpy peak MB':>14}{'RSS growth MB':>14}{'peak RSS MB':>12}  "
+            f"{'target':<10}  runs s")
     print(head)
     for r in rows:
-        seconds, megabytes = DATA_TARGETS.get(r["split"], (None, None))
-        memory = max(r["numpy_peak_mb"], r["rss_growth_mb"])
-        print(f"{r['split']:<7}{r['domains']:>8}{r['pairs']:>8}{r['draws']:>7}"
+        seconds, megabytes = DATA_TARGETS.get((r["split"], r["grid"]), (None, None))
+        memory = r["rss_growth_mb"] if r["numpy_peak_mb"] is None else max(
+            r["numpy_peak_mb"], r["rss_growth_mb"])
+        numpy_peak = "-" if r["numpy_peak_mb"] is None else f"{r['numpy_peak_mb']:.1f}"
+        print(f"{r['split']:<7}{r['grid']:>6}{r['domains']:>8}{r['pairs']:>9}{r['draws']:>7}"
               f"{r['median']:>10.2f}  {verdict(r['median'], seconds):<10}"
-              f"{r['numpy_peak_mb']:>14.1f}{r['rss_growth_mb']:>14.1f}  "
+              f"{numpy_peak:>14}{r['rss_growth_mb']:>14.1f}{r['peak_rss_mb']:>12.1f}  "
               f"{verdict(memory, megabytes):<10}  "
               + " ".join(f"{t:.2f}" for t in r["times"]))
-    train, detour = rows
+    train, detour = rows[:2]
     print(f"detour / train time per kept domain: "
           f"{(detour['median'] / detour['domains']) / (train['median'] / train['domains']):.1f}x")
 
@@ -302,6 +319,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--steps", type=int, default=20, help="optimizer steps per timed run")
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--data-dir", default="outputs/data", help="dataset cache folder")
+    parser.add_argument("--grid", type=int, default=64,
+                        help="data: also the train split at this grid size (0: not)")
+    parser.add_argument("--grid-repeats", type=int, default=1,
+                        help="data: timed runs at --grid (median reported)")
     parser.add_argument("--epochs", type=int, default=30, help="recipe: epochs per run")
     parser.add_argument("--budget", type=float, default=600, help="recipe: seconds per run")
     parser.add_argument("--jobs", type=int, default=2, help="recipe: runs in parallel")

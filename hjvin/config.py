@@ -12,7 +12,7 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
-from hjvin.datasets import DataParams
+from hjvin.datasets import TIE_BREAKS, DataParams
 from hjvin.errors import ConfigError
 from hjvin.evaluation import check_splits
 
@@ -103,6 +103,7 @@ def data_params(cfg: DictConfig) -> DataParams:
         max_obstacles=check_int(cfg, "data.max_obstacles", 0),
         max_obstacle_size=check_int(cfg, "data.max_obstacle_size", 1, size),
         corner_cutting=check_bool(cfg, "data.corner_cutting"),
+        tie_break=check_choice(cfg, "data.tie_break", TIE_BREAKS),
         detour_max_start_distance=check_int(cfg, "data.detour.max_start_distance", 1, size),
         detour_min_ratio=check_float(cfg, "data.detour.min_ratio", 1.0, 1e6),
         detour_min_extra_steps=check_int(cfg, "data.detour.min_extra_steps", 0),

@@ -19,6 +19,7 @@ from hjvin.experts import (
     mask_to_bits,
     optimal_actions,
     policy_steps,
+    random_tie_policy,
     rollout_expert,
     sample_starts,
 )
@@ -30,6 +31,10 @@ GENERATOR_VERSION = 1  # bump when generation changes: it is part of every cache
 # general maps qualify; on 16x16 about 1 in 13 has a detour start), within these bounds.
 DRAWS_PER_KEPT = {"train": 1.3, "val": 1.3, "test": 1.3, "detour": 16.0}
 DRAW_BATCH = (64, 20000)
+# map cells whose expert tables (distances, moves, optimal sets, policy: ~100 bytes a cell) are
+# held at once; maps are judged and labelled this many at a time
+CHUNK_CELLS = 1 << 20
+TIE_BREAKS = ("first", "random")  # data.tie_break: which optimal action the expert takes
 
 
 @dataclass(frozen=True)
@@ -46,10 +51,15 @@ class DataParams:
     max_obstacles: int = 50
     max_obstacle_size: int = 2
     corner_cutting: bool = True
+    tie_break: str = "first"  # or "random": docs/method.md#the-tie-rule
     detour_max_start_distance: int = 2
     detour_min_ratio: float = 3.0
     detour_min_extra_steps: int = 6
     max_draws_factor: int = 200  # give up after this many draws per wanted map
+
+    def __post_init__(self):
+        if self.tie_break not in TIE_BREAKS:
+            raise ConfigError(f"data.tie_break={self.tie_break!r}: must be one of {', '.join(TIE_BREAKS)}")
 
     def world(self) -> World:
         """The rules the split is generated, labelled and judged under."""
@@ -62,6 +72,8 @@ class DataParams:
 
     def cache_key(self, split: str) -> str:
         keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}
+        if self.tie_break == "first":  # the splits from before the key existed: their keys stay
+            del keyed["tie_break"]
         if split != "detour":  # the detour criterion does not change the general splits
             keyed = {k: v for k, v in keyed.items() if not k.startswith("detour_")}
         keyed.update(split=split, n=self.split_size(split), version=GENERATOR_VERSION)
@@ -149,17 +161,31 @@ def detour_cells(
     )
 
 
+def draw_batch(params: DataParams, split: str, still_wanted: int) -> int:
+    """Maps drawn in the next round: the maps still wanted x the draws one kept map takes on
+    average, within DRAW_BATCH (generate_maps bounds its own temporaries)."""
+    lo, hi = DRAW_BATCH
+    return int(min(max(lo, still_wanted * DRAWS_PER_KEPT[split]), hi))
+
+
 def generate_split(
     params: DataParams,
     split: str,
     exclude: set[bytes] = frozenset(),
 ) -> GridData:
     """Draw maps until ``n_<split>`` new ones qualify: enough reachable starts (general) or at
-    least one detour start (detour), and not in ``exclude`` (maps of earlier splits)."""
+    least one detour start (detour), and not in ``exclude`` (maps of earlier splits).
+
+    Memory stays bounded by the chunk sizes, not the split's: a drawn round is judged
+    CHUNK_CELLS at a time, and only the kept maps (obstacles, goal, packed start candidates)
+    are held until every map is drawn; then the starts are drawn (from the same stream, after
+    the maps, as always) and the kept maps labelled chunk by chunk, their expert recomputed."""
     n_wanted = params.split_size(split)
     # each split has its own seed stream: SeedSequence(seed, split index)
     rng = np.random.default_rng([params.seed, SPLITS.index(split)])
+    detour = split == "detour"
     k = params.paths_per_domain
+    per = max(1, CHUNK_CELLS // params.grid_size**2)
     seen = set(exclude)
     parts: list[tuple] = []
     kept = draws = 0
@@ -170,68 +196,107 @@ def generate_split(
                 f"split {split!r}: only {kept} of {n_wanted} maps qualified in {draws} draws "
                 f"(data.grid_size={params.grid_size}, data.max_obstacles={params.max_obstacles}, "
                 + (
-                    "data.detour.*" if split == "detour"
+                    "data.detour.*" if detour
                     else f"data.paths_per_domain={params.paths_per_domain}"
                 )
                 + "): relax the criterion or raise data.max_draws_factor"
             )
-        lo, hi = DRAW_BATCH
-        batch = int(min(max(lo, (n_wanted - kept) * DRAWS_PER_KEPT[split]), hi))
+        batch = draw_batch(params, split, n_wanted - kept)
         obstacles, goals = generate_maps(
             batch, params.grid_size, params.max_obstacles, params.max_obstacle_size, rng
         )
         draws += batch
-        dist, allowed = goal_distances(obstacles, goals, params.world())
-        opt = optimal_actions(dist, allowed)
-        policy = expert_policy(opt)
-        if split == "detour":
-            candidates = detour_cells(policy_steps(policy, goals), goals, params)
-            ok = candidates.reshape(batch, -1).any(1)
-        else:
-            candidates = policy >= 0
-            ok = candidates.reshape(batch, -1).sum(1) >= k
         digests = _digests(obstacles, goals)
-        take = []
-        for i in np.flatnonzero(ok):
+        for lo in range(0, batch, per):  # maps are taken in order: judge them a chunk at a time
             if kept == n_wanted:
                 break
-            if digests[i] not in seen:  # disjoint from earlier splits and from itself
-                seen.add(digests[i])
-                take.append(i)
-                kept += 1
-        idx = np.array(take, dtype=np.int64)
-        parts.append((obstacles[idx], goals[idx], dist[idx], opt[idx], policy[idx], candidates[idx]))
-    return _label(params, parts, draws, rng, detour=split == "detour")
+            chunk = slice(lo, lo + per)
+            candidates = start_candidates(obstacles[chunk], goals[chunk], params, detour)
+            counts = candidates.reshape(len(candidates), -1).sum(1)
+            ok = counts >= (1 if detour else k)
+            take = []
+            for i in np.flatnonzero(ok):
+                if kept == n_wanted:
+                    break
+                if digests[lo + i] not in seen:  # disjoint from earlier splits and from itself
+                    seen.add(digests[lo + i])
+                    take.append(i)
+                    kept += 1
+            idx = np.array(take, dtype=np.int64)
+            packed = np.packbits(candidates[idx].reshape(len(idx), params.grid_size**2), axis=1)
+            parts.append((obstacles[chunk][idx], goals[chunk][idx], packed, counts[idx]))
+    tie_rng = None
+    if params.tie_break == "random":  # a stream of its own: the starts stay those of "first"
+        tie_rng = np.random.default_rng(np.random.SeedSequence([params.seed, SPLITS.index(split)])
+                                        .spawn(1)[0])
+    return _label(params, parts, draws, rng, tie_rng, detour)
 
 
-def _label(params, parts, draws, rng, detour: bool) -> GridData:
-    obstacles, goals, dist, opt, policy, candidates = (np.concatenate(p) for p in zip(*parts, strict=True))
-    n, k = len(obstacles), params.paths_per_domain
-    if detour:  # up to k distinct detour starts per map
-        n_cand = candidates.reshape(n, -1).sum(1)
-        starts = sample_starts(candidates, min(k, int(n_cand.max())), rng)
-        use = np.arange(starts.shape[1])[None, :] < np.minimum(n_cand, k)[:, None]
-        traj_map = np.nonzero(use)[0]
-        traj_start = starts[use]
-    else:
-        traj_map = np.repeat(np.arange(n), k)
-        traj_start = sample_starts(candidates, k, rng).reshape(-1, 2)
-    paths = rollout_expert(policy, dist, traj_map, traj_start, goals)
-    pair_map = paths.traj_map[paths.pair_traj]
-    r, c = paths.pair_pos[:, 0], paths.pair_pos[:, 1]
-    opt_cells = opt[pair_map, :, r, c]
+def start_candidates(
+    obstacles: np.ndarray, goals: np.ndarray, params: DataParams, detour: bool
+) -> np.ndarray:
+    """``N x H x W`` bool: the cells a path may start from, every reachable cell but the goal
+    (general splits) or the detour starts (docs/method.md#the-detour-set). The detour
+    criterion reads the first-tie expert's path length whatever ``data.tie_break`` says: the
+    split's maps do not depend on it. Its moves are those of any other shortest path (exact cost
+    ties are paths of the same numbers of straight and diagonal moves), so the random-tie path
+    that labels the start is as long."""
+    dist, allowed = goal_distances(obstacles, goals, params.world())
+    opt = optimal_actions(dist, allowed)
+    if detour:
+        return detour_cells(policy_steps(expert_policy(opt), goals), goals, params)
+    return opt.any(1)  # where the expert has an action
+
+
+def _label(params, parts, draws, rng, tie_rng, detour: bool) -> GridData:
+    """Draw the starts and roll the expert out from them, CHUNK_CELLS of map at a time (the
+    rng draws of the chunks, in order, are those of the whole at once)."""
+    obstacles, goals, packed, counts = (np.concatenate(p) for p in zip(*parts, strict=True))
+    del parts
+    n, h, w = obstacles.shape
+    k = params.paths_per_domain
+    n_starts = min(k, int(counts.max())) if detour else k  # up to k distinct detour starts a map
+    world = params.world()
+    per = max(1, CHUNK_CELLS // (h * w))
+    out: dict[str, list] = {name: [] for name in (
+        "traj_map", "traj_start", "traj_steps", "traj_cost",
+        "pair_map", "pair_pos", "pair_action", "pair_opt", "pair_traj")}
+    n_traj = 0
+    for lo in range(0, n, per):
+        obs, gl = obstacles[lo : lo + per], goals[lo : lo + per]
+        m = len(obs)
+        candidates = np.unpackbits(packed[lo : lo + per], axis=1, count=h * w).view(bool)
+        starts = sample_starts(candidates.reshape(m, h, w), n_starts, rng)
+        if detour:
+            use = np.arange(n_starts)[None, :] < np.minimum(counts[lo : lo + per], k)[:, None]
+            traj_map, traj_start = np.nonzero(use)[0], starts[use]
+        else:
+            traj_map, traj_start = np.repeat(np.arange(m), k), starts.reshape(-1, 2)
+        dist, allowed = goal_distances(obs, gl, world)
+        opt = optimal_actions(dist, allowed)
+        # data.tie_break=random: the paths follow the drawn actions, so every label is the move
+        # its path makes next (docs/method.md#the-tie-rule)
+        policy = expert_policy(opt) if tie_rng is None else random_tie_policy(opt, tie_rng)
+        paths = rollout_expert(policy, dist, traj_map, traj_start, gl)
+        pair_map = paths.traj_map[paths.pair_traj]
+        r, c = paths.pair_pos[:, 0], paths.pair_pos[:, 1]
+        for name, value in (
+            ("traj_map", (traj_map + lo).astype(np.int32)),
+            ("traj_start", traj_start.astype(np.int16)),
+            ("traj_steps", paths.traj_steps.astype(np.int16)),
+            ("traj_cost", paths.traj_cost.astype(np.float32)),
+            ("pair_map", (pair_map + lo).astype(np.int32)),
+            ("pair_pos", paths.pair_pos.astype(np.int16)),
+            ("pair_action", paths.pair_action.astype(np.int8)),
+            ("pair_opt", mask_to_bits(opt[pair_map, :, r, c])),
+            ("pair_traj", (paths.pair_traj + n_traj).astype(np.int32)),
+        ):
+            out[name].append(value)
+        n_traj += len(traj_map)
     return GridData(
         obstacles=obstacles,
         goals=goals.astype(np.int16),
-        traj_map=traj_map.astype(np.int32),
-        traj_start=traj_start.astype(np.int16),
-        traj_steps=paths.traj_steps.astype(np.int16),
-        traj_cost=paths.traj_cost.astype(np.float32),
-        pair_map=pair_map.astype(np.int32),
-        pair_pos=paths.pair_pos.astype(np.int16),
-        pair_action=paths.pair_action.astype(np.int8),
-        pair_opt=mask_to_bits(opt_cells),
-        pair_traj=paths.pair_traj.astype(np.int32),
-        world=params.world(),
+        **{name: np.concatenate(values) for name, values in out.items()},
+        world=world,
         draws=draws,
     )

@@ -2,8 +2,14 @@
 the expert's policy, and its paths from random starts. Vectorised across domains.
 
 Distances are the fixed point of Bellman-Ford relaxation over the 8-connected free graph
-(costs 1 and sqrt 2), run on all maps at once; on a graph with positive costs that fixed point
-is exactly what Dijkstra returns, without a priority queue per map.
+(costs 1 and sqrt 2), run on many maps at once; on a graph with positive costs that fixed point
+is exactly what Dijkstra returns, without a priority queue per map. The relaxation runs as
+directional sweeps (Gauss-Seidel: row by row down, then up, column by column right, then left,
+each row taking the values its neighbour row got in the same sweep), so a path needs one sweep
+per change of direction rather than one Jacobi round per move: about 20 sweeps on 64x64 maps
+where Jacobi rounds needed a hundred. Every update is the same ``neighbour + move cost`` sum a
+Jacobi round makes, so both reach the same fixed point (bit for bit on the maps compared, at
+most an ulp apart where the Jacobi rounds stopped within ``TIE_TOL`` of it).
 """
 
 from __future__ import annotations
@@ -15,27 +21,91 @@ import numpy as np
 from hjvin.gridworld import COSTS, DELTAS, N_ACTIONS, World, shift
 
 TIE_TOL = 1e-9  # two path costs this close are equal: s + d*sqrt(2) sums of the same (s, d)
+SWEEP_CELLS = 1 << 19  # map cells relaxed together (~64 bytes a cell): larger is no faster
 
 
 def goal_distances(obstacles: np.ndarray, goals: np.ndarray, world: World):
     """Shortest path cost from every cell to the goal under ``world``'s moves, ``N x H x W``
     float64 (inf: unreachable, or an obstacle). Also returns the move table ``N x A x H x W``
     of :meth:`World.move_allowed`."""
-    n = obstacles.shape[0]
+    n, h, w = obstacles.shape
     allowed = world.move_allowed(obstacles)
-    dist = np.full(obstacles.shape, np.inf)
-    dist[np.arange(n), goals[:, 0], goals[:, 1]] = 0.0
-    active = np.arange(n)  # maps still changing: converged ones drop out of the loop
-    while active.size:
-        d = dist[active]
-        best = d.copy()
-        for a, (dr, dc) in enumerate(world.deltas):
-            cand = shift(d, dr, dc, np.inf) + world.costs[a]
-            np.minimum(best, np.where(allowed[active, a], cand, np.inf), out=best)
-        changed = (best < d - TIE_TOL).reshape(active.size, -1).any(1)
-        dist[active] = best
-        active = active[changed]
+    dist = np.empty(obstacles.shape)
+    per = max(1, SWEEP_CELLS // (h * w))
+    for lo in range(0, n, per):
+        part = slice(lo, lo + per)
+        dist[part] = _sweep(obstacles[part], goals[part], allowed[part], world)
     return dist, allowed
+
+
+def _move_tables(obstacles, goals, allowed, world):
+    """Per move, an ``H x W x N`` float64 table: the move's cost where it is allowed, inf
+    elsewhere, so that neighbour + table is the candidate distance. Moves allowed exactly
+    between two free cells (all with corner cutting, the straight ones without) share one table
+    per cost, inf on blocked cells only: a blocked neighbour's own distance is inf, as long as
+    no move leaves a blocked cell and no goal is blocked (checked). Returns the stacked tables
+    and the table of each move."""
+    free = ~obstacles
+    free_t = np.ascontiguousarray(free.transpose(1, 2, 0))
+    n = len(obstacles)
+    shareable = not (allowed & obstacles[:, None]).any() and free[np.arange(n), goals[:, 0],
+                                                                  goals[:, 1]].all()
+    tables, index, shared = [], [], {}
+    for a, (dr, dc) in enumerate(world.deltas):
+        cost = float(world.costs[a])
+        if shareable and np.array_equal(allowed[:, a], free & shift(free, dr, dc, False)):
+            if cost not in shared:
+                shared[cost] = len(tables)
+                tables.append(np.where(free_t, cost, np.inf))
+            index.append(shared[cost])
+        else:
+            index.append(len(tables))
+            tables.append(np.where(allowed[:, a].transpose(1, 2, 0), cost, np.inf))
+    return np.stack(tables), index
+
+
+def _sweep(obstacles, goals, allowed, world) -> np.ndarray:
+    """:func:`goal_distances` of a few maps, maps last (``H x W x N``) so that every update is
+    one vector operation over a row (or column) of all maps; maps that stop changing are
+    dropped (when half of them have: compacting costs a copy)."""
+    n, h, w = obstacles.shape
+    tables, table_of = _move_tables(obstacles, goals, allowed, world)
+    v = np.full((h, w, n), np.inf)
+    v[goals[:, 0], goals[:, 1], np.arange(n)] = 0.0
+    out = np.empty((h, w, n))
+    cols = np.arange(n)  # the map of each column of v
+    buf = np.empty((max(h, w), n))
+    # (axis, direction): a sweep along rows (axis 0) or columns, forwards (+1) or backwards,
+    # and the moves it relaxes: those toward the row/column it has just finished
+    sweeps = [(axis, step, [a for a in range(len(world.deltas)) if world.deltas[a][axis] == -step])
+              for axis, step in ((0, 1), (0, -1), (1, 1), (1, -1))]
+    while True:
+        m = len(cols)
+        before = v.copy()
+        for axis, step, moves in sweeps:
+            size, across = (h, w) if axis == 0 else (w, h)
+            for i in range(1, size) if step > 0 else range(size - 2, -1, -1):
+                prev = i - step
+                for a in moves:
+                    d = int(world.deltas[a][1 - axis])
+                    lo, hi = max(0, -d), min(across, across - d)
+                    cand = buf[lo:hi, :m]
+                    if axis == 0:
+                        src, dst, cost = v[prev, lo + d : hi + d], v[i, lo:hi], tables[table_of[a], i, lo:hi]
+                    else:
+                        src, dst, cost = v[lo + d : hi + d, prev], v[lo:hi, i], tables[table_of[a], lo:hi, i]
+                    np.add(src, cost, out=cand)
+                    np.minimum(dst, cand, out=dst)
+        changed = (v < before - TIE_TOL).reshape(-1, m).any(0)
+        n_changed = int(changed.sum())
+        if n_changed == 0:
+            out[:, :, cols] = v
+            return np.ascontiguousarray(out.transpose(2, 0, 1))
+        if n_changed <= m // 2:
+            out[:, :, cols[~changed]] = v[:, :, ~changed]
+            cols = cols[changed]
+            v = np.ascontiguousarray(v[:, :, changed])
+            tables = np.ascontiguousarray(tables[..., changed])
 
 
 def optimal_actions(dist: np.ndarray, allowed: np.ndarray) -> np.ndarray:
@@ -54,6 +124,17 @@ def expert_policy(opt: np.ndarray) -> np.ndarray:
     """The expert's action at every cell, ``N x H x W`` int64 (-1 where there is none).
     Ties between equally short moves go to the first in action order N S E W NE NW SE SW."""
     return np.where(opt.any(1), opt.argmax(1), -1)
+
+
+def random_tie_policy(opt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Like :func:`expert_policy`, but each cell's action is drawn uniformly among its optimal
+    ones (``data.tie_break=random``): one ``rng.random()`` per cell, in ``N x H x W`` order, so
+    drawing a stack of maps in parts gives the same policies."""
+    n_opt = opt.sum(1)
+    pick = np.minimum((rng.random(n_opt.shape) * n_opt).astype(np.int64), np.maximum(n_opt - 1, 0))
+    rank = np.cumsum(opt, axis=1, dtype=np.int8) - 1  # rank of each optimal action in its cell
+    chosen = opt & (rank == pick[:, None])
+    return np.where(n_opt > 0, chosen.argmax(1), -1)
 
 
 def policy_steps(policy: np.ndarray, goals: np.ndarray) -> np.ndarray:

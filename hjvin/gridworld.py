@@ -18,6 +18,11 @@ N_ACTIONS = len(DELTAS)
 COSTS = np.where(np.abs(DELTAS).sum(1) == 2, np.sqrt(2.0), 1.0)  # Dijkstra edge costs
 
 
+# obstacle-mask cells (maps x obstacles x side) built at once: the draws are made for all maps
+# first, so chunking the masks leaves the maps unchanged and bounds memory at any grid size
+MASK_CELLS = 1 << 22
+
+
 def generate_maps(
     n: int,
     size: int,
@@ -37,14 +42,18 @@ def generate_maps(
     sides = np.ceil(rng.random((n, max_obstacles)) * max_obstacle_size).astype(np.int64)
     sides = np.maximum(sides, 1)
     corners = rng.integers(0, size, size=(n, max_obstacles, 2))
-    lo, hi = corners, corners + sides[..., None]  # half-open [lo, hi)
-    covers_goal = np.all((lo <= goals[:, None]) & (goals[:, None] < hi), axis=-1)
-    keep = ~covers_goal
+    obstacles = np.empty((n, size, size), dtype=bool)
     idx = np.arange(size)
-    rows = (lo[..., 0, None] <= idx) & (idx < hi[..., 0, None]) & keep[..., None]  # N x O x H
-    cols = (lo[..., 1, None] <= idx) & (idx < hi[..., 1, None])  # N x O x W
-    # any over obstacles of rows & cols, as one batched matrix product
-    obstacles = np.matmul(rows.transpose(0, 2, 1).astype(np.float32), cols.astype(np.float32)) > 0
+    per = max(1, MASK_CELLS // (max(1, max_obstacles) * size))  # maps per chunk of the masks
+    for s in range(0, n, per):
+        lo = corners[s : s + per]
+        hi = lo + sides[s : s + per, :, None]  # half-open [lo, hi)
+        keep = ~np.all((lo <= goals[s : s + per, None]) & (goals[s : s + per, None] < hi), axis=-1)
+        rows = (lo[..., 0, None] <= idx) & (idx < hi[..., 0, None]) & keep[..., None]  # N x O x H
+        cols = (lo[..., 1, None] <= idx) & (idx < hi[..., 1, None])  # N x O x W
+        # any over obstacles of rows & cols, as one batched matrix product
+        obstacles[s : s + per] = np.matmul(rows.transpose(0, 2, 1).astype(np.float32),
+                                           cols.astype(np.float32)) > 0
     obstacles[:, 0, :] = obstacles[:, -1, :] = True
     obstacles[:, :, 0] = obstacles[:, :, -1] = True
     return obstacles, goals

@@ -9,6 +9,8 @@ paths_per_domain: 7       # random starts, one Dijkstra path each
 max_obstacles: ${obstacles_for_grid:${data.grid_size}}  # 50 on 16x16 (public PyTorch VIN), same density elsewhere
 max_obstacle_size: 2
 corner_cutting: true      # diagonal moves between two blocked cells allowed (public VIN)
+tie_break: first          # the expert's move among optimal ones: first (N S E W NE NW SE SW order) or random
+                          # (uniform, drawn from the data seed; its paths follow it): docs/method.md#the-tie-rule
 max_draws_factor: 200     # give up after this many map draws per wanted map
 batch_size: 8             # maps per batch (each with all its labelled states)
 dir: ${paths.output_dir}/data   # dataset cache
