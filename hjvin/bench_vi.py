@@ -10,6 +10,8 @@ and 64x64 K=80, three ways, interleaved in one run so that machine noise hits al
 - ``fused``: our loop as one autograd node with the hand-written backward (hjvin/vi_loop.py),
   what training runs.
 
+``autograd`` and ``fused`` share the compiled reward convolution (``vi_loop.reward_conv``).
+
 Prints median milliseconds per step and the ratios to ``conv2d``; the target is ``fused`` at
 least 3x faster than ``conv2d`` at every size (5x the stretch). Not a test: nothing fails.
 """
@@ -33,8 +35,11 @@ TARGET, STRETCH = 3.0, 5.0
 
 
 def conv2d_q(net: VIN, images: torch.Tensor) -> torch.Tensor:
-    """Q after K iterations of ``conv2d(cat[R, V], [q; w])`` and a channel max."""
-    r = net.reward(images)
+    """Q after K iterations of ``conv2d(cat[R, V], [q; w])`` and a channel max. The reward is
+    ours, r(h(X)) folded into one 3x3 kernel, but through ``F.conv2d`` (the public VIN runs h
+    and r as two convolutions, 150 channels between them: slower still)."""
+    kernel = torch.einsum("oc,cikl->oikl", net.r.weight[:, :, 0, 0], net.h.weight)
+    r = F.conv2d(images, kernel, net.r.weight[:, :, 0, 0] @ net.h.bias, padding=1)
     kernel = torch.cat([net.vi.q.weight, net.vi.w], 1)
     q = net.vi.q(r)
     v = q.max(1, keepdim=True).values

@@ -6,11 +6,10 @@ Both run value iteration once per map and gather Q at every labelled state of th
 from __future__ import annotations
 
 import torch
-import torch.nn.functional as F
 from torch import nn
 
 from hjvin.gridworld import DELTAS, N_ACTIONS
-from hjvin.vi_loop import BACKUPS, available, fused_loop, taps
+from hjvin.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
 
 
 def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | None = None) -> torch.Tensor:
@@ -178,7 +177,7 @@ class Planner(nn.Module):
         """
         r = self.r.weight[:, :, 0, 0]  # 1 x l_h
         kernel = torch.einsum("oc,cikl->oikl", r, self.h.weight)
-        return F.conv2d(images, kernel, r @ self.h.bias, padding=1)
+        return reward_conv(images, kernel, r @ self.h.bias)
 
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
         return {}

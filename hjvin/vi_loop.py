@@ -292,3 +292,67 @@ def fused_loop(reward, qw, kernel, l, g, pad, lam: float, kind: int, shape: tupl
         return FusedValueIteration.apply(reward, qw, kernel, l, g, pad, lam, kind, shape, k)
     arrays = [t.detach().contiguous().numpy() for t in (reward, qw, kernel, l, g, pad)]
     return _run(arrays, lam, kind, shape, k, False)[:2]
+
+
+@_jit
+def _reward_forward(images, kern, bias, h, w, out):
+    n_maps, n_in = images.shape[:2]
+    padded = np.zeros((h + 2, w + 2), images.dtype)
+    for b in range(n_maps):
+        out[b, :] = bias
+        for ch in range(n_in):
+            _fill_padded(padded, images[b, ch], 0.0, h, w)
+            for r in range(h):
+                for c in range(w):
+                    acc = out[b, r * w + c]
+                    for dr in range(3):
+                        for dc in range(3):
+                            acc += kern[ch, 3 * dr + dc] * padded[r + dr, c + dc]
+                    out[b, r * w + c] = acc
+
+
+@_jit
+def _reward_backward(images, d_out, h, w, d_kern):
+    n_maps, n_in = images.shape[:2]
+    padded = np.zeros((h + 2, w + 2), images.dtype)
+    for b in range(n_maps):
+        for ch in range(n_in):
+            _fill_padded(padded, images[b, ch], 0.0, h, w)
+            for r in range(h):
+                for c in range(w):
+                    d = d_out[b, r * w + c]
+                    for dr in range(3):
+                        for dc in range(3):
+                            d_kern[ch, 3 * dr + dc] += d * padded[r + dr, c + dc]
+
+
+class RewardConv(torch.autograd.Function):
+    """R = conv2d(X, kernel, bias, padding=1) for a one-channel output and an input that needs
+    no gradient (the map images): mkldnn's backward of this tiny convolution costs as much as a
+    16x16 map's whole value-iteration loop. images ``B x C x HW``, kernel ``C x 9``, bias ``1``."""
+
+    @staticmethod
+    def forward(ctx, images, kernel, bias, shape: tuple[int, int]):
+        x = images.detach().contiguous().numpy()
+        out = np.empty((x.shape[0], x.shape[2]), x.dtype)
+        _reward_forward(x, kernel.detach().contiguous().numpy(), float(bias), *shape, out)
+        ctx.x, ctx.shape, ctx.kernel_shape = x, shape, kernel.shape
+        return torch.from_numpy(out)
+
+    @staticmethod
+    def backward(ctx, d_out):
+        d = d_out.detach().contiguous().numpy()
+        d_kern = np.zeros(ctx.kernel_shape, d.dtype)
+        with flush_subnormals():
+            _reward_backward(ctx.x, d, *ctx.shape, d_kern)
+        return None, torch.from_numpy(d_kern), d_out.sum().reshape(1), None
+
+
+def reward_conv(images: torch.Tensor, kernel: torch.Tensor, bias: torch.Tensor) -> torch.Tensor:
+    """``conv2d(images, kernel, bias, padding=1)`` (``B x C x H x W`` -> ``B x 1 x H x W``) for a
+    one-channel kernel ``1 x C x 3 x 3``, compiled on the CPU (images get no gradient)."""
+    b, c, h, w = images.shape
+    if not (available(images) and kernel.shape[0] == 1 and not images.requires_grad):
+        return torch.nn.functional.conv2d(images, kernel, bias, padding=1)
+    out = RewardConv.apply(images.reshape(b, c, h * w), kernel.reshape(c, 9), bias, (h, w))
+    return out.view(b, 1, h, w)

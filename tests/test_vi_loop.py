@@ -110,3 +110,19 @@ def test_subnormals_are_flushed_only_inside_the_loop():
     with vi_loop.flush_subnormals():
         pass
     assert (tiny * 1.0).item() != 0.0
+
+
+@pytest.mark.parametrize("dtype", [torch.float64, torch.float32])
+def test_reward_conv_equals_conv2d(dtype):
+    torch.manual_seed(2)
+    x = images(3, 6, 9).to(dtype)
+    kernel = torch.randn(1, 2, 3, 3, dtype=dtype, requires_grad=True)
+    bias = torch.randn(1, dtype=dtype, requires_grad=True)
+    weights = torch.randn(3, 1, 6, 9, dtype=dtype)
+    grads = []
+    for fn in (vi_loop.reward_conv, lambda x, k, b: F.conv2d(x, k, b, padding=1)):
+        out = fn(x, kernel, bias)
+        grads.append((out.detach(), *torch.autograd.grad((out * weights).sum(), (kernel, bias))))
+    tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {}
+    for ours, reference in zip(*grads, strict=True):
+        torch.testing.assert_close(ours, reference, **tol)
