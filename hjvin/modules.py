@@ -228,6 +228,7 @@ class HJVIN(Planner):
 
     ``lam_schedule="anneal"``: lam_t = 1 - (1 - lam_start) * 0.5 ** (t / lam_halving_steps),
     capped at ``lam`` (the gap to 1 halves every ``lam_halving_steps`` training steps).
+    ``margin_reward``: the margin from R (``full``) or from R without the goal (``no_goal``).
     """
 
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "shift",
@@ -236,19 +237,22 @@ class HJVIN(Planner):
                  margin: str = "calibrated", zero_level: str = "fixed", theta_init: float = 1.0,
                  backup: str = "safety", failure_padding: bool = True, failure_gap: float = 1.0,
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
-                 lam_halving_steps: int = 2000):
+                 lam_halving_steps: int = 2000, margin_reward: str = "full"):
         if margin not in ("calibrated", "thesis"):
             raise ValueError(f"model.margin={margin!r}: must be calibrated or thesis")
         if zero_level not in ("fixed", "learned"):
             raise ValueError(f"model.zero_level={zero_level!r}: must be fixed or learned")
         if lam_schedule not in ("fixed", "anneal"):
             raise ValueError(f"model.lam_schedule={lam_schedule!r}: must be fixed or anneal")
+        if margin_reward not in ("full", "no_goal"):
+            raise ValueError(f"model.margin_reward={margin_reward!r}: must be full or no_goal")
         first_lam = lam if lam_schedule == "fixed" else min(lam_start, lam)
         super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, first_lam), k, l_h,
                          l_q, reward_init, cell_reward)
         self.failure_gap = float(failure_gap)
         self.margin = margin
         self.zero_level = zero_level
+        self.margin_reward = margin_reward
         self.lam_schedule = (lam_schedule, float(lam), float(lam_start), int(lam_halving_steps))
         self.theta = nn.Parameter(torch.tensor(float(theta_init)))
         learn_b = margin == "calibrated" and zero_level == "learned"
@@ -290,7 +294,18 @@ class HJVIN(Planner):
             return torch.zeros_like(self.theta)
         return -self.theta * self.r_zero if self.zero_level == "fixed" else self.b
 
+    def margin_source(self, images: torch.Tensor, reward: torch.Tensor) -> torch.Tensor:
+        """The reward the margin l is built from: R itself (``margin_reward="full"``), or R of
+        the map without its goal (``"no_goal"``). R is a 3x3 convolution of the obstacle and goal
+        channels, so with ``full`` an obstacle next to the goal inherits some of the goal's
+        reward and its l can turn positive: the obstacle counts as safe, right where detour
+        starts lie (docs/method.md#the-goal-in-the-margin)."""
+        if self.margin_reward == "full":
+            return reward
+        return self.reward(torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1))
+
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
+        reward = self.margin_source(images, reward)
         if self.margin == "calibrated" and self.zero_level == "fixed":
             l_margin = torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)
         elif self.margin == "calibrated":

@@ -51,7 +51,7 @@ def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: flo
     l <= -obstacle_level x level. Why these levels: docs/method.md#the-margin.
     """
     out = vin.plan(images)
-    reward, value = out["reward"], out["value"]
+    reward, value = hjvin.margin_source(images, out["reward"]), out["value"]  # h, r are the VIN's
     obstacle = images[:, 0:1] > 0.5
     free = ~obstacle & ~(images[:, 1:2] > 0)
     r_obs, r_free = reward[obstacle], reward[free]

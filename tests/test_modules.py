@@ -561,3 +561,20 @@ def test_calibrate_margin_puts_zero_level_between_obstacles_and_free_cells(obsta
     level = headroom * np.quantile(value[~obstacles], 0.99)
     assert stats["value_level"] == pytest.approx(level, abs=1e-9)
     assert (l[obstacles] <= -level + 1e-9).mean() >= 0.95
+
+
+def test_margin_without_the_goal_does_not_see_the_goal():
+    torch.manual_seed(0)
+    net = HJVIN(5, l_h=6, margin_reward="no_goal", reward_init="default")  # R reads neighbours
+    x = torch.zeros(2, 2, 6, 6)
+    x[:, 0, 2, 3] = 1.0  # an obstacle, next to the goal on map 0 only
+    x[0, 1, 2, 2] = 10.0
+    x[1, 1, 5, 5] = 10.0
+    l = net.plan(x)["l"]
+    assert torch.allclose(l[0, 0, 2, 3], l[1, 0, 2, 3])  # the same obstacle, the same margin
+    full = HJVIN(5, l_h=6, reward_init="default")
+    full.load_state_dict(net.state_dict())
+    l_full = full.plan(x)["l"]
+    assert not torch.allclose(l_full[0, 0, 2, 3], l_full[1, 0, 2, 3])  # R reads the goal
+    with pytest.raises(ValueError, match="model.margin_reward"):
+        HJVIN(5, margin_reward="nope")

@@ -9,6 +9,7 @@ cell_reward: [-10.0, 1.0, -0.5]  # reward_init=obstacle: R on obstacles, per uni
 # --- HJ-VIN only ---
 margin: calibrated       # l = theta * R + b from stage-1 statistics | thesis: l = theta * R
 zero_level: fixed        # calibrated margin: fixed: l = theta * (R - c), c set once | learned: l = theta * R + b, b trained too
+margin_reward: full      # the margin from R (full) | from R of the map without its goal (no_goal: an obstacle next to the goal cannot inherit the goal's reward)
 theta_init: 1.0          # theta of the thesis margin
 calibration:
   maps: 256              # training maps used to measure stage-1 reward / value statistics

@@ -13,6 +13,7 @@ hjvin:
     reward_init: ${model.reward_init}
     cell_reward: ${model.cell_reward}
     margin: ${model.margin}
+    margin_reward: ${model.margin_reward}
     zero_level: ${model.zero_level}
     theta_init: ${model.theta_init}
     backup: ${model.backup}
