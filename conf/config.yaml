@@ -2,6 +2,7 @@
 # `python -m hjvin.evaluate` all compose it. Experiments (conf/experiment/) override it.
 defaults:
   - data: default
+  - world: obstacles        # obstacles (random squares) or maze (perfect mazes): conf/world/
   - model: default
   - planner: [vin, hjvin]   # the planners a run trains, in conf/planner/ (e.g. planner=[vin,hjvin,gppn])
   - trainer: default
@@ -41,6 +42,8 @@ eval:
   plan_sizes: []        # after training, also evaluate eval.splits at other sizes / K: [{grid_size: 28, k: 36, max_maps: 200}, ...]
                         # (k: default the size's K; max_maps: caps data.n_test / n_detour there; rows record grid_size and k)
   horizon_factor: 2.0   # rollout horizon = factor x expert path length (public VIN: 2)
+  slip: 0.0             # probability in [0, 1] that an executed move slips 45 degrees to either side (half each); 0: deterministic
+  slip_samples: 32      # Monte Carlo rollouts per start when slip > 0 (seeded by seed and split); rows add *_se over starts
   image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch
   checkpoint: null      # python -m hjvin.evaluate eval.checkpoint=PATH (a vin/ or hjvin/ *.ckpt)
   npz: null             # ... eval.npz=FILE.npz evaluates on a VIN-format file instead of a split

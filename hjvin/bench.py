@@ -230,6 +230,35 @@ def bench_eval(args: argparse.Namespace) -> None:
           f"(target <= 1000 ms {'ok' if statistics.median(times) <= 1 else 'OVER'})")
 
 
+@bench("slip")
+def bench_slip(args: argparse.Namespace) -> None:
+    """Slipping rollouts (``eval.slip``): 1000 16x16 test maps x 7 starts x 32 samples, after
+    one forward pass per map."""
+    from hjvin.evaluation import expert_table, slip_rng
+
+    torch.set_num_threads(args.threads)
+    data = load_splits(DataParams(), ("test",), args.data_dir)["test"]
+    start = time.perf_counter()
+    policies = {"VIN, untrained": greedy_policy(VIN(20), data)}
+    forward = time.perf_counter() - start
+    policies["expert (rollouts run to the goal)"] = expert_table(data)
+    samples = 32
+    print(f"slip evaluation of {data.n_maps} maps x {len(data.traj_map) // data.n_maps} starts x "
+          f"{samples} samples ({len(data.traj_map) * samples} rollouts); forward pass "
+          f"{forward:.2f} s; median of {args.repeats} runs, rollouts + metrics after it")
+    print(f"{'policy':<36}{'slip':>6}{'median ms':>11}{'success':>9}{'violation':>10}  target")
+    for slip in (0.1, 0.3):
+        for name, policy in policies.items():
+            times = []
+            for _ in range(args.repeats):
+                begin = time.perf_counter()
+                m = evaluate_policy(policy, data, 2.0, slip, samples, slip_rng(0, "test"))
+                times.append(time.perf_counter() - begin)
+            median = statistics.median(times)
+            print(f"{name:<36}{slip:>6g}{median * 1000:>11.0f}{m['success_rate']:>9.3f}"
+                  f"{m['violation_rate']:>10.3f}  <= 2000 ms {'ok' if median <= 2 else 'OVER'}")
+
+
 def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float,
                data_dir: str, seed: int = 0, clip: float | None = None,
                w_init: str | None = None, reward_init: str | None = None) -> dict:

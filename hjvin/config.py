@@ -12,9 +12,10 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
-from hjvin.datasets import TIE_BREAKS, DataParams
+from hjvin.datasets import TIE_BREAKS, WORLDS, DataParams
 from hjvin.errors import ConfigError
 from hjvin.evaluation import check_splits
+from hjvin.mazes import free_cells, maze_maps_bound
 
 
 def k_for_grid(grid_size: int) -> int:
@@ -89,9 +90,23 @@ def check_bool(cfg: DictConfig, key: str) -> bool:
     return value
 
 
+def check_world(cfg: DictConfig) -> str:
+    """``data.world``: obstacles (also when absent: conf/world/obstacles.yaml sets no key, so
+    the configs from before the key existed are unchanged) or maze."""
+    value = OmegaConf.select(cfg, "data.world", default="obstacles", throw_on_missing=False)
+    if value not in WORLDS:
+        raise ConfigError(f"data.world={value!r}: must be one of {', '.join(WORLDS)} "
+                          "(world=maze picks the maze world's config)")
+    return value
+
+
 def data_params(cfg: DictConfig) -> DataParams:
     """Validate the ``data`` node and build the parameters that determine the splits."""
     size = check_int(cfg, "data.grid_size", 8, 64)
+    world = check_world(cfg)
+    # no path on the grid is longer than its interior free cells allow (a maze's free cells
+    # are a tree of a fixed number of cells)
+    longest = free_cells(size) - 1 if world == "maze" else (size - 2) ** 2 - 1
     params = DataParams(
         seed=check_int(cfg, "data.seed", 0),
         grid_size=size,
@@ -99,7 +114,8 @@ def data_params(cfg: DictConfig) -> DataParams:
         n_val=check_int(cfg, "data.n_val", 1),
         n_test=check_int(cfg, "data.n_test", 1),
         n_detour=check_int(cfg, "data.n_detour", 1),
-        paths_per_domain=check_int(cfg, "data.paths_per_domain", 1, (size - 2) ** 2 - 1),
+        paths_per_domain=check_int(cfg, "data.paths_per_domain", 1, longest),
+        world_kind=world,
         max_obstacles=check_int(cfg, "data.max_obstacles", 0),
         max_obstacle_size=check_int(cfg, "data.max_obstacle_size", 1, size),
         corner_cutting=check_bool(cfg, "data.corner_cutting"),
@@ -109,9 +125,7 @@ def data_params(cfg: DictConfig) -> DataParams:
         detour_min_extra_steps=check_int(cfg, "data.detour.min_extra_steps", 0),
         max_draws_factor=check_int(cfg, "data.max_draws_factor", 1),
     )
-    # no path on the grid is longer than its interior free cells allow: such a detour
-    # criterion can never be met, however many maps are drawn
-    longest = (size - 2) ** 2 - 1
+    # a detour criterion longer than any path can never be met, however many maps are drawn
     for key, need in (
         ("data.detour.min_ratio", params.detour_min_ratio),
         ("data.detour.min_extra_steps", 1 + params.detour_min_extra_steps),
@@ -119,8 +133,17 @@ def data_params(cfg: DictConfig) -> DataParams:
         if need > longest:
             raise ConfigError(
                 f"{key}={get(cfg, key)!r}: asks for detours of at least {need:g} moves, but "
-                f"no path on a {size}x{size} grid has more than {longest}"
+                f"no path on a {size}x{size} {'maze' if world == 'maze' else 'grid'} has more "
+                f"than {longest}"
             )
+    if world == "maze":  # small mazes are few: splits of distinct maps may not exist
+        most = maze_maps_bound(size)
+        wanted = params.n_train + params.n_val + max(params.n_test, params.n_detour)
+        if wanted > most:
+            raise ConfigError(
+                f"data.grid_size={size}: at most {most:.0f} distinct {size}x{size} mazes with a "
+                f"goal exist, but data.n_train + n_val + max(n_test, n_detour) = {wanted} "
+                "distinct maps are wanted: use fewer maps or a larger grid")
     return params
 
 

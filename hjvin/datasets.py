@@ -24,6 +24,7 @@ from hjvin.experts import (
     sample_starts,
 )
 from hjvin.gridworld import World, generate_maps
+from hjvin.mazes import MAZE_VERSION, generate_mazes
 
 SPLITS = ("train", "val", "test", "detour")
 GENERATOR_VERSION = 1  # bump when generation changes: it is part of every cache key
@@ -35,6 +36,8 @@ DRAW_BATCH = (64, 20000)
 # held at once; maps are judged and labelled this many at a time
 CHUNK_CELLS = 1 << 20
 TIE_BREAKS = ("first", "random")  # data.tie_break: which optimal action the expert takes
+# data.world: random squares (the public VIN's maps) or perfect mazes (docs/method.md#mazes)
+WORLDS = ("obstacles", "maze")
 
 
 @dataclass(frozen=True)
@@ -48,6 +51,7 @@ class DataParams:
     n_test: int = 1000
     n_detour: int = 1000
     paths_per_domain: int = 7
+    world_kind: str = "obstacles"  # data.world: or "maze", docs/method.md#mazes
     max_obstacles: int = 50
     max_obstacle_size: int = 2
     corner_cutting: bool = True
@@ -60,6 +64,8 @@ class DataParams:
     def __post_init__(self):
         if self.tie_break not in TIE_BREAKS:
             raise ConfigError(f"data.tie_break={self.tie_break!r}: must be one of {', '.join(TIE_BREAKS)}")
+        if self.world_kind not in WORLDS:
+            raise ConfigError(f"data.world={self.world_kind!r}: must be one of {', '.join(WORLDS)}")
 
     def world(self) -> World:
         """The rules the split is generated, labelled and judged under."""
@@ -74,6 +80,11 @@ class DataParams:
         keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}
         if self.tie_break == "first":  # the splits from before the key existed: their keys stay
             del keyed["tie_break"]
+        if self.world_kind == "obstacles":  # likewise
+            del keyed["world_kind"]
+        else:  # a maze has no squares to draw; its generator has a version of its own
+            del keyed["max_obstacles"], keyed["max_obstacle_size"]
+            keyed["maze_version"] = MAZE_VERSION
         if split != "detour":  # the detour criterion does not change the general splits
             keyed = {k: v for k, v in keyed.items() if not k.startswith("detour_")}
         keyed.update(split=split, n=self.split_size(split), version=GENERATOR_VERSION)
@@ -190,11 +201,13 @@ def generate_split(
     parts: list[tuple] = []
     kept = draws = 0
     max_draws = params.max_draws_factor * n_wanted
+    maze = params.world_kind == "maze"
     while kept < n_wanted:
         if draws >= max_draws:
             raise ConfigError(
                 f"split {split!r}: only {kept} of {n_wanted} maps qualified in {draws} draws "
-                f"(data.grid_size={params.grid_size}, data.max_obstacles={params.max_obstacles}, "
+                f"(data.grid_size={params.grid_size}, "
+                + ("data.world=maze, " if maze else f"data.max_obstacles={params.max_obstacles}, ")
                 + (
                     "data.detour.*" if detour
                     else f"data.paths_per_domain={params.paths_per_domain}"
@@ -202,9 +215,12 @@ def generate_split(
                 + "): relax the criterion or raise data.max_draws_factor"
             )
         batch = draw_batch(params, split, n_wanted - kept)
-        obstacles, goals = generate_maps(
-            batch, params.grid_size, params.max_obstacles, params.max_obstacle_size, rng
-        )
+        if maze:
+            obstacles, goals = generate_mazes(batch, params.grid_size, rng)
+        else:
+            obstacles, goals = generate_maps(
+                batch, params.grid_size, params.max_obstacles, params.max_obstacle_size, rng
+            )
         draws += batch
         digests = _digests(obstacles, goals)
         for lo in range(0, batch, per):  # maps are taken in order: judge them a chunk at a time

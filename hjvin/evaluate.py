@@ -15,7 +15,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import evaluate_planners, headline, planning_k
+from hjvin.evaluation import check_slip, evaluate_planners, headline, planning_k
 from hjvin.lit import load_module
 from hjvin.results import RunRecord, overrides, run_dir
 
@@ -85,12 +85,13 @@ def main(cfg: DictConfig) -> None:
     record = RunRecord(ran_config(cfg, module, k), run_dir() / "metrics.json")
     try:
         horizon = C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
+        slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
         name = module.hparams.name
         record.planners = {name: module.display}
         data = datasets(cfg)
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
             record.payload["config"]["data"]["grid_size"] = int(data["test"].obstacles.shape[-1])
-        for row in evaluate_planners({name: module.net}, data, horizon, k):
+        for row in evaluate_planners({name: module.net}, data, horizon, k, **slip):
             record.add(row)
         print(headline(record.display_rows()))
         record.finish()

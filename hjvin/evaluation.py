@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hjvin.datasets import GridData
+from hjvin.datasets import SPLITS, GridData
 from hjvin.errors import ConfigError
 from hjvin.experts import expert_policy, goal_distances, optimal_actions
 from hjvin.rollout import SUCCESS, TIMEOUT, VIOLATION, Rollouts, greedy_policy, rollout_split
@@ -48,6 +48,14 @@ HEADLINE = ("accuracy", "success_rate", "violation_rate")  # the thesis' three c
 # that evaluation). A row is identified by all four.
 SETTING = ("grid_size", "k")
 ROW_KEY = ("model", "split", *SETTING)
+# Carried in result rows (and metrics.json) beside the schema, not averaged by the tables: the
+# slip the rollouts ran under, the Monte Carlo rollouts per start (1 at slip 0, where a rollout
+# is deterministic), and each rate's standard error over starts
+# (docs/method.md#slip-and-the-robust-oracle).
+STANDARD_ERRORS = ("success_se", "violation_se", "timeout_se")
+EXTRAS = ("slip", "slip_samples", *STANDARD_ERRORS)
+SLIP_SAMPLES = 32  # eval.slip_samples' default
+SLIP_STREAM = 0x511D  # tags the slip draws' seed, apart from the data's streams
 
 
 def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) -> tuple[str, ...]:
@@ -59,28 +67,72 @@ def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) 
     return splits
 
 
+def check_slip(eval_cfg: Mapping, seed: int = 0) -> dict:
+    """``eval.slip`` (a probability) and ``eval.slip_samples`` (an integer >= 1) from the eval
+    config, checked (one-line ConfigError naming the key and value), as the keyword arguments
+    of :func:`evaluate_planners` with the run's ``seed``. Missing keys take the defaults."""
+    slip, samples = eval_cfg.get("slip", 0.0), eval_cfg.get("slip_samples", SLIP_SAMPLES)
+    if isinstance(slip, bool) or not isinstance(slip, int | float) or not 0 <= slip <= 1:
+        raise ConfigError(f"eval.slip={slip!r}: must be a number in [0, 1]")
+    if isinstance(samples, bool) or not isinstance(samples, int) or samples < 1:
+        raise ConfigError(f"eval.slip_samples={samples!r}: must be an integer >= 1")
+    return {"slip": float(slip), "slip_samples": samples, "seed": seed}
+
+
+def slip_rng(seed: int, split: str) -> np.random.Generator:
+    """The slip draws' Generator for a split: from the run seed and the split, a stream apart
+    from the data's. Every planner's rollouts on the split start from a fresh one, so they see
+    the same draws (common random numbers)."""
+    index = SPLITS.index(split) if split in SPLITS else len(SPLITS) + sum(map(ord, split))
+    return np.random.default_rng([int(seed), SLIP_STREAM, index])
+
+
 def rollout_metrics(ro: Rollouts, traj_cost: np.ndarray) -> dict[str, float]:
-    """Success, violation and timeout rates (they sum to 1) and the path ratio of successes."""
+    """Success, violation and timeout rates (they sum to 1) and the path ratio of successes.
+
+    Under slip (``ro.samples`` rollouts per start) the rates are probabilities, the mean over
+    starts and samples, and the path ratio the mean over successful rollouts; each rate's
+    standard error (``*_se``) is the std over starts (ddof 1) of each start's mean over its
+    samples, over sqrt(starts); NaN with fewer than two starts. ``n_trajectories``: starts."""
     ok = ro.outcome == SUCCESS
     n = len(ok)
+    samples = ro.samples
+    if samples != 1:
+        traj_cost = np.repeat(traj_cost, samples)
     ratio = ro.cost[ok] / np.maximum(traj_cost[ok], 1e-9)
-    return {
+    starts = n // samples
+    out = {
         "success_rate": float(ok.mean()) if n else 0.0,
         "violation_rate": float((ro.outcome == VIOLATION).mean()) if n else 0.0,
         "timeout_rate": float((ro.outcome == TIMEOUT).mean()) if n else 0.0,
         "path_ratio": float(ratio.mean()) if ok.any() else float("nan"),
-        "n_trajectories": int(n),
+        "n_trajectories": int(starts),
     }
+    for name, outcome in zip(STANDARD_ERRORS, (SUCCESS, VIOLATION, TIMEOUT), strict=True):
+        per_start = (ro.outcome == outcome).reshape(starts, samples).mean(1)
+        out[name] = (float(per_start.std(ddof=1) / np.sqrt(starts)) if starts > 1
+                     else float("nan"))
+    return out
 
 
-def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float) -> dict[str, float]:
-    """Every metric of a policy table (``N x H x W`` actions) on a split, under its rules."""
+def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
+                    slip: float = 0.0, slip_samples: int = SLIP_SAMPLES,
+                    rng: np.random.Generator | None = None) -> dict[str, float]:
+    """Every metric of a policy table (``N x H x W`` actions) on a split, under its rules.
+
+    ``slip`` > 0: the rollout metrics are Monte Carlo estimates from ``slip_samples`` slipping
+    rollouts per start drawn from ``rng`` (default: seed 0); accuracies do not depend on it."""
     r, c = data.pair_pos[:, 0], data.pair_pos[:, 1]
     chosen = policy[data.pair_map, r, c]
+    if slip > 0 and rng is None:
+        rng = np.random.default_rng(0)
+    ro = rollout_split(policy, data, horizon_factor, slip=slip, samples=slip_samples, rng=rng)
     return {
         "accuracy": float((chosen == data.pair_action).mean()),
         "optimal_accuracy": float(data.optimal_mask[np.arange(len(chosen)), chosen].mean()),
-        **rollout_metrics(rollout_split(policy, data, horizon_factor), data.traj_cost),
+        **rollout_metrics(ro, data.traj_cost),
+        "slip": float(slip),
+        "slip_samples": ro.samples,
     }
 
 
@@ -121,9 +173,12 @@ def planning_with(nets: Mapping[str, torch.nn.Module], k: int | None) -> Iterato
 
 
 def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str, GridData],
-                      horizon_factor: float, k: int | None = None) -> list[dict]:
+                      horizon_factor: float, k: int | None = None, slip: float = 0.0,
+                      slip_samples: int = SLIP_SAMPLES, seed: int = 0) -> list[dict]:
     """Result rows ``{"model", "split", "grid_size", "k", *metrics}``: the expert, then each net,
-    on each split. ``k``: plan with this K instead of each net's own (see :func:`planning_with`)."""
+    on each split. ``k``: plan with this K instead of each net's own (see :func:`planning_with`).
+    ``slip``, ``slip_samples``: slipping rollouts (see :func:`evaluate_policy`), each policy's
+    drawn from :func:`slip_rng` of ``seed`` and the split."""
     rows = []
     with planning_with(nets, k):
         ks = {name: planning_k(net) for name, net in nets.items()}
@@ -135,14 +190,16 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
             size = int(data.obstacles.shape[-1])
             for name, policy in tables.items():
                 rows.append({"model": name, "split": split, "grid_size": size, "k": ks[name],
-                             **evaluate_policy(policy, data, horizon_factor)})
+                             **evaluate_policy(policy, data, horizon_factor, slip, slip_samples,
+                                               slip_rng(seed, split))})
     return rows
 
 
 def json_row(row: Mapping) -> dict:
-    """A result row with exactly the schema's keys; NaN (not JSON) becomes null."""
+    """A result row with exactly the schema's keys, then those of ``EXTRAS`` it has; NaN (not
+    JSON) becomes null."""
     out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING}}
-    for name in METRIC:
+    for name in (*METRIC, *(e for e in EXTRAS if e in row)):
         value = row[name]
         out[name] = None if isinstance(value, float) and value != value else value
     return out

@@ -18,6 +18,18 @@ N_ACTIONS = len(DELTAS)
 COSTS = np.where(np.abs(DELTAS).sum(1) == 2, np.sqrt(2.0), 1.0)  # Dijkstra edge costs
 
 
+def _slip_neighbours(deltas: np.ndarray) -> np.ndarray:
+    """``A x 2``: for each move, the two moves at 45 degrees either side of it, by angle
+    (counter-clockwise first, as drawn with row 0 at the top: N -> NW, NE; NE -> N, E)."""
+    eighths = np.rint(np.arctan2(-deltas[:, 0], deltas[:, 1]) / (np.pi / 4)).astype(np.int64) % 8
+    index = {int(e): a for a, e in enumerate(eighths)}
+    return np.array([[index[(int(e) + 1) % 8], index[(int(e) - 1) % 8]] for e in eighths],
+                    dtype=np.int64)
+
+
+SLIP_NEIGHBOURS = _slip_neighbours(DELTAS)
+
+
 # obstacle-mask cells (maps x obstacles x side) built at once: the draws are made for all maps
 # first, so chunking the masks leaves the maps unchanged and bounds memory at any grid size
 MASK_CELLS = 1 << 22
@@ -88,6 +100,13 @@ class World:
     def costs(self) -> np.ndarray:
         """``A`` path cost of each move (Dijkstra's edge costs)."""
         return COSTS
+
+    @property
+    def slip_neighbours(self) -> np.ndarray:
+        """``A x 2`` actions: the two moves 45 degrees either side of each move, the moves a
+        slip executes instead of it (docs/method.md#slip-and-the-robust-oracle); counter-clockwise
+        first: N -> (NW, NE), NE -> (N, E), E -> (NE, SE)."""
+        return SLIP_NEIGHBOURS
 
     def move_allowed(self, obstacles: np.ndarray) -> np.ndarray:
         """Which moves are safe: ``N x A x H x W`` bool, True where action a from (r, c) lands

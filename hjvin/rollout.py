@@ -3,6 +3,11 @@
 One forward pass per map gives the greedy action of every cell; rollouts of all starts of all
 maps then run together as array look-ups, with no network call per step. The metrics computed
 from them live in :mod:`hjvin.evaluation`.
+
+Slipping dynamics (``eval.slip``, docs/method.md#slip-and-the-robust-oracle): with probability
+``slip`` the executed move is one of the two moves 45 degrees either side of the chosen one
+(``slip / 2`` each), judged by the same rules as a chosen move. The policy table is the same; only
+the executed move changes, and each start is rolled out ``samples`` times, all at once.
 """
 
 from __future__ import annotations
@@ -28,6 +33,15 @@ class Rollouts:
     steps: np.ndarray  # T: moves made (a violating move is not made)
     cost: np.ndarray  # T: path cost of the moves made
     paths: list[np.ndarray] | None = None  # per trajectory, visited cells (steps + 1) x 2
+    samples: int = 1  # rollouts per start of a split, consecutive (start-major): T = starts x samples
+
+
+def slipped(world: World, actions: np.ndarray, u: np.ndarray, slip: float) -> np.ndarray:
+    """The moves executed for chosen ``actions`` given uniform draws ``u`` in [0, 1): the
+    counter-clockwise neighbour where ``u < slip / 2``, the clockwise one where
+    ``slip / 2 <= u < slip``, the chosen move otherwise (:attr:`World.slip_neighbours`)."""
+    side = world.slip_neighbours[actions]
+    return np.where(u < slip / 2, side[:, 0], np.where(u < slip, side[:, 1], actions))
 
 
 def rollout(
@@ -39,13 +53,22 @@ def rollout(
     horizon: np.ndarray,
     world: World,
     keep_paths: bool = False,
+    slip: float = 0.0,
+    rng: np.random.Generator | None = None,
 ) -> Rollouts:
     """Follow ``policy`` (``N x H x W`` action per cell) from every start at once, moving by
     ``world``'s rules.
 
     A rollout succeeds on reaching the goal, fails on a violation (the rollout ends there), and
     times out after ``horizon`` (``T``) moves otherwise.
+
+    ``slip`` > 0: the executed move slips (:func:`slipped`), drawn from ``rng``: one
+    ``rng.random(T)`` per time step for every rollout, alive or not, so that rollout j's t-th
+    draw is the same whichever policy runs (common random numbers across planners). At 0 no
+    number is drawn and the moves are the chosen ones.
     """
+    if slip > 0 and rng is None:
+        raise ValueError("rollout: slip > 0 needs an rng")
     t = len(traj_map)
     pos = traj_start.astype(np.int64).copy()
     outcome = np.full(t, TIMEOUT)
@@ -58,6 +81,8 @@ def rollout(
     while alive.any():
         i = np.flatnonzero(alive)
         a = policy[traj_map[i], pos[i, 0], pos[i, 1]]
+        if slip > 0:
+            a = slipped(world, a, rng.random(t)[i], slip)
         new, violated = world.step(obstacles, traj_map[i], pos[i], a)
         outcome[i[violated]] = VIOLATION
         moved = i[~violated]
@@ -101,7 +126,20 @@ def greedy_policy(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -
 
 
 def rollout_split(policy: np.ndarray, data: GridData, horizon_factor: float,
-                  keep_paths: bool = False) -> Rollouts:
-    """Rollouts of ``policy`` from every start of a split, under the split's own rules."""
-    return rollout(data.obstacles, data.goals, policy, data.traj_map, data.traj_start,
-                   horizon_of(data, horizon_factor), data.world, keep_paths)
+                  keep_paths: bool = False, slip: float = 0.0, samples: int = 1,
+                  rng: np.random.Generator | None = None) -> Rollouts:
+    """Rollouts of ``policy`` from every start of a split, under the split's own rules.
+
+    ``slip`` > 0: ``samples`` Monte Carlo rollouts per start, all at once, start-major (start
+    t's are rows ``t * samples`` to ``(t + 1) * samples - 1``), slipping with draws from ``rng``.
+    At ``slip`` 0 a rollout is deterministic: one per start, whatever ``samples`` says."""
+    horizon = horizon_of(data, horizon_factor)
+    if slip <= 0:
+        return rollout(data.obstacles, data.goals, policy, data.traj_map, data.traj_start,
+                       horizon, data.world, keep_paths)
+    n = int(samples)
+    ro = rollout(data.obstacles, data.goals, policy, np.repeat(data.traj_map, n),
+                 np.repeat(data.traj_start, n, axis=0), np.repeat(horizon, n), data.world,
+                 keep_paths, slip, rng)
+    ro.samples = n
+    return ro

@@ -24,7 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import HEADLINE, evaluate_planners, headline
+from hjvin.evaluation import HEADLINE, check_slip, evaluate_planners, headline
 from hjvin.lit import EpochSummary, PlannerModule, load_module
 from hjvin.planners import PlannerSpec, planner_specs
 from hjvin.results import RunRecord, check_run_folder, overrides, run_dir, write_json_atomic
@@ -65,6 +65,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_batches(cfg, "trainer.limit_train_batches")
     C.check_batches(cfg, "trainer.limit_val_batches")
     C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
+    check_slip(cfg.eval, cfg.seed)
     C.eval_splits(cfg)
     C.monitor_splits(cfg)
     C.plan_sizes(cfg)
@@ -266,9 +267,11 @@ def run(cfg: DictConfig) -> float:
         nets = {n: load_module(checkpoints[n]).net for n in order}
         record.planners = {n: displays.get(n, n) for n in order}
         horizon = cfg.eval.horizon_factor  # checked by validate
-        rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits}, horizon)
+        slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
+        rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits}, horizon, **slip)
         for plan in (p for p in C.plan_sizes(cfg) if not p.own):  # the same weights, other maps
-            rows += evaluate_planners(nets, plan_data(plan, dm, cfg.eval.splits), horizon, plan.k)
+            rows += evaluate_planners(nets, plan_data(plan, dm, cfg.eval.splits), horizon, plan.k,
+                                      **slip)
         for row in rows:
             record.add(row)
         record.finish()
