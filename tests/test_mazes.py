@@ -4,7 +4,6 @@ the obstacles world left exactly as it was; the density shift of evaluation."""
 
 from __future__ import annotations
 
-import heapq
 import json
 import math
 from collections import deque
@@ -16,6 +15,7 @@ import pytest
 from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import OmegaConf, open_dict
+from reference import optimal_sets as reference_sets
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
 from hjvin import data as data_cli
@@ -25,6 +25,10 @@ from hjvin.datasets import SPLITS, DataParams, generate_split
 from hjvin.gridworld import World
 from hjvin.mazes import generate_mazes, maze_maps_bound
 from hjvin.vin_format import import_vin
+
+
+def optimal_sets(obstacles, goal):
+    return reference_sets(obstacles, goal, corner_cutting=False)  # mazes: no corner cutting
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 # the action order N S E W NE NW SE SW, written out again rather than imported
@@ -96,38 +100,6 @@ def test_goals_are_uniform_free_cells():
 
 
 # ---------------------------------------------------------------- the independent expert
-
-
-def optimal_sets(obstacles, goal):
-    """{free cell: set of optimal actions}: a textbook heapq Dijkstra from the goal over the
-    8-connected free graph without corner cutting (costs 1 and sqrt 2)."""
-    h, w = obstacles.shape
-    edges, into = {}, {cell: [] for cell in free_list(obstacles)}
-    for r, c in free_list(obstacles):
-        out = []
-        for a, (dr, dc) in enumerate(MOVES):
-            nr, nc = r + dr, c + dc
-            if not (0 <= nr < h and 0 <= nc < w) or obstacles[nr, nc]:
-                continue
-            if dr and dc and (obstacles[nr, c] or obstacles[r, nc]):
-                continue
-            cost = math.sqrt(2) if dr and dc else 1.0
-            out.append((a, (nr, nc), cost))
-            into[(nr, nc)].append(((r, c), cost))
-        edges[(r, c)] = out
-    dist = dict.fromkeys(edges, math.inf)
-    dist[goal] = 0.0
-    heap = [(0.0, goal)]
-    while heap:
-        d, v = heapq.heappop(heap)
-        if d > dist[v]:
-            continue
-        for u, cost in into[v]:
-            if d + cost < dist[u]:
-                dist[u] = d + cost
-                heapq.heappush(heap, (d + cost, u))
-    return {cell: {a for a, nxt, cost in out if abs(dist[cell] - cost - dist[nxt]) < 1e-9}
-            for cell, out in edges.items() if cell != goal and math.isfinite(dist[cell])}
 
 
 @pytest.fixture(scope="module")

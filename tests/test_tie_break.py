@@ -3,13 +3,12 @@ its reproducibility, its VIN-format export; and ``first`` left exactly as it was
 
 from __future__ import annotations
 
-import heapq
-import math
 from pathlib import Path
 
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+from reference import optimal_sets
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
 from hjvin.config import ConfigError, data_params
@@ -27,48 +26,6 @@ KEYS_BEFORE = {"train": "ced6423f6ed7ba0e", "val": "507620afcdec3338",
 
 
 # ---------------------------------------------------------------- the independent reference
-
-
-def successor(obstacles, cell, a, corner_cutting):
-    h, w = obstacles.shape
-    (r, c), (dr, dc) = cell, MOVES[a]
-    nr, nc = r + dr, c + dc
-    if not (0 <= nr < h and 0 <= nc < w) or obstacles[r, c] or obstacles[nr, nc]:
-        return None
-    if not corner_cutting and dr and dc and (obstacles[nr, c] or obstacles[r, nc]):
-        return None
-    return nr, nc
-
-
-def optimal_sets(obstacles, goal, corner_cutting):
-    """{free cell: set of optimal actions} by a textbook heapq Dijkstra from the goal over the
-    reversed edges of the 8-connected free graph (costs 1 and sqrt 2)."""
-    h, w = obstacles.shape
-    edges = {}
-    reverse = {(r, c): [] for r in range(h) for c in range(w)}
-    for r in range(h):
-        for c in range(w):
-            out = []
-            for a, (dr, dc) in enumerate(MOVES):
-                nxt = successor(obstacles, (r, c), a, corner_cutting)
-                if nxt is not None:
-                    cost = math.sqrt(2) if dr and dc else 1.0
-                    out.append((a, nxt, cost))
-                    reverse[nxt].append(((r, c), cost))
-            edges[(r, c)] = out
-    dist = dict.fromkeys(edges, math.inf)
-    dist[goal] = 0.0
-    heap = [(0.0, goal)]
-    while heap:
-        d, v = heapq.heappop(heap)
-        if d > dist[v]:
-            continue
-        for u, cost in reverse[v]:
-            if d + cost < dist[u]:
-                dist[u] = d + cost
-                heapq.heappush(heap, (d + cost, u))
-    return {cell: {a for a, nxt, cost in out if abs(dist[cell] - cost - dist[nxt]) < 1e-9}
-            for cell, out in edges.items() if cell != goal and math.isfinite(dist[cell])}
 
 
 def reference_sets(data, corner_cutting=True):
