@@ -296,34 +296,23 @@ def fused_loop(reward, qw, kernel, l, g, pad, lam: float, kind: int, shape: tupl
 
 @_jit
 def _reward_forward(images, kern, bias, h, w, out):
-    n_maps, n_in = images.shape[:2]
     padded = np.zeros((h + 2, w + 2), images.dtype)
-    for b in range(n_maps):
+    for b in range(images.shape[0]):
         out[b, :] = bias
-        for ch in range(n_in):
+        for ch in range(images.shape[1]):
             _fill_padded(padded, images[b, ch], 0.0, h, w)
-            for r in range(h):
-                for c in range(w):
-                    acc = out[b, r * w + c]
-                    for dr in range(3):
-                        for dc in range(3):
-                            acc += kern[ch, 3 * dr + dc] * padded[r + dr, c + dc]
-                    out[b, r * w + c] = acc
+            _conv(out[b : b + 1], kern[ch : ch + 1], padded, h, w)
 
 
 @_jit
-def _reward_backward(images, d_out, h, w, d_kern):
-    n_maps, n_in = images.shape[:2]
+def _reward_backward(images, kern, d_out, h, w, d_kern):
     padded = np.zeros((h + 2, w + 2), images.dtype)
-    for b in range(n_maps):
-        for ch in range(n_in):
+    d_padded = np.empty((h + 2, w + 2), images.dtype)  # not needed: the images get no gradient
+    for b in range(images.shape[0]):
+        for ch in range(images.shape[1]):
             _fill_padded(padded, images[b, ch], 0.0, h, w)
-            for r in range(h):
-                for c in range(w):
-                    d = d_out[b, r * w + c]
-                    for dr in range(3):
-                        for dc in range(3):
-                            d_kern[ch, 3 * dr + dc] += d * padded[r + dr, c + dc]
+            _through_taps(d_padded, d_kern[ch : ch + 1], padded, kern[ch : ch + 1],
+                          d_out[b : b + 1], h, w)
 
 
 class RewardConv(torch.autograd.Function):
@@ -335,16 +324,17 @@ class RewardConv(torch.autograd.Function):
     def forward(ctx, images, kernel, bias, shape: tuple[int, int]):
         x = images.detach().contiguous().numpy()
         out = np.empty((x.shape[0], x.shape[2]), x.dtype)
-        _reward_forward(x, kernel.detach().contiguous().numpy(), float(bias), *shape, out)
-        ctx.x, ctx.shape, ctx.kernel_shape = x, shape, kernel.shape
+        kern = kernel.detach().contiguous().numpy()
+        _reward_forward(x, kern, float(bias), *shape, out)
+        ctx.x, ctx.kern, ctx.shape = x, kern, shape
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, d_out):
         d = d_out.detach().contiguous().numpy()
-        d_kern = np.zeros(ctx.kernel_shape, d.dtype)
+        d_kern = np.zeros_like(ctx.kern)
         with flush_subnormals():
-            _reward_backward(ctx.x, d, *ctx.shape, d_kern)
+            _reward_backward(ctx.x, ctx.kern, d, *ctx.shape, d_kern)
         return None, torch.from_numpy(d_kern), d_out.sum().reshape(1), None
 
 
