@@ -27,6 +27,12 @@ IGNORED_PREFIXES = (
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
     "eval.plan_sizes", "stage2.vin_checkpoint",
 )
+# Keys added to the config after records were written, with the value those records ran at:
+# a record without one is read as having it, so old and new runs of one experiment group
+# together (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded).
+ADDED_DEFAULTS = {"data.tie_break": "first", "data.world": "obstacles", "eval.slip": 0.0,
+                  "eval.slip_samples": 32, "model.margin_reward": "full"}
+ADDED_NET_DEFAULTS = {"hjvin": {"margin_reward": "full"}}
 # Display names of records written before metrics.json named its planners.
 LEGACY_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", EXPERT: "Expert"}
 METRICS = tuple(m.name for m in SCHEMA if m.name != "n_trajectories")  # averaged over seeds
@@ -236,6 +242,16 @@ def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
     return kept, dropped
 
 
+def with_added_defaults(flat: dict) -> dict:
+    """``flat`` with the keys of ADDED_DEFAULTS it lacks (older records)."""
+    out = {**{k: v for k, v in ADDED_DEFAULTS.items() if k not in flat}, **flat}
+    for name, args in ADDED_NET_DEFAULTS.items():
+        if any(k.startswith(f"planner.{name}.net.") for k in flat):
+            out.update({f"planner.{name}.net.{a}": v for a, v in args.items()
+                        if f"planner.{name}.net.{a}" not in flat})
+    return out
+
+
 def _read_run(path: Path) -> dict:
     """One metrics.json -> {run fields..., "flat": flattened config, "results": [...], "dropped":
     why each dropped result row was dropped}. Raises Rejected for fields of the wrong type."""
@@ -250,7 +266,7 @@ def _read_run(path: Path) -> dict:
         raise ValueError("no 'config' in metrics.json and no .hydra/config.yaml beside it")
     seed = metrics.get("seed", config.get("seed"))
     _check_types(metrics, seed)
-    flat = flatten(config)
+    flat = with_added_defaults(flatten(config))
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
     results, dropped = _check_rows([_with_setting(r, flat) for r in metrics.get("results") or []])
     planners = metrics.get("planners") or {}

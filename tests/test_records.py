@@ -160,3 +160,13 @@ def test_other_sweepers_are_not_expanded(tmp_path):
     sweep = write_sweep(tmp_path / "multirun", {"seed": "0,1"}, [],
                         sweeper="hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper")
     assert records.sweep_jobs(sweep / "multirun.yaml") is None
+
+
+def test_records_without_later_keys_read_as_their_defaults():
+    from hjvin.records import ADDED_DEFAULTS, with_added_defaults
+
+    old = {"model.k": 20, "planner.hjvin.net.margin": "calibrated"}
+    new = {**old, **ADDED_DEFAULTS, "planner.hjvin.net.margin_reward": "full"}
+    assert with_added_defaults(old) == new  # an old record groups with a new default one
+    assert with_added_defaults({**new, "data.tie_break": "random"})["data.tie_break"] == "random"
+    assert "planner.hjvin.net.margin_reward" not in with_added_defaults({"model.k": 20})
