@@ -12,16 +12,6 @@ from hjvin.gridworld import DELTAS, N_ACTIONS
 from hjvin.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
 
 
-def neighbourhoods(v: torch.Tensor, off_grid: torch.Tensor | None = None) -> torch.Tensor:
-    """The 3x3 neighbourhood of every cell of ``v`` (``B x 1 x H x W``) as ``B x 9 x (H * W)``,
-    with ``off_grid`` (one value per map, ``B x 1 x 1``; None: 0) where a tap leaves the grid.
-
-    With these taps conv2d(V, w) is one batched matmul ``w (l_q x 9) @ taps``: the same numbers
-    as ``F.conv2d`` (cross-correlation), with the add of conv(R, q) fused into it
-    (``torch.baddbmm``). The taps come from strided views (:func:`hjvin.vi_loop.taps`)."""
-    return taps(v, off_grid)
-
-
 class ValueIteration(nn.Module):
     """The VI module: Q = conv(R, q) + conv(V, w), V = max_a Q, K times, then one last Q.
 
@@ -61,8 +51,10 @@ class ValueIteration(nn.Module):
         return None
 
     def taps(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
-        """The neighbourhoods conv(V, w) reads."""
-        return neighbourhoods(v, self.off_grid(margins))
+        """The 3x3 neighbourhoods conv(V, w) reads, ``B x 9 x HW`` (:func:`hjvin.vi_loop.taps`):
+        conv(V, w) is then one batched matmul ``w (l_q x 9) @ taps``, the same numbers as
+        ``F.conv2d``, with the add of conv(R, q) fused into it (``torch.baddbmm``)."""
+        return taps(v, self.off_grid(margins))
 
     def forward(
         self, reward: torch.Tensor, k: int, margins: dict | None = None

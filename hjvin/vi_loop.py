@@ -71,6 +71,11 @@ def flush_subnormals():
         torch.set_flush_denormal(False)
 
 
+def _numpy(*tensors: torch.Tensor) -> list[np.ndarray]:
+    """The tensors as contiguous numpy arrays (no copy where they already are), outside autograd."""
+    return [t.detach().contiguous().numpy() for t in tensors]
+
+
 def _jit(fn):
     return numba.njit(cache=True, nogil=True)(fn) if numba is not None else fn
 
@@ -251,7 +256,7 @@ class FusedValueIteration(torch.autograd.Function):
     @staticmethod
     def forward(ctx, reward, qw, kernel, l, g, pad, lam: float, kind: int,
                 shape: tuple[int, int], k: int):
-        arrays = [t.detach().contiguous().numpy() for t in (reward, qw, kernel, l, g, pad)]
+        arrays = _numpy(reward, qw, kernel, l, g, pad)
         save = any(ctx.needs_input_grad[:6])
         q, v, saved = _run(arrays, lam, kind, shape, k, save)
         ctx.arrays, ctx.saved = arrays, saved
@@ -262,9 +267,8 @@ class FusedValueIteration(torch.autograd.Function):
     def backward(ctx, d_q, d_v):
         ms, vs, firsts = ctx.saved
         b, hw = ctx.arrays[0].shape
-        d_q = d_q.detach().contiguous().numpy()
-        d_v = (np.zeros((b, hw), d_q.dtype) if d_v is None
-               else d_v.detach().reshape(b, hw).contiguous().numpy())
+        (d_q,) = _numpy(d_q)
+        d_v = np.zeros((b, hw), d_q.dtype) if d_v is None else _numpy(d_v.reshape(b, hw))[0]
         grads = [np.zeros_like(x) for x in ctx.arrays]
         with flush_subnormals():
             _backward(d_q, d_v, *ctx.arrays, ctx.lam, ctx.kind, *ctx.shape, ms, vs, firsts,
@@ -290,7 +294,7 @@ def fused_loop(reward, qw, kernel, l, g, pad, lam: float, kind: int, shape: tupl
     """:class:`FusedValueIteration`; without autograd (evaluation) nothing is saved."""
     if torch.is_grad_enabled():
         return FusedValueIteration.apply(reward, qw, kernel, l, g, pad, lam, kind, shape, k)
-    arrays = [t.detach().contiguous().numpy() for t in (reward, qw, kernel, l, g, pad)]
+    arrays = _numpy(reward, qw, kernel, l, g, pad)
     return _run(arrays, lam, kind, shape, k, False)[:2]
 
 
@@ -322,16 +326,15 @@ class RewardConv(torch.autograd.Function):
 
     @staticmethod
     def forward(ctx, images, kernel, bias, shape: tuple[int, int]):
-        x = images.detach().contiguous().numpy()
+        x, kern = _numpy(images, kernel)
         out = np.empty((x.shape[0], x.shape[2]), x.dtype)
-        kern = kernel.detach().contiguous().numpy()
         _reward_forward(x, kern, float(bias), *shape, out)
         ctx.x, ctx.kern, ctx.shape = x, kern, shape
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, d_out):
-        d = d_out.detach().contiguous().numpy()
+        (d,) = _numpy(d_out)
         d_kern = np.zeros_like(ctx.kern)
         with flush_subnormals():
             _reward_backward(ctx.x, ctx.kern, d, *ctx.shape, d_kern)

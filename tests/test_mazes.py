@@ -4,7 +4,6 @@ the obstacles world left exactly as it was; the density shift of evaluation."""
 
 from __future__ import annotations
 
-import json
 import math
 from collections import deque
 from pathlib import Path
@@ -13,9 +12,9 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import OmegaConf, open_dict
+from omegaconf import OmegaConf
 from reference import optimal_sets as reference_sets
+from test_train import run_in
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
 from hjvin import data as data_cli
@@ -262,25 +261,8 @@ def test_a_denser_test_split_is_fresh_and_recorded(tmp_path):
 # ---------------------------------------------------------------- training end to end
 
 
-TINY = [
-    "+experiment=smoke", "data.n_train=16", "data.n_val=4", "data.n_test=4", "eval.splits=[test]",
-    "model.k=4", "model.l_h=4", "trainer.enable_progress_bar=false", "eval.image_maps=0",
-]
-
-
 def test_one_tiny_training_run_on_mazes(tmp_path):
-    from hjvin.train import run
-
-    out = tmp_path / "run"
-    cfg = make_cfg(*TINY, "world=maze", "trainer.max_epochs=1", f"data.dir={tmp_path}/data",
-                   hydra_config=True)
-    with open_dict(cfg):
-        cfg.hydra.runtime.output_dir = str(out)
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        del cfg["hydra"]
-    run(cfg)
-    record = json.loads((out / "metrics.json").read_text())
+    record = run_in(tmp_path / "run", "world=maze", "trainer.max_epochs=1")
     assert record["status"] == "ok"
     assert record["config"]["data"]["world"] == "maze"
     assert record["config"]["data"]["corner_cutting"] is False

@@ -4,14 +4,10 @@ of ``eval.plan_sizes``; every row records the grid size and K it ran at."""
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import pytest
-from hydra import compose, initialize_config_dir
-from hydra.core.hydra_config import HydraConfig
-from omegaconf import open_dict
-from test_train import CONF, TINY, run_in
+from test_train import main_in, run_in
 
 import hjvin.evaluation
 from hjvin import evaluate
@@ -30,17 +26,8 @@ def trained(tmp_path_factory) -> tuple[Path, dict]:
 
 
 def evaluate_in(out: Path, data_dir: Path, *overrides: str) -> dict:
-    """``python -m hjvin.evaluate`` in this process (Hydra's main takes a composed config)."""
-    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("config", return_hydra_config=True,
-                      overrides=[*TINY, f"data.dir={data_dir}", *overrides])
-    with open_dict(cfg):
-        cfg.hydra.runtime.output_dir = str(out)
-    HydraConfig.instance().set_config(cfg)
-    with open_dict(cfg):
-        del cfg["hydra"]
-    evaluate.main(cfg)
-    return json.loads((out / "metrics.json").read_text())
+    """``python -m hjvin.evaluate`` in this process."""
+    return main_in(evaluate.main, out, f"data.dir={data_dir}", *overrides)
 
 
 @pytest.fixture

@@ -24,17 +24,22 @@ TINY = [
 ]
 
 
-def run_in(out: Path, *overrides: str) -> dict:
+def main_in(main, out: Path, *overrides: str) -> dict:
+    """An entry point's Hydra ``main`` run in this process with its output folder ``out`` (the
+    TINY config plus ``overrides``); its metrics.json."""
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
-        cfg = compose("config", return_hydra_config=True,
-                      overrides=[*TINY, f"data.dir={out.parent}/data", *overrides])
+        cfg = compose("config", return_hydra_config=True, overrides=[*TINY, *overrides])
     with open_dict(cfg):
         cfg.hydra.runtime.output_dir = str(out)
     HydraConfig.instance().set_config(cfg)
     with open_dict(cfg):
         del cfg["hydra"]
-    run(cfg)
+    main(cfg)
     return json.loads((out / "metrics.json").read_text())
+
+
+def run_in(out: Path, *overrides: str) -> dict:
+    return main_in(run, out, f"data.dir={out.parent}/data", *overrides)
 
 
 def test_same_seed_same_metrics_and_seed_zero_counts(tmp_path):
