@@ -24,6 +24,12 @@ model:
   # scales against a step reward of about -1: at lam = 0.99 stage 2 started at 52 % validation
   # accuracy on two seeds of three and never recovered; at 0.9999, 99.9 % (docs/method.md#mazes)
   lam: 0.9999
+stage2:
+  # Stage 2 restarts Adam, whose first steps move every weight by about the learning rate: on
+  # the K = 168 loop of a 28x28 maze one step at 0.005 took even the trained VIN itself from
+  # 99.2 % to 25 % validation accuracy, and HJ-VIN never recovered; at 1e-4 HJ-VIN stays at 99 %
+  # (docs/method.md#mazes)
+  lr: 1.0e-4
 hydra:
   sweeper:
     params:
