@@ -267,8 +267,9 @@ def run(cfg: DictConfig) -> float:
         progress.planner = progress.epoch = None
         displays = {s.name: s.display for s in specs}
         order = [*(n for n in checkpoints if n not in displays), *displays]  # external source first
-        nets = {n: load_module(checkpoints[n]).net for n in order}
-        record.planners = {n: displays.get(n, n) for n in order}
+        modules = {n: load_module(checkpoints[n]) for n in order}
+        nets = {n: m.net for n, m in modules.items()}
+        record.planners = {n: displays.get(n, m.display) for n, m in modules.items()}  # a source
         horizon = cfg.eval.horizon_factor  # checked by validate
         slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
         rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits}, horizon, **slip,

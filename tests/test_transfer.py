@@ -233,6 +233,15 @@ def test_train_end_to_end(tmp_path):
         assert expert["accuracy"] == 1.0
     assert rows[("vin", "test")]["n_trajectories"] == 32 * 7  # n_test maps x 7 starts
     assert (tmp_path / "run" / "hjvin" / "transfer.json").is_file()
+    # stage 2 alone from that VIN: the source is evaluated too, under its own display name
+    vin = tmp_path / "run" / "vin" / "checkpoints" / "best.ckpt"
+    proc = run_train(tmp_path, "stage2", "planner=[hjvin]", f"stage2.vin_checkpoint={vin}",
+                     "eval.splits=[test]")
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    metrics = json.loads((tmp_path / "stage2" / "metrics.json").read_text())
+    assert metrics["planners"] == {"vin": "VIN", "hjvin": "HJ-VIN", "expert": "Expert"}
+    assert {r["model"] for r in metrics["results"]} == {"vin", "hjvin", "expert"}
+    assert not (tmp_path / "stage2" / "vin").exists()  # the source was not trained again
 
 
 @pytest.mark.parametrize("override,key", [
