@@ -20,7 +20,7 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import check_slip, check_slips, evaluate_planners, headline, planning_k
+from hjvin.evaluation import EXPERT, check_slip, check_slips, evaluate_planners, headline, planning_k
 from hjvin.lit import load_module
 from hjvin.results import RunRecord, overrides, run_dir
 
@@ -92,7 +92,10 @@ def ran_config(cfg: DictConfig, modules, k: int | None = None,
 
 def run_checkpoints(run: str) -> tuple[list[str], int | None]:
     """The planner checkpoints of a training run folder, in the run's planner order, and its
-    seed (None if its metrics.json does not say); a folder without any is a ConfigError."""
+    seed (None if its metrics.json does not say); a folder without any is a ConfigError.
+
+    A stage-2-only run (``stage2.vin_checkpoint=...``) evaluated its source VIN beside its own
+    planners: that source is one of its planners here too, read from where the run read it."""
     folder = Path(run)
     try:
         record = json.loads((folder / "metrics.json").read_text())
@@ -100,6 +103,13 @@ def run_checkpoints(run: str) -> tuple[list[str], int | None]:
         record = {}
     record = record if isinstance(record, dict) else {}
     found = {p.parents[1].name: p for p in folder.glob("*/checkpoints/best.ckpt")}
+    source = ((record.get("config") or {}).get("stage2") or {}).get("vin_checkpoint")
+    external = [n for n in (record.get("planners") or {}) if n not in found and n != EXPERT]
+    if found and source and len(external) == 1:
+        if not Path(source).is_file():
+            raise C.ConfigError(f"eval.run={run!r}: its stage2.vin_checkpoint={source!r} "
+                                f"is gone; evaluate its planners one by one with eval.checkpoint")
+        found = {external[0]: Path(source), **found}
     order = [n for n in (record.get("planners") or {}) if n in found] + sorted(found)
     paths = [str(found[n]) for n in dict.fromkeys(order)]
     if not paths:

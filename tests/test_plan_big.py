@@ -152,3 +152,27 @@ def test_evaluate_a_whole_run_on_another_world_under_its_seed(trained, tmp_path)
     assert len(labels) == 2 and any("data.world=maze" in label for label in labels)
     with pytest.raises(SystemExit):
         evaluate_in(tmp_path / "none", out.parent / "data", "eval.run=" + str(tmp_path / "x"))
+
+
+def test_evaluate_a_stage2_only_run_brings_its_source_vin(trained, tmp_path):
+    # a run that trained HJ-VIN from another run's VIN (stage2.vin_checkpoint) evaluated that VIN
+    # too: eval.run on it evaluates both, the VIN read from where the run read it
+    out, _ = trained
+    vin = out / "vin" / "checkpoints" / "best.ckpt"
+    stage2 = out.parent / "stage2_only"
+    record = run_in(stage2, "planner=[hjvin]", f"stage2.vin_checkpoint={vin}",
+                    "trainer.max_epochs=1")
+    assert record["status"] == "ok" and not (stage2 / "vin").exists()
+    ev = evaluate_in(tmp_path / "ev", out.parent / "data", f"eval.run={stage2}", "data.n_test=3")
+    assert list(ev["planners"]) == ["vin", "hjvin", "expert"]
+    assert ev["planners"]["vin"] == "VIN"
+    assert ev["config"]["planner"]["vin"]["checkpoint"] == str(vin)
+    assert {r["model"] for r in ev["results"]} == {"vin", "hjvin", "expert"}
+    moved = tmp_path / "moved.ckpt"
+    vin.rename(moved)  # the source is gone: a one-line error, no record for a half evaluation
+    try:
+        with pytest.raises(SystemExit):
+            evaluate_in(tmp_path / "gone", out.parent / "data", f"eval.run={stage2}")
+    finally:
+        moved.rename(vin)
+    assert not (tmp_path / "gone" / "metrics.json").exists()
