@@ -401,7 +401,10 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
         for result in run["results"] or [{}]:
             model = result.get("model")
             row = {**base, **{k: result.get(k) for k in RESULT_COLUMNS}}
-            row["display"] = run["planners"].get(model) or LEGACY_DISPLAY.get(model, model)
+            shown = run["planners"].get(model)
+            if not shown or shown == model:  # before ac8dee7 a stage-2 run's source showed its key
+                shown = LEGACY_DISPLAY.get(model, model)
+            row["display"] = shown
             row["rank"] = order.index(model) if model in order else len(order) - 0.5
             rows.append(row)
     df = pd.DataFrame(rows)

@@ -473,3 +473,13 @@ def test_slip_table_has_a_row_per_split_and_slip_and_table_4_1_only_the_own_slip
     assert list(t41.index) == ["vin", "hjvin", "expert"]
     assert t41.loc["vin", "accuracy_mean"] == pytest.approx(
         statistics.mean(expected(inputs, "vin", "test", "accuracy")[::3]))
+
+
+def test_a_source_recorded_under_its_key_shows_its_display_name(tmp_path):
+    # stage-2-only runs before ac8dee7 recorded their source VIN as {"vin": "vin"}
+    run = write_run(tmp_path, "run0", 0, config())
+    metrics = json.loads((run / "metrics.json").read_text())
+    metrics["planners"] = {"vin": "vin", "hjvin": "HJ-VIN", "expert": "Expert"}
+    (run / "metrics.json").write_text(json.dumps(metrics))
+    shown = built(tmp_path)["table_4_1"].shown
+    assert list(shown["Model"]) == ["VIN", "HJ-VIN", "Expert"]
