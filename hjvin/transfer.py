@@ -14,6 +14,7 @@ import lightning as L
 import numpy as np
 import torch
 
+from hjvin.datasets import GridData
 from hjvin.errors import ConfigError
 from hjvin.gridworld import network_input
 from hjvin.modules import HJVIN, VIN
@@ -85,10 +86,38 @@ def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: flo
     return stats
 
 
+def start_stage2(net: HJVIN, vin: VIN, train: GridData, transfer_vi: bool = True,
+                 calibration_maps: int = 256, **calibration) -> dict:
+    """Stage 2's starting point, in place: copy h, r (and, with ``transfer_vi``, q, w, fc) from
+    ``vin`` into ``net``, freeze h and r, and calibrate the margin (keyword arguments of
+    :func:`calibrate_margin`) on the first ``calibration_maps`` maps of ``train``. Returns what
+    was loaded, frozen and calibrated."""
+    parts = FROZEN + (VI_PARTS if transfer_vi else ())
+    source = vin.state_dict()
+    target = net.state_dict()
+    loaded = {}
+    for name, tensor in source.items():
+        if name.split(".")[0] in parts or ".".join(name.split(".")[:2]) in parts:
+            if target[name].shape != tensor.shape:
+                raise ConfigError(
+                    f"stage2.vin_checkpoint: {name} has shape {tuple(tensor.shape)}, HJ-VIN "
+                    f"expects {tuple(target[name].shape)} (model.l_h / model.l_q differ?)"
+                )
+            loaded[name] = tensor
+    net.load_state_dict(loaded, strict=False)
+    for name in FROZEN:
+        getattr(net, name).requires_grad_(False)
+    report = {"loaded": sorted(loaded), "frozen": list(FROZEN)}
+    if net.margin == "calibrated":
+        n = min(calibration_maps, train.n_maps)
+        images = torch.from_numpy(network_input(train.obstacles[:n], train.goals[:n]))
+        report["calibration"] = calibrate_margin(net, vin, images, **calibration)
+    return report
+
+
 class RewardTransfer(L.Callback):
-    """At the start of stage 2: copy h, r (and, with ``transfer_vi``, q, w, fc) from the VIN at
-    ``source_checkpoint``, freeze h and r, and calibrate the margin (keyword arguments of
-    :func:`calibrate_margin`, on the first ``calibration_maps`` training maps)."""
+    """At the start of stage 2, :func:`start_stage2` from the VIN at ``source_checkpoint`` on the
+    run's training split."""
 
     def __init__(self, source_checkpoint: str | Path, transfer_vi: bool = True,
                  calibration_maps: int = 256, **calibration):
@@ -99,29 +128,9 @@ class RewardTransfer(L.Callback):
         self.report: dict = {}
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
-        vin = load_source(self.source_checkpoint)
-        net = pl_module.net
-        parts = FROZEN + (VI_PARTS if self.transfer_vi else ())
-        source = vin.state_dict()
-        target = net.state_dict()
-        loaded = {}
-        for name, tensor in source.items():
-            if name.split(".")[0] in parts or ".".join(name.split(".")[:2]) in parts:
-                if target[name].shape != tensor.shape:
-                    raise ConfigError(
-                        f"stage2.vin_checkpoint: {name} has shape {tuple(tensor.shape)}, HJ-VIN "
-                        f"expects {tuple(target[name].shape)} (model.l_h / model.l_q differ?)"
-                    )
-                loaded[name] = tensor
-        net.load_state_dict(loaded, strict=False)
-        for name in FROZEN:
-            getattr(net, name).requires_grad_(False)
-        self.report = {"loaded": sorted(loaded), "frozen": list(FROZEN)}
-        if net.margin == "calibrated":
-            data = trainer.datamodule.data["train"]
-            n = min(self.calibration_maps, data.n_maps)
-            images = torch.from_numpy(network_input(data.obstacles[:n], data.goals[:n]))
-            self.report["calibration"] = calibrate_margin(net, vin, images, **self.calibration)
+        self.report = start_stage2(pl_module.net, load_source(self.source_checkpoint),
+                                   trainer.datamodule.data["train"], self.transfer_vi,
+                                   self.calibration_maps, **self.calibration)
         log.info("stage 2 transfer from %s: %s", self.source_checkpoint, self.report)
         if trainer.logger is not None and "calibration" in self.report:
             for key, value in self.report["calibration"].items():

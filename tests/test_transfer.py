@@ -211,7 +211,7 @@ def run_train(tmp: Path, run: str, *extra: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
-def test_train_end_to_end(tmp_path):
+def test_train_end_to_end(tmp_path, capsys):
     # the smoke experiment as `make run` runs it (about 10 s on one core)
     proc = run_train(tmp_path, "run")
     assert proc.returncode == 0, proc.stderr[-3000:]
@@ -242,6 +242,23 @@ def test_train_end_to_end(tmp_path):
     assert metrics["planners"] == {"vin": "VIN", "hjvin": "HJ-VIN", "expert": "Expert"}
     assert {r["model"] for r in metrics["results"]} == {"vin", "hjvin", "expert"}
     assert not (tmp_path / "stage2" / "vin").exists()  # the source was not trained again
+    # the stage-2 probe on that run, with a config override: one report per learning rate and
+    # network; a folder that is not a run, or a key the run's config lacks, is a one-line error
+    from hjvin import stage2_probe
+
+    stage2_probe.main([str(tmp_path / "run"), "model.lam=0.999", "--steps", "2", "--lr", "0.005",
+                       "1e-4", "--control", "--val-maps", "4"])
+    out = capsys.readouterr().out
+    assert "lam 0.999" in out
+    assert out.count("HJ-VIN, Adam lr") == 2 and out.count("VIN (control), Adam lr") == 2
+    assert out.count("\n     2 ") == 4  # the last step of each of the four reports
+    for bad, said in ((["nope"], "no .hydra/config.yaml"), ([str(tmp_path / "run"), "model.x=1"],
+                                                             "model.x=1")):
+        with pytest.raises(SystemExit) as stopped:
+            stage2_probe.main(bad)
+        assert stopped.value.code == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and said in err
 
 
 @pytest.mark.parametrize("override,key", [

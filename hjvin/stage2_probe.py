@@ -1,0 +1,122 @@
+"""``python -m hjvin.stage2_probe RUN_DIR [KEY=VALUE ...] [--lr 0.005 0.0001]``: stage 2's first
+optimiser steps, measured.
+
+From a training run's VIN (``RUN_DIR/vin/checkpoints/best.ckpt``, or ``--vin PATH``) and the run's
+config (``RUN_DIR/.hydra/config.yaml``, with ``KEY=VALUE`` overrides such as ``model.lam=0.9999``),
+HJ-VIN starts as stage 2 starts it (:func:`hjvin.transfer.start_stage2`) and takes ``--steps``
+Adam steps on random training batches at each learning rate, printing its validation accuracy
+along the way. ``--control`` steps the VIN itself too (h and r frozen) from the same point.
+This is how the 28x28 maze stage-2 collapse was traced to Adam's restart at full learning rate
+(docs/method.md#mazes). A diagnostic, not a test: nothing here fails a build.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+import yaml
+from omegaconf import OmegaConf
+
+from hjvin.config import data_params, one_line_errors
+from hjvin.datamodule import MapBatch, MapCollate
+from hjvin.errors import ConfigError
+from hjvin.lit import load_module
+from hjvin.planners import build_net
+from hjvin.records import ADDED_DEFAULTS
+from hjvin.store import load_splits
+from hjvin.transfer import load_source, start_stage2
+
+REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)
+HJVIN_NODE = Path(__file__).resolve().parents[1] / "conf" / "planner" / "hjvin.yaml"
+
+
+def run_config(run: Path, overrides: list[str]):
+    path = run / ".hydra" / "config.yaml"
+    if not path.is_file():
+        raise ConfigError(f"{run}: no .hydra/config.yaml (not a training run folder?)")
+    cfg = OmegaConf.load(path)
+    for key, value in ADDED_DEFAULTS.items():  # records written before a key existed
+        if OmegaConf.select(cfg, key) is None:
+            OmegaConf.update(cfg, key, value, force_add=True)
+    for item in overrides:
+        key, sep, value = item.partition("=")
+        if not sep or OmegaConf.select(cfg, key) is None:
+            raise ConfigError(f"{item!r}: give KEY=VALUE with a key of the run's config")
+        OmegaConf.update(cfg, key, yaml.safe_load(value))
+    if OmegaConf.select(cfg, "planner.hjvin") is None:  # a VIN-only run: HJ-VIN as configured now
+        OmegaConf.update(cfg, "planner.hjvin", OmegaConf.load(HJVIN_NODE), force_add=True)
+    return cfg
+
+
+def accuracy(net: torch.nn.Module, batch: MapBatch) -> float:
+    with torch.no_grad():
+        logits = net(batch.images, batch.map_index, batch.rows, batch.cols)
+    return float((logits.argmax(1) == batch.actions).float().mean())
+
+
+def probe(net: torch.nn.Module, collate: MapCollate, n_maps: int, val: MapBatch, lr: float,
+          steps: int, batch_maps: int, seed: int) -> list[tuple[int, float, float]]:
+    """(step, training loss, validation accuracy) at step 0 and at each of REPORT_AT."""
+    params = [p for p in net.parameters() if p.requires_grad]
+    opt = torch.optim.Adam(params, lr=lr, eps=1e-6)
+    rng = np.random.default_rng(seed)
+    out = [(0, float("nan"), accuracy(net, val))]
+    for step in range(1, steps + 1):
+        batch = collate(rng.choice(n_maps, batch_maps, replace=False).tolist())
+        loss = F.cross_entropy(net(batch.images, batch.map_index, batch.rows, batch.cols),
+                               batch.actions)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step in REPORT_AT or step == steps:
+            out.append((step, float(loss.detach()), accuracy(net, val)))
+    return out
+
+
+@one_line_errors
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("run", type=Path, help="a training run folder")
+    parser.add_argument("overrides", nargs="*", help="KEY=VALUE changes to the run's config")
+    parser.add_argument("--vin", type=Path, help="the stage-1 VIN (default: the run's)")
+    parser.add_argument("--lr", type=float, nargs="+", default=[0.005, 1e-4])
+    parser.add_argument("--steps", type=int, default=120)
+    parser.add_argument("--val-maps", type=int, default=150)
+    parser.add_argument("--control", action="store_true", help="step the VIN itself too")
+    parser.add_argument("--threads", type=int, default=1)
+    args = parser.parse_args(argv)
+    torch.set_num_threads(args.threads)
+    cfg = run_config(args.run, args.overrides)
+    vin_path = args.vin or args.run / "vin" / "checkpoints" / "best.ckpt"
+    data = load_splits(data_params(cfg), ("train", "val"), cfg.data.dir)
+    train, val = data["train"], data["val"]
+    val_batch = MapCollate(val)(list(range(min(args.val_maps, val.n_maps))))
+    collate = MapCollate(train)
+    transfer = {k: v for k, v in OmegaConf.to_container(cfg.planner.hjvin.transfer,
+                                                         resolve=True).items() if k != "_target_"}
+    print(f"{args.run}: {cfg.data.world} {cfg.data.grid_size}x{cfg.data.grid_size}, "
+          f"K {cfg.model.k}, lam {cfg.model.lam}; validation accuracy on {len(val_batch)} states")
+    for lr in args.lr:
+        runs = {"HJ-VIN": None, **({"VIN (control)": None} if args.control else {})}
+        for name in runs:
+            torch.manual_seed(cfg.seed)
+            if name == "HJ-VIN":
+                net = build_net(cfg.planner.hjvin.net, "planner.hjvin.net")
+                start_stage2(net, load_source(vin_path), train, **transfer)
+            else:
+                net = load_module(vin_path, "--vin").net
+                for layer in ("h", "r"):
+                    getattr(net, layer).requires_grad_(False)
+            rows = probe(net, collate, train.n_maps, val_batch, lr, args.steps,
+                         int(cfg.data.batch_size), int(cfg.seed))
+            print(f"\n{name}, Adam lr {lr:g}\n  step    loss   val acc")
+            for step, loss, acc in rows:
+                print(f"  {step:4d}  {loss:7.3f}   {100 * acc:6.2f} %")
+
+
+if __name__ == "__main__":
+    main()
