@@ -220,11 +220,14 @@ def _row_problem(row: dict) -> str | None:
 
 def _with_setting(row: dict, flat: dict) -> dict:
     """A (type-checked) result row with its grid size, K and slip (from the config where the row
-    has none), `native`: whether the size and K are the run's own, and `own_slip`: whether the
-    slip is."""
+    has none), `native`: whether the size and K are the run's own (the K of the row's planner,
+    ``planner.<model>.net.k``, where the config has one, else ``model.k``), and `own_slip`:
+    whether the slip is."""
     row, native = dict(row), True
     for field, key in SETTING_KEYS.items():
-        own = flat.get(key)
+        # a planner's own K where its net sets one (planner.gppn.net.k=30 beside model.k=90)
+        own = flat.get(f"planner.{row.get('model')}.net.k", flat.get(key)) if field == "k" \
+            else flat.get(key)
         own = own if isinstance(own, int) and not isinstance(own, bool) else None
         if row.get(field) is None:
             row[field] = own

@@ -483,3 +483,17 @@ def test_a_source_recorded_under_its_key_shows_its_display_name(tmp_path):
     (run / "metrics.json").write_text(json.dumps(metrics))
     shown = built(tmp_path)["table_4_1"].shown
     assert list(shown["Model"]) == ["VIN", "HJ-VIN", "Expert"]
+
+
+def test_a_planner_with_its_own_k_is_native_at_that_k(tmp_path):
+    # 'planner=[gppn]' planner.gppn.net.k=30 beside model.k=90: GPPN's rows (k 30) are the run's
+    # own, in Tables 4.1/4.2, not a plan-size row
+    cfg = config(**{"model.k": 90})
+    cfg["planner"] = {"gppn": {"net": {"_target_": "hjvin.gppn.GPPN", "k": 30}}}
+    rows = [{**r, "model": "gppn" if r["model"] == "vin" else r["model"],
+             "k": 30 if r["model"] == "vin" else 90}
+            for r in results(0) if r["model"] != "hjvin"]
+    write_run(tmp_path, "run0", 0, cfg, rows)
+    tables_ = built(tmp_path)
+    assert "gppn" in set(tables_["table_4_1"].numbers["model"])
+    assert "plan_sizes" not in tables_ or tables_["plan_sizes"].numbers.empty
