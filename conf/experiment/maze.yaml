@@ -4,7 +4,8 @@
 # hjvin/config.py k_for_maze), 3 seeds, the paper recipe otherwise.
 # Every row adds %Opt and %Suc over every free cell (optimal_all, success_all).
 # python -m hjvin.train -m +experiment=maze; make tables OUT=outputs/maze
-# (GPPN is about 8x slower per epoch than VIN on one CPU thread: 'planner=[vin,hjvin]' leaves it out)
+# (GPPN is about 8x slower per epoch than VIN on one CPU thread: 'planner=[vin,hjvin]' leaves it out;
+# the README's GPPN rows ran 'planner=[gppn]' planner.gppn.net.k=30 trainer.max_epochs=20, for time)
 defaults:
   - paper
   - override /world: maze
