@@ -45,6 +45,9 @@ def with_k(metrics: dict, k: int, shift: float) -> dict:
     """A copy of `metrics` as if trained with model.k = k, every rate moved by `shift`."""
     new = copy.deepcopy(metrics)
     new["config"]["model"]["k"] = k
+    for node in new["config"].get("planner", {}).values():  # their net.k is ${model.k}
+        if "k" in node.get("net", {}):
+            node["net"]["k"] = k
     for row in new["results"]:
         row["k"] = k  # each row records the K it ran at
         for name in ("accuracy", "success_rate", "violation_rate"):
