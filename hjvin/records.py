@@ -225,9 +225,9 @@ def _with_setting(row: dict, flat: dict) -> dict:
     whether the slip is."""
     row, native = dict(row), True
     for field, key in SETTING_KEYS.items():
-        # a planner's own K where its net sets one (planner.gppn.net.k=30 beside model.k=90)
-        own = flat.get(f"planner.{row.get('model')}.net.k", flat.get(key)) if field == "k" \
-            else flat.get(key)
+        own = flat.get(key)
+        if field == "k":  # a planner's own K where its net sets one (gppn.net.k=30, model.k=90)
+            own = flat.get(f"planner.{row.get('model')}.net.k", own)
         own = own if isinstance(own, int) and not isinstance(own, bool) else None
         if row.get(field) is None:
             row[field] = own

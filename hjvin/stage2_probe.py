@@ -24,11 +24,10 @@ from omegaconf import OmegaConf
 from hjvin.config import data_params, one_line_errors
 from hjvin.datamodule import MapBatch, MapCollate
 from hjvin.errors import ConfigError
-from hjvin.lit import load_module
 from hjvin.planners import build_net
 from hjvin.records import ADDED_DEFAULTS
 from hjvin.store import load_splits
-from hjvin.transfer import load_source, start_stage2
+from hjvin.transfer import FROZEN, load_source, start_stage2
 
 REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)
 HJVIN_NODE = Path(__file__).resolve().parents[1] / "conf" / "planner" / "hjvin.yaml"
@@ -101,15 +100,15 @@ def main(argv: list[str] | None = None) -> None:
     print(f"{args.run}: {cfg.data.world} {cfg.data.grid_size}x{cfg.data.grid_size}, "
           f"K {cfg.model.k}, lam {cfg.model.lam}; validation accuracy on {len(val_batch)} states")
     for lr in args.lr:
-        runs = {"HJ-VIN": None, **({"VIN (control)": None} if args.control else {})}
-        for name in runs:
+        for name in ("HJ-VIN", "VIN (control)")[: 1 + args.control]:
             torch.manual_seed(cfg.seed)
+            vin = load_source(vin_path)  # fresh weights for every run
             if name == "HJ-VIN":
                 net = build_net(cfg.planner.hjvin.net, "planner.hjvin.net")
-                start_stage2(net, load_source(vin_path), train, **transfer)
+                start_stage2(net, vin, train, **transfer)
             else:
-                net = load_module(vin_path, "--vin").net
-                for layer in ("h", "r"):
+                net = vin  # stage 2's frozen layers frozen here too
+                for layer in FROZEN:
                     getattr(net, layer).requires_grad_(False)
             rows = probe(net, collate, train.n_maps, val_batch, lr, args.steps,
                          int(cfg.data.batch_size), int(cfg.seed))
