@@ -20,7 +20,16 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import EXPERT, check_slip, check_slips, evaluate_planners, headline, planning_k
+from hjvin.evaluation import (
+    EXPERT,
+    check_shield,
+    check_slip,
+    check_slips,
+    evaluate_planners,
+    headline,
+    planning_k,
+    shield_displays,
+)
 from hjvin.lit import load_module
 from hjvin.results import RunRecord, overrides, run_dir
 
@@ -137,10 +146,14 @@ def main(cfg: DictConfig) -> None:
         slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
         nets = {m.hparams.name: m.net for m in modules}
         record.planners = {m.hparams.name: m.display for m in modules}
+        shield = check_shield(cfg.eval, list(nets))
         data = datasets(cfg)
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
             record.payload["config"]["data"]["grid_size"] = int(data["test"].obstacles.shape[-1])
-        for row in evaluate_planners(nets, data, horizon, k, **slip, slips=check_slips(cfg.eval)):
+        rows = evaluate_planners(nets, data, horizon, k, **slip, slips=check_slips(cfg.eval),
+                                 **shield)
+        record.planners = shield_displays(record.planners, rows)
+        for row in rows:
             record.add(row)
         print(headline(record.display_rows()))
         record.finish()

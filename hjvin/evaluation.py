@@ -22,7 +22,16 @@ from hjvin.experts import (
     optimal_actions,
     policy_steps,
 )
-from hjvin.rollout import SUCCESS, TIMEOUT, VIOLATION, Rollouts, greedy_policy, rollout_split
+from hjvin.rollout import (
+    SUCCESS,
+    TIMEOUT,
+    VIOLATION,
+    Rollouts,
+    greedy_policy,
+    margin_table,
+    rollout_split,
+    shielded_policy,
+)
 
 if TYPE_CHECKING:
     import torch
@@ -51,6 +60,16 @@ METRICS = (
     # goal, not the split's starts and labels (:func:`every_cell`; without slip only)
     Metric("optimal_all", "%Opt (every free cell)", True),
     Metric("success_all", "%Suc (every free cell)", True),
+    # the safety filter (hjvin/shield.py): the share of decisions along the rollouts where it
+    # changed the planner's move, and where it allowed no move (the fallback kept the argmax)
+    Metric("intervention_rate", "Filter interventions", True),
+    Metric("fallback_rate", "Filter fallbacks", True),
+    # a safety value against the true map (:func:`hjvin.shield.margin_errors`): an HJ-VIN row's
+    # own margin l, a filtered row's filter value
+    Metric("margin_false_safe", "Margin false-safe", True),
+    Metric("margin_false_unsafe", "Margin false-unsafe", True),
+    Metric("margin_false_safe_goal", "Margin false-safe (goal)", True),
+    Metric("margin_false_unsafe_goal", "Margin false-unsafe (goal)", True),
     Metric("n_trajectories", "Rollouts", False),
 )
 METRIC = {m.name: m for m in METRICS}
@@ -108,6 +127,35 @@ def check_slips(eval_cfg: Mapping) -> tuple[float, ...]:
     return tuple(out)
 
 
+SHIELD_SUFFIX = "+shield"  # a planner under eval.shield: its result rows' model key is name + this
+
+
+def check_shield(eval_cfg: Mapping, names: Sequence[str] = ()) -> dict:
+    """``eval.shield`` (null, or a safety value of :data:`hjvin.shield.SHIELDS`) and
+    ``eval.shield_from`` (the planner whose safety value filters, default the first with one;
+    checked against ``names`` where given), as keyword arguments of :func:`evaluate_planners`."""
+    from hjvin.shield import SHIELDS
+
+    kind, source = eval_cfg.get("shield"), eval_cfg.get("shield_from")
+    if kind is not None and kind not in SHIELDS:
+        raise ConfigError(f"eval.shield={kind!r}: must be null or one of {', '.join(SHIELDS)}")
+    if source is not None and names and source not in names:
+        raise ConfigError(f"eval.shield_from={source!r}: not a planner of this run "
+                          f"({', '.join(names)})")
+    return {"shield": kind, "shield_from": source}
+
+
+def shield_displays(planners: Mapping[str, str], rows: Iterable[Mapping]) -> dict[str, str]:
+    """Display names of the planners and of their filtered rows (``VIN + filter``)."""
+    out = dict(planners)
+    for row in rows:
+        name = row["model"]
+        if name.endswith(SHIELD_SUFFIX) and name not in out:
+            base = name[: -len(SHIELD_SUFFIX)]
+            out[name] = f"{planners.get(base, base)} + filter"
+    return out
+
+
 def slip_rng(seed: int, split: str) -> np.random.Generator:
     """The slip draws' Generator for a split: from the run seed and the split, a stream apart
     from the data's. Every planner's rollouts on the split start from a fresh one, so they see
@@ -137,6 +185,10 @@ def rollout_metrics(ro: Rollouts, traj_cost: np.ndarray) -> dict[str, float]:
         "path_ratio": float(ratio.mean()) if ok.any() else float("nan"),
         "n_trajectories": int(starts),
     }
+    if ro.changed is not None:  # a filtered policy: its interventions per decision
+        decisions = int((ro.steps + (ro.outcome == VIOLATION)).sum())
+        out["intervention_rate"] = float(ro.changed.sum() / decisions) if decisions else 0.0
+        out["fallback_rate"] = float(ro.fallback.sum() / decisions) if decisions else 0.0
     for name, outcome in zip(STANDARD_ERRORS, (SUCCESS, VIOLATION, TIMEOUT), strict=True):
         per_start = (ro.outcome == outcome).reshape(starts, samples).mean(1)
         out[name] = (float(per_start.std(ddof=1) / np.sqrt(starts)) if starts > 1
@@ -146,16 +198,20 @@ def rollout_metrics(ro: Rollouts, traj_cost: np.ndarray) -> dict[str, float]:
 
 def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
                     slip: float = 0.0, slip_samples: int = SLIP_SAMPLES,
-                    rng: np.random.Generator | None = None) -> dict[str, float]:
+                    rng: np.random.Generator | None = None,
+                    marks: np.ndarray | None = None) -> dict[str, float]:
     """Every metric of a policy table (``N x H x W`` actions) on a split, under its rules.
 
     ``slip`` > 0: the rollout metrics are Monte Carlo estimates from ``slip_samples`` slipping
-    rollouts per start drawn from ``rng`` (default: seed 0); accuracies do not depend on it."""
+    rollouts per start drawn from ``rng`` (default: seed 0); accuracies do not depend on it.
+    ``marks``: a safety filter's (:func:`hjvin.rollout.shielded_policy`), adding its
+    intervention and fallback rates."""
     r, c = data.pair_pos[:, 0], data.pair_pos[:, 1]
     chosen = policy[data.pair_map, r, c]
     if slip > 0 and rng is None:
         rng = np.random.default_rng(0)
-    ro = rollout_split(policy, data, horizon_factor, slip=slip, samples=slip_samples, rng=rng)
+    ro = rollout_split(policy, data, horizon_factor, slip=slip, samples=slip_samples, rng=rng,
+                       marks=marks)
     return {
         "accuracy": float((chosen == data.pair_action).mean()),
         "optimal_accuracy": float(data.optimal_mask[np.arange(len(chosen)), chosen].mean()),
@@ -226,10 +282,28 @@ def planning_with(nets: Mapping[str, torch.nn.Module], k: int | None) -> Iterato
             net.k = before[name]
 
 
+def _guard(nets: Mapping[str, torch.nn.Module], shield: str | None,
+           shield_from: str | None) -> torch.nn.Module | None:
+    """The planner whose safety value filters under ``eval.shield`` (None: no filter)."""
+    if shield is None:
+        return None
+    if shield_from is not None:
+        if shield_from not in nets or not hasattr(nets[shield_from], "filter_value"):
+            raise ConfigError(f"eval.shield_from={shield_from!r}: not an HJ-VIN of this "
+                              f"evaluation ({', '.join(nets)})")
+        return nets[shield_from]
+    guards = [net for net in nets.values() if hasattr(net, "filter_value")]
+    if not guards:
+        raise ConfigError(f"eval.shield={shield!r}: needs an HJ-VIN among the planners to read "
+                          f"its safety value ({', '.join(nets)} have none)")
+    return guards[0]
+
+
 def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str, GridData],
                       horizon_factor: float, k: int | None = None, slip: float = 0.0,
                       slip_samples: int = SLIP_SAMPLES, seed: int = 0,
-                      slips: Sequence[float] = ()) -> list[dict]:
+                      slips: Sequence[float] = (), shield: str | None = None,
+                      shield_from: str | None = None) -> list[dict]:
     """Result rows ``{"model", "split", "grid_size", "k", *metrics}``: the expert, then each net,
     on each split. ``k``: plan with this K instead of each net's own (see :func:`planning_with`).
     ``slip``, ``slip_samples``: slipping rollouts (see :func:`evaluate_policy`), each policy's
@@ -238,9 +312,17 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     Under slip (> 0) an oracle row comes
     after the expert's: the robust oracle's policy (:func:`hjvin.oracle.oracle_policy`), rolled
     out the same way, with the fraction of starts inside the robust safe set. Without slip every
-    row has %Opt and %Suc over every free cell (:func:`every_cell`)."""
-    from hjvin.oracle import oracle_policy, start_inside  # it builds on evaluate_policy
+    row has %Opt and %Suc over every free cell (:func:`every_cell`).
 
+    ``shield`` (``eval.shield``): every planner again under the safety filter of ``shield_from``
+    (an HJ-VIN of ``nets``, default the first), as model ``<name>+shield``
+    (:data:`SHIELD_SUFFIX`), with the filter's intervention rate and its safety value's
+    classification errors. A planner with a filter of its own (HJ-VIN's ``shield``) is always
+    rolled out under it, with its interventions. Planners with a margin add its errors."""
+    from hjvin.oracle import oracle_policy, start_inside  # it builds on evaluate_policy
+    from hjvin.shield import NO_SHIELD, margin_errors
+
+    guard = _guard(nets, shield, shield_from)
     rows = []
     with planning_with(nets, k):
         ks = {name: planning_k(net) for name, net in nets.items()}
@@ -248,16 +330,32 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
         ks[EXPERT] = ks[ORACLE] = common.pop() if len(common) == 1 else None
         for split, data in datasets.items():
             expert = expert_table(data)
-            planned = {n: greedy_policy(net, data) for n, net in nets.items()}
+            planned, marks, errors = {}, {}, {}
+            for n, net in nets.items():
+                own = getattr(net, "shield", NO_SHIELD)
+                if own != NO_SHIELD:
+                    planned[n], marks[n], _ = shielded_policy(net, data, net, own)
+                else:
+                    planned[n] = greedy_policy(net, data)
+                margin = margin_table(net, data)
+                if margin is not None:
+                    errors[n] = margin_errors(margin, data.obstacles, data.goals)
+            if guard is not None:
+                for n, net in nets.items():
+                    name = n + SHIELD_SUFFIX
+                    planned[name], marks[name], value = shielded_policy(net, data, guard, shield)
+                    errors[name] = margin_errors(value, data.obstacles, data.goals)
             size = int(data.obstacles.shape[-1])
             for p in (slip, *slips):
                 tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
                           **planned}
                 cells = every_cell(data) if p == 0 else None
                 for name, policy in tables.items():
-                    row = {"model": name, "split": split, "grid_size": size, "k": ks[name],
+                    k_of = ks.get(name, ks.get(name.removesuffix(SHIELD_SUFFIX)))
+                    row = {"model": name, "split": split, "grid_size": size, "k": k_of,
                            **evaluate_policy(policy, data, horizon_factor, p, slip_samples,
-                                             slip_rng(seed, split))}
+                                             slip_rng(seed, split), marks.get(name)),
+                           **errors.get(name, {})}
                     if cells is not None:
                         row |= every_cell_metrics(policy, cells, horizon_factor)
                     if name == ORACLE:

@@ -18,7 +18,8 @@ from hjvin.errors import ConfigError
 from hjvin.evaluation import HEADLINE, evaluate_policy
 from hjvin.gridworld import N_ACTIONS
 from hjvin.planners import build_net
-from hjvin.rollout import greedy_policy
+from hjvin.rollout import greedy_policy, margin_table
+from hjvin.shield import margin_errors
 
 log = logging.getLogger(__name__)
 # A train loss this many times its first value (or a uniform guess's, ln 8, if that is larger)
@@ -51,7 +52,10 @@ class PlannerModule(L.LightningModule):
             schedule(self.global_step)
 
     def step(self, batch: MapBatch, stage: str) -> torch.Tensor:
-        logits = self.net(batch.images, batch.map_index, batch.rows, batch.cols)
+        if getattr(self.net, "shield", "none") != "none":  # HJ-VIN's own filter: the label kept
+            logits = self.net(batch.images, batch.map_index, batch.rows, batch.cols, batch.actions)
+        else:
+            logits = self.net(batch.images, batch.map_index, batch.rows, batch.cols)
         loss = F.cross_entropy(logits, batch.actions)
         if stage == "train" and self.first_loss is None:
             self.first_loss = loss.item()
@@ -95,6 +99,10 @@ class PlannerModule(L.LightningModule):
             for key in HEADLINE:
                 self.log(f"monitor/{split}/{key}", m[key], sync_dist=True)
         diagnostics = getattr(self.net, "diagnostics", dict)()  # e.g. HJ-VIN's lam and margin
+        margin = margin_table(self.net, data["val"])
+        if margin is not None:  # how the margin classifies the true maps (hjvin/shield.py)
+            errors = margin_errors(margin, data["val"].obstacles, data["val"].goals)
+            diagnostics |= {f"margin/{k.removeprefix('margin_')}": v for k, v in errors.items()}
         for key, value in diagnostics.items():
             self.log(key, value, sync_dist=True)
         if self.eval_cfg.get("image_maps", 0) and self.logger is not None:

@@ -9,6 +9,7 @@ import torch
 from torch import nn
 
 from hjvin.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
+from hjvin.shield import NO_SHIELD, SHIELDS, safe_moves, safety_value, shield_logits
 from hjvin.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
 
 
@@ -274,7 +275,9 @@ class HJVIN(Planner):
                  backup: str = "safety", failure_padding: bool = True, failure_gap: float = 1.0,
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
                  lam_halving_steps: int = 2000, margin_reward: str = "full",
-                 backup_slip: float = 0.1):
+                 backup_slip: float = 0.1, shield: str = NO_SHIELD, corner_cutting: bool = True):
+        if shield not in (NO_SHIELD, *SHIELDS):
+            raise ValueError(f"model.shield={shield!r}: must be {NO_SHIELD}, {', '.join(SHIELDS)}")
         if margin not in ("calibrated", "thesis"):
             raise ValueError(f"model.margin={margin!r}: must be calibrated or thesis")
         if zero_level not in ("fixed", "learned"):
@@ -288,6 +291,8 @@ class HJVIN(Planner):
                                           backup_slip), k, l_h,
                          l_q, reward_init, cell_reward)
         self.failure_gap = float(failure_gap)
+        self.shield = shield
+        self.corner_cutting = bool(corner_cutting)  # the world's rule the filter judges moves by
         self.margin = margin
         self.zero_level = zero_level
         self.margin_reward = margin_reward
@@ -342,16 +347,61 @@ class HJVIN(Planner):
             return reward
         return self.reward(torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1))
 
-    def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
-        reward = self.margin_source(images, reward)
+    def margin_of(self, reward: torch.Tensor) -> torch.Tensor:
+        """The margin l (thesis eq. 3.6) of a reward image, in the configured form."""
         if self.margin == "calibrated" and self.zero_level == "fixed":
-            l_margin = torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)
-        elif self.margin == "calibrated":
-            l_margin = torch.clamp(self.theta * reward + self.b, min=self.l_floor)
-        else:
-            l_margin = self.theta * reward  # the thesis' l = theta * R
+            return torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)
+        if self.margin == "calibrated":
+            return torch.clamp(self.theta * reward + self.b, min=self.l_floor)
+        return self.theta * reward  # the thesis' l = theta * R
+
+    def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
+        l_margin = self.margin_of(self.margin_source(images, reward))
         goal = (images[:, 1:2] > 0).to(reward.dtype)
         goal_margin = self.kappa * (2 * goal - 1)
         # failure_gap below every margin of the map and below 0: leaving the grid is a failure
         pad = l_margin.detach().amin(dim=(2, 3), keepdim=True).clamp(max=0.0) - self.failure_gap
         return {"l": l_margin, "g": goal_margin, "pad": pad}
+
+    # --- the safety filter (hjvin/shield.py, docs/method.md#the-safety-filter) ---
+
+    def filter_value(self, images: torch.Tensor, kind: str = "margin",
+                     corner_cutting: bool | None = None) -> torch.Tensor:
+        """The safety value S (``B x 1 x H x W``, >= 0 safe) a filter of ``kind`` reads: the
+        margin l of the map without its goal, or its discriminating kernel V_s (``safety``)
+        under the world's corner rule (default: the planner's ``corner_cutting``).
+        Not differentiated: the filter decides which moves exist, the logits stay learned."""
+        cut = self.corner_cutting if corner_cutting is None else corner_cutting
+        if kind not in SHIELDS:
+            raise ValueError(f"shield={kind!r}: must be {', '.join(SHIELDS)}")
+        with torch.no_grad():
+            no_goal = torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1)
+            l_margin = self.margin_of(self.reward(no_goal))
+            return safety_value(l_margin, cut) if kind == "safety" else l_margin
+
+    def allowed_moves(self, images: torch.Tensor, kind: str | None = None,
+                      corner_cutting: bool | None = None) -> torch.Tensor:
+        """``B x A x H x W`` bool: the moves the filter of ``kind`` (default: the planner's own)
+        allows at every cell, judged by the corner rule ``corner_cutting`` (default: its own)."""
+        cut = self.corner_cutting if corner_cutting is None else corner_cutting
+        return safe_moves(self.filter_value(images, kind or self.shield, cut), cut)
+
+    def forward(self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor,
+                cols: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:
+        """Action logits ``S x 8``; with the planner's own filter (``shield``), masked: the
+        cross-entropy then runs over the allowed moves (the ``labels`` kept, see
+        :func:`hjvin.shield.shield_logits`)."""
+        logits = super().forward(images, map_index, rows, cols)
+        if self.shield == NO_SHIELD:
+            return logits
+        allowed = self.allowed_moves(images)[map_index, :, rows, cols]
+        return shield_logits(logits, allowed, labels)[0]
+
+    def policy_logits(self, images: torch.Tensor, shield: str | None = None) -> torch.Tensor:
+        """Logits at every cell, masked by the filter ``shield`` (default: the planner's own;
+        ``"none"``: unfiltered)."""
+        logits = super().policy_logits(images)
+        kind = self.shield if shield is None else shield
+        if kind == NO_SHIELD:
+            return logits
+        return shield_logits(logits, self.allowed_moves(images, kind))[0]

@@ -31,9 +31,11 @@ IGNORED_PREFIXES = (
 # a record without one is read as having it, so old and new runs of one experiment group
 # together (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded).
 ADDED_DEFAULTS = {"data.tie_break": "first", "data.world": "obstacles", "eval.slip": 0.0,
-                  "eval.slip_samples": 32, "model.margin_reward": "full", "model.backup_slip": 0.1}
-ADDED_NET_DEFAULTS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1},
-                      "rhjvin": {"backup_slip": 0.1}}
+                  "eval.slip_samples": 32, "model.margin_reward": "full", "model.backup_slip": 0.1,
+                  "model.shield": "none", "eval.shield": None, "eval.shield_from": None}
+ADDED_NET_DEFAULTS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
+                      "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
+NET_FROM_DATA = {"corner_cutting": "data.corner_cutting"}  # net arguments read from data.*
 # Display names of records written before metrics.json named its planners.
 LEGACY_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", **REFERENCES}
 # averaged over seeds: the schema's metrics, and the oracle's fraction of robustly safe starts
@@ -265,6 +267,9 @@ def with_added_defaults(flat: dict) -> dict:
         if any(k.startswith(f"planner.{name}.net.") for k in flat):
             out.update({f"planner.{name}.net.{a}": v for a, v in args.items()
                         if f"planner.{name}.net.{a}" not in flat})
+            out.update({f"planner.{name}.net.{a}": flat.get(key, True)
+                        for a, key in NET_FROM_DATA.items()
+                        if f"planner.{name}.net.{a}" not in flat})
     return out
 
 
@@ -426,12 +431,12 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
 
 def aggregate(ok: pd.DataFrame, config_keys: Sequence[str]) -> pd.DataFrame:
     """Per (group, model, split, grid_size, k, slip): {metric}_mean, {metric}_std (sample std,
-    ddof=1; NaN, shown blank, when only one value) and {metric}_n (the values averaged: runs
-    with that metric), n (the headline metrics' count), seeds, native, own_slip, label and the
+    ddof=1; NaN, shown blank, when only one value), {metric}_min and _max (the best and worst
+    seeds) and {metric}_n (the values averaged: runs with that metric), n (the headline metrics' count), seeds, native, own_slip, label and the
     group's `config_keys`."""
     rows = ok.dropna(subset=["model", "split"])
     grouped = rows.groupby(["group", "model", "split", *SETTING, "slip"], sort=False, dropna=False)
-    stats = grouped[list(METRICS)].agg(["mean", "std", "count"])
+    stats = grouped[list(METRICS)].agg(["mean", "std", "count", "min", "max"])
     stats.columns = [f"{metric}_{'n' if stat == 'count' else stat}" for metric, stat in stats.columns]
     # Rows without a metric (null) do not count; where the headline metrics disagree, the
     # tables mark the cells whose count differs from n.

@@ -34,6 +34,10 @@ class Rollouts:
     cost: np.ndarray  # T: path cost of the moves made
     paths: list[np.ndarray] | None = None  # per trajectory, visited cells (steps + 1) x 2
     samples: int = 1  # rollouts per start of a split, consecutive (start-major): T = starts x samples
+    # with a safety filter's marks: per trajectory, the moves the filter changed and the moves
+    # made where it allowed none (the fallback); None without a filter
+    changed: np.ndarray | None = None
+    fallback: np.ndarray | None = None
 
 
 def slipped(world: World, actions: np.ndarray, u: np.ndarray, slip: float) -> np.ndarray:
@@ -55,6 +59,7 @@ def rollout(
     keep_paths: bool = False,
     slip: float = 0.0,
     rng: np.random.Generator | None = None,
+    marks: np.ndarray | None = None,
 ) -> Rollouts:
     """Follow ``policy`` (``N x H x W`` action per cell) from every start at once, moving by
     ``world``'s rules.
@@ -66,6 +71,10 @@ def rollout(
     ``rng.random(T)`` per time step for every rollout, alive or not, so that rollout j's t-th
     draw is the same whichever policy runs (common random numbers across planners). At 0 no
     number is drawn and the moves are the chosen ones.
+
+    ``marks`` (``N x H x W`` uint8, a safety filter's: bit 0, the filter changed the policy's
+    move at that cell; bit 1, it allowed no move there): counted along each rollout, once per
+    decision (every move made, and the violating one).
     """
     if slip > 0 and rng is None:
         raise ValueError("rollout: slip > 0 needs an rng")
@@ -78,9 +87,15 @@ def rollout(
     outcome[at_goal] = SUCCESS
     alive = ~at_goal & (horizon > 0)
     trace = [pos.copy()] if keep_paths else None
+    changed = np.zeros(t, dtype=np.int64) if marks is not None else None
+    fallback = np.zeros(t, dtype=np.int64) if marks is not None else None
     while alive.any():
         i = np.flatnonzero(alive)
         a = policy[traj_map[i], pos[i, 0], pos[i, 1]]
+        if marks is not None:
+            mark = marks[traj_map[i], pos[i, 0], pos[i, 1]]
+            changed[i] += mark & 1
+            fallback[i] += (mark >> 1) & 1
         if slip > 0:
             a = slipped(world, a, rng.random(t)[i], slip)
         new, violated = world.step(obstacles, traj_map[i], pos[i], a)
@@ -100,7 +115,7 @@ def rollout(
     if keep_paths:
         stacked = np.stack(trace, 1)  # T x (max steps + 1) x 2
         paths = [stacked[j, : steps[j] + 1] for j in range(t)]
-    return Rollouts(outcome, steps, cost, paths)
+    return Rollouts(outcome, steps, cost, paths, changed=changed, fallback=fallback)
 
 
 def horizon_of(data: GridData, horizon_factor: float) -> np.ndarray:
@@ -125,9 +140,74 @@ def greedy_policy(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -
     return np.concatenate(out) if out else np.zeros((0,) + data.obstacles.shape[1:], np.int64)
 
 
+def _raw_logits(net: torch.nn.Module, images: torch.Tensor) -> torch.Tensor:
+    """A planner's logits at every cell before any filter of its own."""
+    if getattr(net, "shield", "none") != "none":
+        return net.policy_logits(images, shield="none")
+    return net.policy_logits(images)
+
+
+def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module, kind: str,
+                    batch_maps: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``net``'s greedy policy under the safety filter of ``guard`` (an HJ-VIN; ``kind``: its
+    safety value, :data:`hjvin.shield.SHIELDS`), judged by the split's corner rule:
+    (the filtered argmax ``N x H x W``, the rollout marks ``N x H x W`` uint8, bit 0 where the
+    filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
+    ``N x H x W``)."""
+    import torch
+
+    from hjvin.shield import safe_moves, shield_logits
+
+    nets = (net, guard)
+    was_training = [m.training for m in nets]
+    for m in nets:
+        m.eval()
+    device = next(net.parameters()).device
+    images = torch.from_numpy(network_input(data.obstacles, data.goals))
+    cut = data.world.corner_cutting
+    policy, marks, values = [], [], []
+    with torch.no_grad():
+        for start in range(0, data.n_maps, batch_maps):
+            x = images[start : start + batch_maps].to(device)
+            raw = _raw_logits(net, x)
+            value = guard.filter_value(x, kind, cut)
+            masked, none = shield_logits(raw, safe_moves(value, cut))
+            chosen = masked.argmax(1)
+            mark = (chosen != raw.argmax(1)).to(torch.uint8) | (none.to(torch.uint8) << 1)
+            policy.append(chosen.cpu().numpy())
+            marks.append(mark.cpu().numpy())
+            values.append(value[:, 0].cpu().numpy())
+    for m, was in zip(nets, was_training, strict=True):
+        m.train(was)
+    if not policy:
+        empty = np.zeros((0,) + data.obstacles.shape[1:])
+        return empty.astype(np.int64), empty.astype(np.uint8), empty
+    return np.concatenate(policy), np.concatenate(marks), np.concatenate(values)
+
+
+def margin_table(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -> np.ndarray | None:
+    """The margin l a planner's own backup reads, ``N x H x W``; None for a planner without one."""
+    import torch
+
+    if not hasattr(net, "margin_of"):
+        return None
+    was_training = net.training
+    net.eval()
+    device = next(net.parameters()).device
+    images = torch.from_numpy(network_input(data.obstacles, data.goals))
+    out = []
+    with torch.no_grad():
+        for start in range(0, data.n_maps, batch_maps):
+            x = images[start : start + batch_maps].to(device)
+            out.append(net.margins(x, net.reward(x))["l"][:, 0].cpu().numpy())
+    net.train(was_training)
+    return np.concatenate(out) if out else np.zeros((0,) + data.obstacles.shape[1:])
+
+
 def rollout_split(policy: np.ndarray, data: GridData, horizon_factor: float,
                   keep_paths: bool = False, slip: float = 0.0, samples: int = 1,
-                  rng: np.random.Generator | None = None) -> Rollouts:
+                  rng: np.random.Generator | None = None,
+                  marks: np.ndarray | None = None) -> Rollouts:
     """Rollouts of ``policy`` from every start of a split, under the split's own rules.
 
     ``slip`` > 0: ``samples`` Monte Carlo rollouts per start, all at once, start-major (start
@@ -136,10 +216,10 @@ def rollout_split(policy: np.ndarray, data: GridData, horizon_factor: float,
     horizon = horizon_of(data, horizon_factor)
     if slip <= 0:
         return rollout(data.obstacles, data.goals, policy, data.traj_map, data.traj_start,
-                       horizon, data.world, keep_paths)
+                       horizon, data.world, keep_paths, marks=marks)
     n = int(samples)
     ro = rollout(data.obstacles, data.goals, policy, np.repeat(data.traj_map, n),
                  np.repeat(data.traj_start, n, axis=0), np.repeat(horizon, n), data.world,
-                 keep_paths, slip, rng)
+                 keep_paths, slip, rng, marks)
     ro.samples = n
     return ro

@@ -43,7 +43,12 @@ THESIS = {
 THESIS_HEADERS = ("Thesis accuracy", "Thesis success", "Thesis violation")  # beside MAIN's
 MAIN = tuple((METRIC[m].display, m) for m in HEADLINE)
 EXTRA = tuple((METRIC[m].display, m) for m in ("optimal_accuracy", "timeout_rate", "optimal_all",
-                                               "success_all"))
+                                               "success_all", "intervention_rate",
+                                               "margin_false_safe"))
+# The worst seed beside the mean: a mean over lucky seeds hides a seed that fails. (header,
+# metric, which end is worst)
+WORST = (("Worst accuracy", "accuracy", "min"), ("Worst success", "success_rate", "min"),
+         ("Worst violation", "violation_rate", "max"))
 PLAN = (("success", "success_rate"), ("violations", "violation_rate"))  # per planner, plan_sizes
 HINT = ("Produce results with `python -m hjvin.train +experiment=case1` (one run) "
         "or `make reproduce` (the paper sweep).")
@@ -148,10 +153,15 @@ def _table(name: str, title: str, stats: pd.DataFrame, keys: Sequence[str],
             cells[header] = _cell(row, metric)
             if thesis is not None and i < len(THESIS_HEADERS):
                 cells[THESIS_HEADERS[i]] = f"{paper[i]:.2f}" if paper else ""
+            if i == len(MAIN) - 1 and tuple(shown_metrics[: len(MAIN)]) == MAIN:
+                for worst, m, end in WORST:  # after the headline columns, before the rest
+                    value = row[f"{m}_{end}"]
+                    cells[worst] = "" if pd.isna(value) else f"{100 * value:.2f}"
         shown.append({**cells, "n": int(row["n"])})
         number = {"label": row["label"], "model": row["model"], "split": row["split"],
                   **{key: row[key] for key in keys}, "n": int(row["n"])}
         number |= {f"{m}_{s}": row[f"{m}_{s}"] for m in METRICS for s in ("mean", "std", "n")}
+        number |= {f"{m}_{end}": row[f"{m}_{end}"] for _, m, end in WORST}
         if thesis is not None:
             for i, (_, metric) in enumerate(MAIN):
                 number[f"thesis_{metric}"] = paper[i] / 100 if paper else None

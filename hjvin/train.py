@@ -24,7 +24,15 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import HEADLINE, check_slip, check_slips, evaluate_planners, headline
+from hjvin.evaluation import (
+    HEADLINE,
+    check_shield,
+    check_slip,
+    check_slips,
+    evaluate_planners,
+    headline,
+    shield_displays,
+)
 from hjvin.lit import EpochSummary, PlannerModule, load_module
 from hjvin.modules import HJ_BACKUPS
 from hjvin.planners import PlannerSpec, planner_specs
@@ -70,6 +78,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     check_slip(cfg.eval, cfg.seed)
     check_slips(cfg.eval)
     C.eval_splits(cfg)
+    check_shield(cfg.eval, [s.name for s in planner_specs(cfg)])
     C.monitor_splits(cfg)
     C.plan_sizes(cfg)
     ckpt = cfg.stage2.vin_checkpoint
@@ -272,11 +281,13 @@ def run(cfg: DictConfig) -> float:
         record.planners = {n: displays.get(n, m.display) for n, m in modules.items()}  # a source
         horizon = cfg.eval.horizon_factor  # checked by validate
         slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
+        shield = check_shield(cfg.eval, list(nets))
         rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits}, horizon, **slip,
-                                 slips=check_slips(cfg.eval))
+                                 slips=check_slips(cfg.eval), **shield)
         for plan in (p for p in C.plan_sizes(cfg) if not p.own):  # the same weights, other maps
             rows += evaluate_planners(nets, plan_data(plan, dm, cfg.eval.splits), horizon, plan.k,
-                                      **slip)
+                                      **slip, **shield)
+        record.planners = shield_displays(record.planners, rows)
         for row in rows:
             record.add(row)
         record.finish()

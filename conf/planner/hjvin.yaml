@@ -18,6 +18,8 @@ net:
   theta_init: ${model.theta_init}
   backup: ${model.backup}
   backup_slip: ${model.backup_slip}
+  shield: ${model.shield}
+  corner_cutting: ${data.corner_cutting}
   failure_padding: ${model.failure_padding}
   failure_gap: ${model.failure_gap}
   lam: ${model.lam}

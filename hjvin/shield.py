@@ -1,0 +1,139 @@
+"""The least-restrictive HJ safety filter (docs/method.md#the-safety-filter).
+
+Fisac et al. 2019 and Hsu et al. 2021: a policy keeps its own choice wherever that choice keeps
+the system inside the safe set, and only the moves that would leave it are taken away. Here the
+safe set is read from a safety value S on the grid (S >= 0: safe), built by HJ-VIN from its
+own learned reward, never from the true map:
+
+- ``margin``: S = l, HJ-VIN's margin (thesis eq. 3.6) from the reward of the map without its
+  goal (an obstacle next to the goal cannot inherit the goal's reward there);
+- ``safety``: S = V_s, the discriminating kernel of {l >= 0}: V_s = min(l, max_a V_s(s + a))
+  iterated to its fixed point (eq. 3.7 at lam = 1, with the world's moves), so that a cell
+  from which every move leaves the safe set is unsafe too.
+
+A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
+squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
+obstacle (:meth:`hjvin.gridworld.World.move_allowed`). Masked logits go to -inf before the
+argmax, in training too (so the cross-entropy is over the allowed moves), and a cell where no
+move is allowed keeps all its logits: the fallback, counted.
+
+Torch only, so that the same code runs inside the network on any device; the margin
+diagnostics at the bottom are numpy, for the result rows.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from hjvin.gridworld import DELTAS
+
+SHIELDS = ("margin", "safety")  # the safety value a filter reads
+NO_SHIELD = "none"
+
+
+def blocked_moves(unsafe: torch.Tensor, corner_cutting: bool = True) -> torch.Tensor:
+    """``B x H x W`` bool (True: unsafe cell) -> ``B x A x H x W`` bool, True where move a from
+    (r, c) lands off the grid or on an unsafe cell, or, without corner cutting, is diagonal and
+    passes an unsafe side cell. The origin cell itself is not judged."""
+    b, h, w = unsafe.shape
+    pad = F.pad(unsafe.to(torch.uint8), (1, 1, 1, 1), value=1).bool()  # off the grid: unsafe
+    out = []
+    for dr, dc in DELTAS.tolist():
+        bad = pad[:, 1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
+        if not corner_cutting and dr and dc:
+            bad = (bad | pad[:, 1 + dr : 1 + dr + h, 1 : 1 + w]
+                   | pad[:, 1 : 1 + h, 1 + dc : 1 + dc + w])
+        out.append(bad)
+    return torch.stack(out, 1)
+
+
+def _shifted(value: torch.Tensor, dr: int, dc: int, fill: float) -> torch.Tensor:
+    """out[b, r, c] = value[b, r + dr, c + dc], ``fill`` off the grid (``value``: B x H x W)."""
+    h, w = value.shape[-2:]
+    pad = F.pad(value, (1, 1, 1, 1), value=fill)
+    return pad[:, 1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
+
+
+@torch.no_grad()
+def safety_value(l: torch.Tensor, corner_cutting: bool = True,
+                 max_iterations: int | None = None) -> torch.Tensor:
+    """The discriminating kernel V_s of {l >= 0} (``l``: ``B x 1 x H x W``): the fixed point of
+    V_s = min(l, max_a V_s(s + a)) (eq. 3.7 with lam = 1; a move's value is that of the cell it
+    lands on, the worst of it and its two side cells without corner cutting; off the grid is
+    -inf). V_s >= 0 exactly where some infinite run of moves stays on cells with l >= 0.
+    Values only fall and each is some cell's l, so the iteration stops after at most H * W
+    sweeps (``max_iterations`` caps it)."""
+    v = l[:, 0].float()
+    top = v
+    cap = max_iterations or v.shape[-1] * v.shape[-2]
+    neg = float("-inf")
+    for _ in range(cap):
+        best = torch.full_like(v, neg)
+        for dr, dc in DELTAS.tolist():
+            move = _shifted(v, dr, dc, neg)
+            if not corner_cutting and dr and dc:
+                move = torch.minimum(move, torch.minimum(_shifted(v, dr, 0, neg),
+                                                         _shifted(v, 0, dc, neg)))
+            best = torch.maximum(best, move)
+        new = torch.minimum(top, best)
+        if torch.equal(new, v):
+            break
+        v = new
+    return v.unsqueeze(1).to(l.dtype)
+
+
+def safe_moves(value: torch.Tensor, corner_cutting: bool = True) -> torch.Tensor:
+    """``B x A x H x W`` bool: the moves a filter on safety value ``value`` (``B x 1 x H x W``,
+    >= 0 safe) allows."""
+    return ~blocked_moves(value[:, 0] < 0, corner_cutting)
+
+
+def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,
+                  labels: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
+    """Masked logits (-inf on moves the filter takes away) and the fallback flag (no move
+    allowed: every logit kept). ``logits`` and ``allowed``: ``S x A`` or ``B x A x H x W``.
+
+    ``labels`` (training, ``S``): the expert's move stays allowed, so that the cross-entropy
+    over the allowed moves is finite where the filter would wrongly take it away (a false-unsafe
+    margin); it is still counted by the margin diagnostics, not hidden."""
+    none = ~allowed.any(1, keepdim=True)
+    keep = allowed | none
+    if labels is not None:
+        keep = keep.clone()
+        keep[torch.arange(len(labels), device=labels.device), labels] = True
+    return logits.masked_fill(~keep, float("-inf")), none.squeeze(1)
+
+
+# --- margin diagnostics (numpy): how well a safety value classifies the true map ---
+
+MARGIN_ERRORS = ("margin_false_safe", "margin_false_unsafe", "margin_false_safe_goal",
+                 "margin_false_unsafe_goal")
+
+
+def near_goal(obstacles: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """``N x H x W`` bool: the 8 cells around each map's goal (Chebyshev distance 1)."""
+    n, h, w = obstacles.shape
+    rows, cols = np.arange(h)[None, :, None], np.arange(w)[None, None, :]
+    dr = np.abs(rows - goals[:, 0, None, None])
+    dc = np.abs(cols - goals[:, 1, None, None])
+    return np.maximum(dr, dc) == 1
+
+
+def margin_errors(value: np.ndarray, obstacles: np.ndarray, goals: np.ndarray) -> dict[str, float]:
+    """The classification errors of a safety value (``N x H x W``, >= 0 safe) against the true
+    map: the false-safe rate (obstacle and wall cells with value >= 0, over those cells) and the
+    false-unsafe rate (free cells, the goal included, with value < 0, over those), overall and
+    on the 8 cells around the goal (``*_goal``). NaN where a set is empty."""
+    safe = value >= 0
+    near = near_goal(obstacles, goals)
+
+    def rate(hit: np.ndarray, among: np.ndarray) -> float:
+        count = among.sum()
+        return float((hit & among).sum() / count) if count else float("nan")
+
+    return {"margin_false_safe": rate(safe, obstacles),
+            "margin_false_unsafe": rate(~safe, ~obstacles),
+            "margin_false_safe_goal": rate(safe, obstacles & near),
+            "margin_false_unsafe_goal": rate(~safe, ~obstacles & near)}

@@ -1,0 +1,283 @@
+"""The safety filter (hjvin/shield.py) against independent computations: the world's own move
+rules, a plain-Python discriminating kernel, hand-made maps where the unfiltered policy walks
+into an obstacle, a brute-force check over random maps that no filtered move enters an unsafe
+cell, and margin error rates counted by hand."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from hjvin.datasets import DataParams, GridData, generate_split
+from hjvin.evaluation import SHIELD_SUFFIX, evaluate_planners, evaluate_policy, shield_displays
+from hjvin.gridworld import DELTAS, World, network_input
+from hjvin.modules import HJVIN, VIN
+from hjvin.rollout import VIOLATION, rollout_split, shielded_policy
+from hjvin.shield import (
+    blocked_moves,
+    margin_errors,
+    safe_moves,
+    safety_value,
+    shield_logits,
+)
+
+N, S, E, W = 0, 1, 2, 3
+
+
+def random_maps(seed: int, n: int = 6, size: int = 9, density: float = 0.3) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    obs = rng.random((n, size, size)) < density
+    obs[:, [0, -1], :] = obs[:, :, [0, -1]] = True
+    return obs
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_blocked_moves_are_the_worlds_rules(corner_cutting):
+    obs = random_maps(0)
+    allowed = World(corner_cutting).move_allowed(obs)  # needs a free origin too
+    blocked = blocked_moves(torch.from_numpy(obs), corner_cutting).numpy()
+    free = ~obs[:, None]
+    assert np.array_equal(~blocked & free, allowed)
+
+
+def kernel_by_hand(safe: np.ndarray, corner_cutting: bool) -> np.ndarray:
+    """The largest set of safe cells from each of which some move stays in the set: remove, one
+    cell at a time, any cell with no allowed move into the set, until none is left to remove."""
+    h, w = safe.shape
+    keep = safe.copy()
+    changed = True
+    while changed:
+        changed = False
+        for r in range(h):
+            for c in range(w):
+                if not keep[r, c]:
+                    continue
+                ok = False
+                for dr, dc in DELTAS.tolist():
+                    nr, nc = r + dr, c + dc
+                    if not (0 <= nr < h and 0 <= nc < w) or not keep[nr, nc]:
+                        continue
+                    if not corner_cutting and dr and dc and not (keep[nr, c] and keep[r, nc]):
+                        continue
+                    ok = True
+                if not ok:
+                    keep[r, c] = False
+                    changed = True
+    return keep
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_safety_value_is_the_discriminating_kernel(corner_cutting):
+    rng = np.random.default_rng(1)
+    l = rng.normal(size=(8, 1, 7, 7)).astype(np.float32)
+    v = safety_value(torch.from_numpy(l), corner_cutting).numpy()
+    assert (v <= l + 1e-6).all()  # V_s = min(l, ...)
+    for i in range(len(l)):
+        assert np.array_equal(v[i, 0] >= 0, kernel_by_hand(l[i, 0] >= 0, corner_cutting))
+
+
+def test_isolated_free_cell_is_safe_by_margin_but_not_by_safety_value():
+    l = -np.ones((1, 1, 5, 5), np.float32)
+    l[0, 0, 2, 2] = 1.0  # one free cell, walled in
+    assert (safety_value(torch.from_numpy(l)) < 0).all()
+    l[0, 0, 2, 3] = 1.0  # two: the agent can pace between them forever
+    v = safety_value(torch.from_numpy(l)).numpy()[0, 0]
+    assert v[2, 2] >= 0 and v[2, 3] >= 0 and (v < 0).sum() == 23
+
+
+def test_shield_logits_mask_keep_labels_and_fall_back():
+    logits = torch.tensor([[5.0, 1.0, 0.0, 0, 0, 0, 0, 0], [5.0, 1.0, 0, 0, 0, 0, 0, 0],
+                           [5.0, 1.0, 0, 0, 0, 0, 0, 0]], requires_grad=True)
+    allowed = torch.zeros(3, 8, dtype=torch.bool)
+    allowed[0, 1] = allowed[1, 1] = True  # state 2: no move allowed
+    masked, fallback = shield_logits(logits, allowed)
+    assert masked.argmax(1).tolist() == [1, 1, 0]
+    assert fallback.tolist() == [False, False, True]
+    # training: the expert's move (0 on state 1) stays allowed, so the loss is finite
+    masked, _ = shield_logits(logits, allowed, labels=torch.tensor([1, 0, 0]))
+    loss = F.cross_entropy(masked, torch.tensor([1, 0, 0]))
+    loss.backward()
+    assert torch.isfinite(loss)
+    # state 1: the softmax runs over moves 1 (allowed) and 0 (the label); masked moves get none
+    assert logits.grad[1, 0] != 0 and logits.grad[1, 1] != 0
+    assert (logits.grad[1, 2:] == 0).all() and (logits.grad[0] == 0).all()
+
+
+class Constant(nn.Module):
+    """A stand-in planner whose logits prefer one action everywhere."""
+
+    def __init__(self, action: int):
+        super().__init__()
+        self.action = action
+        self.dummy = nn.Parameter(torch.zeros(()))
+
+    def policy_logits(self, images):
+        b, _, h, w = images.shape
+        logits = torch.zeros(b, 8, h, w)
+        logits[:, self.action] = 10.0
+        logits[:, S] = 5.0  # the second choice: south
+        return logits
+
+
+def exact_hjvin(corner_cutting: bool = True) -> HJVIN:
+    """An HJ-VIN whose margin is exact by hand: R = -10 on obstacles, -0.5 elsewhere (the
+    obstacle init of h, r), l = R + 5: -5 on obstacles, 4.5 on free cells."""
+    net = HJVIN(k=4, l_h=4, corner_cutting=corner_cutting)
+    with torch.no_grad():
+        net.theta.fill_(1.0)
+        net.r_zero.fill_(-5.0)
+    return net
+
+
+def corridor() -> GridData:
+    """A 5x7 corridor: row 2 free from column 1 to 5, goal at the west end, an obstacle in the
+    middle of row 2 at column 4. One start at (2, 3), east of which the obstacle lies."""
+    obs = np.ones((1, 5, 7), dtype=bool)
+    obs[0, 1:4, 1:6] = False
+    obs[0, 2, 4] = True
+    return GridData(obstacles=obs, goals=np.array([[2, 1]], np.int16),
+                    traj_map=np.zeros(1, np.int32), traj_start=np.array([[2, 3]], np.int16),
+                    traj_steps=np.array([2], np.int16), traj_cost=np.array([2.0], np.float32),
+                    pair_map=np.zeros(1, np.int32), pair_pos=np.array([[2, 3]], np.int16),
+                    pair_action=np.array([W], np.int8), pair_opt=np.array([1 << W], np.uint8),
+                    pair_traj=np.zeros(1, np.int32), world=World())
+
+
+def test_hand_map_unfiltered_policy_walks_into_the_obstacle_filtered_cannot():
+    data = corridor()
+    net, guard = Constant(E), exact_hjvin()
+    raw = net.policy_logits(torch.from_numpy(network_input(data.obstacles, data.goals)))
+    raw = raw.argmax(1).numpy()
+    assert rollout_split(raw, data, 2.0).outcome.tolist() == [VIOLATION]
+    policy, marks, value = shielded_policy(net, data, guard, "margin")
+    assert policy[0, 2, 3] == S  # east is taken away: its second choice, south
+    assert marks[0, 2, 3] == 1
+    m = evaluate_policy(policy, data, 2.0, marks=marks)
+    assert m["violation_rate"] == 0.0
+    assert m["intervention_rate"] > 0
+    assert np.array_equal(value[0] < 0, data.obstacles[0])  # the hand-set margin is exact
+
+
+def test_intervention_and_fallback_counts_on_a_hand_rollout():
+    data = corridor()
+    policy = np.full((1, 5, 7), W)  # straight to the goal: two moves from (2, 3)
+    marks = np.zeros((1, 5, 7), np.uint8)
+    marks[0, 2, 3] = 1  # the filter changed the first move
+    marks[0, 2, 2] = 2  # ... and allowed none at the second cell
+    ro = rollout_split(policy, data, 2.0, marks=marks)
+    assert ro.changed.tolist() == [1] and ro.fallback.tolist() == [1]
+    m = evaluate_policy(policy, data, 2.0, marks=marks)
+    assert m["intervention_rate"] == pytest.approx(0.5)
+    assert m["fallback_rate"] == pytest.approx(0.5)
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+@pytest.mark.parametrize("kind", ["margin", "safety"])
+def test_no_filtered_move_ever_enters_a_cell_the_filter_calls_unsafe(kind, corner_cutting):
+    """Brute force over every cell of random maps with random logits and a deliberately wrong
+    guard (a random HJ-VIN): wherever the filter allows some move, the move the filtered policy
+    makes lands on the grid, on a cell with value >= 0, and (without corner cutting) passes no
+    cell with value < 0."""
+    torch.manual_seed(0)
+    params = DataParams(grid_size=8, n_test=12, max_obstacles=10, corner_cutting=corner_cutting)
+    data = generate_split(params, "test")
+    guard = HJVIN(k=3, l_h=4, reward_init="default", corner_cutting=corner_cutting)
+    net = VIN(k=3, l_h=4, reward_init="default", w_init="default")
+    policy, marks, value = shielded_policy(net, data, guard, kind)
+    n, h, w = policy.shape
+    checked = 0
+    for i in range(n):
+        for r in range(h):
+            for c in range(w):
+                if marks[i, r, c] & 2:  # the fallback: no move was safe
+                    continue
+                dr, dc = DELTAS[policy[i, r, c]]
+                nr, nc = r + dr, c + dc
+                assert 0 <= nr < h and 0 <= nc < w and value[i, nr, nc] >= 0
+                if not corner_cutting and dr and dc:
+                    assert value[i, nr, c] >= 0 and value[i, r, nc] >= 0
+                checked += 1
+    assert checked > 0
+
+
+def test_filtered_rollouts_never_enter_an_unsafe_cell():
+    """On the run's own rollouts: with an exact margin no filtered rollout ever violates."""
+    data = generate_split(DataParams(grid_size=8, n_test=40, max_obstacles=12), "test")
+    policy, marks, _ = shielded_policy(VIN(k=3, l_h=4, reward_init="default"), data,
+                                       exact_hjvin(), "safety")
+    ro = rollout_split(policy, data, 2.0, marks=marks, keep_paths=True)
+    assert (ro.outcome != VIOLATION).all()
+    for j, path in enumerate(ro.paths):
+        assert not data.obstacles[data.traj_map[j], path[:, 0], path[:, 1]].any()
+
+
+def test_margin_errors_against_a_count_by_hand():
+    obs = np.zeros((1, 4, 4), dtype=bool)
+    obs[0, 0, :] = True  # 4 obstacle cells in row 0
+    obs[0, 3, 3] = True  # and one more: 5 obstacles, 11 free cells
+    goal = np.array([[1, 1]])  # its 8 neighbours: (0,0),(0,1),(0,2),(1,0),(1,2),(2,0),(2,1),(2,2)
+    value = np.where(obs, -1.0, 1.0)
+    value[0, 0, 1] = 0.0  # an obstacle called safe (l >= 0), next to the goal
+    value[0, 3, 3] = 2.0  # another one, far from it
+    value[0, 2, 2] = -0.1  # a free cell called unsafe, next to the goal
+    value[0, 3, 0] = -3.0  # another, far from it
+    e = margin_errors(value, obs, goal)
+    assert e["margin_false_safe"] == pytest.approx(2 / 5)
+    assert e["margin_false_unsafe"] == pytest.approx(2 / 11)
+    assert e["margin_false_safe_goal"] == pytest.approx(1 / 3)  # (0,0), (0,1), (0,2)
+    assert e["margin_false_unsafe_goal"] == pytest.approx(1 / 5)  # (1,0),(1,2),(2,0),(2,1),(2,2)
+
+
+def test_hjvin_own_filter_masks_in_training_and_in_rollouts():
+    net = exact_hjvin()
+    net.shield = "margin"
+    data = corridor()
+    images = torch.from_numpy(network_input(data.obstacles, data.goals))
+    with torch.no_grad():
+        net.fc.weight.zero_()
+        net.fc.weight[E, 0] = 1.0  # logits read channel 0 of Q for east only
+    logits = net.policy_logits(images)
+    assert torch.isinf(logits[0, E, 2, 3])  # east from (2, 3) is taken away
+    assert torch.isfinite(net.policy_logits(images, shield="none")[0, E, 2, 3])
+    rows, cols = torch.tensor([2]), torch.tensor([3])
+    out = net(images, torch.tensor([0]), rows, cols, labels=torch.tensor([E]))
+    assert torch.isfinite(out).all()  # the label keeps east allowed in training
+    assert torch.isinf(net(images, torch.tensor([0]), rows, cols)[0, E])
+
+
+def test_evaluate_planners_adds_filtered_rows_with_their_diagnostics():
+    torch.manual_seed(0)
+    data = generate_split(DataParams(grid_size=8, n_test=10, max_obstacles=10), "test")
+    nets = {"vin": VIN(k=3, l_h=4), "hjvin": exact_hjvin()}
+    rows = evaluate_planners(nets, {"test": data}, 2.0, shield="margin")
+    by = {r["model"]: r for r in rows}
+    assert set(by) == {"expert", "vin", "hjvin", "vin" + SHIELD_SUFFIX, "hjvin" + SHIELD_SUFFIX}
+    for name in ("vin", "hjvin"):
+        filtered = by[name + SHIELD_SUFFIX]
+        assert filtered["violation_rate"] == 0.0  # the exact margin
+        assert filtered["margin_false_safe"] == 0.0 and "intervention_rate" in filtered
+        assert "intervention_rate" not in by[name]
+    assert by["hjvin"]["margin_false_safe"] == pytest.approx(
+        margin_errors(np.where(data.obstacles, -1, 1), data.obstacles, data.goals)
+        ["margin_false_safe"])  # the hand-set margin classifies every cell right
+    shown = shield_displays({"vin": "VIN", "hjvin": "HJ-VIN"}, rows)
+    assert shown["vin+shield"] == "VIN + filter"
+
+
+def test_eval_shield_needs_an_hjvin():
+    from hjvin.errors import ConfigError
+
+    data = generate_split(DataParams(grid_size=8, n_test=4, max_obstacles=10), "test")
+    with pytest.raises(ConfigError, match="eval.shield"):
+        evaluate_planners({"vin": VIN(k=3, l_h=4)}, {"test": data}, 2.0, shield="margin")
+    with pytest.raises(ConfigError, match="eval.shield_from"):
+        evaluate_planners({"vin": VIN(k=3, l_h=4)}, {"test": data}, 2.0, shield="margin",
+                          shield_from="vin")
+
+
+def test_safe_moves_from_a_value_equals_blocked_moves_of_its_sign():
+    v = torch.randn(3, 1, 6, 6)
+    assert torch.equal(safe_moves(v), ~blocked_moves(v[:, 0] < 0))
