@@ -26,13 +26,14 @@ IGNORED_PREFIXES = (
     "seed", "data.seed", "data.dir", "hydra", "paths", "launcher", "trainer.devices",
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "stage2.vin_checkpoint",
+    "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
 )
 # Keys added to the config after records were written, with the value those records ran at:
 # a record without one is read as having it, so old and new runs of one experiment group
 # together (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded).
 ADDED_DEFAULTS = {"data.tie_break": "first", "data.world": "obstacles", "eval.slip": 0.0,
                   "eval.slip_samples": 32, "model.margin_reward": "full", "model.backup_slip": 0.1,
-                  "model.shield": "none", "eval.shield": None, "eval.shield_from": None}
+                  "model.shield": "none"}
 ADDED_NET_DEFAULTS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
                       "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
 NET_FROM_DATA = {"corner_cutting": "data.corner_cutting"}  # net arguments read from data.*

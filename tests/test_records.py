@@ -167,7 +167,10 @@ def test_records_without_later_keys_read_as_their_defaults():
 
     old = {"model.k": 20, "planner.hjvin.net.margin": "calibrated"}
     new = {**old, **ADDED_DEFAULTS, "planner.hjvin.net.margin_reward": "full",
-           "planner.hjvin.net.backup_slip": 0.1}
+           "planner.hjvin.net.backup_slip": 0.1, "planner.hjvin.net.shield": "none",
+           "planner.hjvin.net.corner_cutting": True}  # corner_cutting: the run's data.*
     assert with_added_defaults(old) == new  # an old record groups with a new default one
     assert with_added_defaults({**new, "data.tie_break": "random"})["data.tie_break"] == "random"
     assert "planner.hjvin.net.margin_reward" not in with_added_defaults({"model.k": 20})
+    maze = with_added_defaults({**old, "data.corner_cutting": False})
+    assert maze["planner.hjvin.net.corner_cutting"] is False
