@@ -22,9 +22,9 @@ export:           # python -m hjvin.data export.split=test export.path=FILE.npz
 
 hydra:
   run:
-    dir: ${paths.output_dir}/${name}/${now:%Y-%m-%d_%H-%M-%S_%f}
+    dir: ${paths.output_dir}/${run_name:${name}}/${now:%Y-%m-%d_%H-%M-%S_%f}
   sweep:
-    dir: ${paths.output_dir}/${name}/multirun_${now:%Y-%m-%d_%H-%M-%S_%f}
+    dir: ${paths.output_dir}/${run_name:${name}}/multirun_${now:%Y-%m-%d_%H-%M-%S_%f}
     subdir: ${hydra.job.num}
   job:
     chdir: false

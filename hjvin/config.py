@@ -39,8 +39,33 @@ def obstacles_for_grid(grid_size: int, at_16: int = 50) -> int:
     return max(1, int(round(int(at_16) * (int(grid_size) / 16) ** 2)))
 
 
+def run_name(name: Any) -> str:
+    """``name`` as a run folder's name (``hydra.run.dir`` reads it through this resolver, so a
+    bad one is refused before Hydra makes any folder): one path component, no separator, not
+    ``.`` or ``..``, no control character."""
+    text = str(name)
+    if (not text or text in (".", "..") or "/" in text or "\\" in text
+            or any(ord(ch) < 32 for ch in text)):
+        raise ConfigError(f"name={text!r}: must be one folder name (no '/', '\\', '..' or "
+                          "control characters)")
+    return text
+
+
+def check_argv(argv: list[str]) -> None:
+    """Refuse, with one line and exit 2, a command-line ``name=`` that :func:`run_name` refuses,
+    before Hydra resolves ``hydra.run.dir`` (and prints its own traceback) or makes a folder."""
+    for word in argv:
+        key, sep, value = word.partition("=")
+        if sep and key.lstrip("+~") == "name":
+            try:
+                run_name(value)
+            except ConfigError as err:
+                print(f"error: {err}", file=sys.stderr)
+                sys.exit(2)
+
+
 for _name, _fn in (("k_for_grid", k_for_grid), ("k_for_maze", k_for_maze),
-                   ("obstacles_for_grid", obstacles_for_grid)):
+                   ("obstacles_for_grid", obstacles_for_grid), ("run_name", run_name)):
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _fn)
 

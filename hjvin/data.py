@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import errno
 import os
+import sys
 from pathlib import Path
 
 import hydra
@@ -16,7 +17,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
 from hjvin.atomic import writable_dir
-from hjvin.config import check_choice, data_params, one_line_errors
+from hjvin.config import check_argv, check_choice, data_params, one_line_errors
 from hjvin.datasets import SPLITS, GridData
 from hjvin.errors import ConfigError
 from hjvin.store import load_splits
@@ -104,4 +105,5 @@ def main(cfg: DictConfig) -> None:
 
 
 if __name__ == "__main__":
+    check_argv(sys.argv[1:])
     main()

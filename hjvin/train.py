@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import logging
+import shlex
 import signal
 import sys
 from pathlib import Path
@@ -153,7 +154,8 @@ def readable_checkpoint(path: Path, planner: str) -> None:
     """A ``last.ckpt`` to resume from that cannot be read (a run killed while writing it) is a
     one-line error naming the file and the ways out, not an OSError deep inside torch."""
     try:
-        torch.load(path, map_location="cpu", weights_only=False, mmap=True)
+        # weights only: a run folder's file must never run code (a pickle placed as last.ckpt)
+        torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except Exception as err:
         raise C.ConfigError(
             f"{path}: cannot resume {planner} from it ({type(err).__name__}: "
@@ -246,8 +248,8 @@ def setting_tag(row: dict, own: tuple) -> str:
 
 def resume_command(out: Path) -> str:
     """The command that continues this run (or sweep job) in its folder."""
-    words = [w if "[" not in w and " " not in w else f"'{w}'" for w in overrides()]
-    return " ".join(["python -m hjvin.train", *words, f"hydra.run.dir={out}"])
+    words = [*overrides(), f"hydra.run.dir={out}"]
+    return shlex.join(["python", "-m", "hjvin.train", *words])  # quoted: no shell from a name
 
 
 def run(cfg: DictConfig) -> float:
@@ -330,4 +332,5 @@ def main(cfg: DictConfig) -> float:
 
 
 if __name__ == "__main__":
+    C.check_argv(sys.argv[1:])
     main()
