@@ -9,7 +9,7 @@ import torch
 from torch import nn
 
 from hjvin.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
-from hjvin.shield import NO_SHIELD, SHIELDS, safe_moves, safety_value, shield_logits
+from hjvin.shield import NO_SHIELD, ROBUST, SHIELDS, safe_moves, safety_value, shield_logits
 from hjvin.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
 
 
@@ -368,8 +368,8 @@ class HJVIN(Planner):
     def filter_value(self, images: torch.Tensor, kind: str = "margin",
                      corner_cutting: bool | None = None) -> torch.Tensor:
         """The safety value S (``B x 1 x H x W``, >= 0 safe) a filter of ``kind`` reads: the
-        margin l of the map without its goal, or its discriminating kernel V_s (``safety``)
-        under the world's corner rule (default: the planner's ``corner_cutting``).
+        margin l of the map without its goal, or its discriminating kernel V_s (``safety``; against
+        the slip: ``robust``) under the world's corner rule (default: the planner's own).
         Not differentiated: the filter decides which moves exist, the logits stay learned."""
         cut = self.corner_cutting if corner_cutting is None else corner_cutting
         if kind not in SHIELDS:
@@ -377,14 +377,18 @@ class HJVIN(Planner):
         with torch.no_grad():
             no_goal = torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1)
             l_margin = self.margin_of(self.reward(no_goal))
-            return safety_value(l_margin, cut) if kind == "safety" else l_margin
+            if kind == "margin":
+                return l_margin
+            goal = images[:, 1] > 0  # the rollout ends there: no move need follow
+            return safety_value(l_margin, cut, robust=kind == ROBUST, terminal=goal)
 
     def allowed_moves(self, images: torch.Tensor, kind: str | None = None,
                       corner_cutting: bool | None = None) -> torch.Tensor:
         """``B x A x H x W`` bool: the moves the filter of ``kind`` (default: the planner's own)
         allows at every cell, judged by the corner rule ``corner_cutting`` (default: its own)."""
         cut = self.corner_cutting if corner_cutting is None else corner_cutting
-        return safe_moves(self.filter_value(images, kind or self.shield, cut), cut)
+        kind = kind or self.shield
+        return safe_moves(self.filter_value(images, kind, cut), cut, robust=kind == ROBUST)
 
     def forward(self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor,
                 cols: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:

@@ -156,7 +156,7 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
     ``N x H x W``)."""
     import torch
 
-    from hjvin.shield import safe_moves, shield_logits
+    from hjvin.shield import ROBUST, safe_moves, shield_logits
 
     nets = (net, guard)
     was_training = [m.training for m in nets]
@@ -171,7 +171,7 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
             x = images[start : start + batch_maps].to(device)
             raw = _raw_logits(net, x)
             value = guard.filter_value(x, kind, cut)
-            masked, none = shield_logits(raw, safe_moves(value, cut))
+            masked, none = shield_logits(raw, safe_moves(value, cut, robust=kind == ROBUST))
             chosen = masked.argmax(1)
             mark = (chosen != raw.argmax(1)).to(torch.uint8) | (none.to(torch.uint8) << 1)
             policy.append(chosen.cpu().numpy())

@@ -9,7 +9,11 @@ own learned reward, never from the true map:
   goal (an obstacle next to the goal cannot inherit the goal's reward there);
 - ``safety``: S = V_s, the discriminating kernel of {l >= 0}: V_s = min(l, max_a V_s(s + a))
   iterated to its fixed point (eq. 3.7 at lam = 1, with the world's moves), so that a cell
-  from which every move leaves the safe set is unsafe too.
+  from which every move leaves the safe set is unsafe too;
+- ``robust``: the same kernel against the slip (the robust backup's game, Fisac et al. 2019:
+  V_s = min(l, max_a min_{d in O(a)} V_s(s + d)), O(a) = {a, a+, a-} the move and the two at
+  45 degrees either side that a slip executes instead), and a move is allowed only when every
+  one of its slip outcomes is: whatever the slip does, the agent stays where S >= 0.
 
 A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
 squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
@@ -27,9 +31,12 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hjvin.gridworld import DELTAS
+from hjvin.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
 
-SHIELDS = ("margin", "safety")  # the safety value a filter reads
+SHIELDS = ("margin", "safety", "robust")  # the safety value a filter reads
+ROBUST = "robust"
+# O(a): each move and the two moves a slip executes instead of it, A x 3
+OUTCOMES = np.array([[a, *SLIP_NEIGHBOURS[a]] for a in range(N_ACTIONS)], dtype=np.int64)
 NO_SHIELD = "none"
 
 
@@ -56,38 +63,58 @@ def _shifted(value: torch.Tensor, dr: int, dc: int, fill: float) -> torch.Tensor
     return pad[:, 1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
 
 
+def _move_values(v: torch.Tensor, corner_cutting: bool) -> torch.Tensor:
+    """``B x A x H x W``: the value of the cell each move lands on (the worst of it and its two
+    side cells for a diagonal without corner cutting), -inf off the grid."""
+    neg = float("-inf")
+    out = []
+    for dr, dc in DELTAS.tolist():
+        move = _shifted(v, dr, dc, neg)
+        if not corner_cutting and dr and dc:
+            move = torch.minimum(move, torch.minimum(_shifted(v, dr, 0, neg),
+                                                     _shifted(v, 0, dc, neg)))
+        out.append(move)
+    return torch.stack(out, 1)
+
+
 @torch.no_grad()
 def safety_value(l: torch.Tensor, corner_cutting: bool = True,
-                 max_iterations: int | None = None) -> torch.Tensor:
+                 max_iterations: int | None = None, robust: bool = False,
+                 terminal: torch.Tensor | None = None) -> torch.Tensor:
     """The discriminating kernel V_s of {l >= 0} (``l``: ``B x 1 x H x W``): the fixed point of
     V_s = min(l, max_a V_s(s + a)) (eq. 3.7 with lam = 1; a move's value is that of the cell it
     lands on, the worst of it and its two side cells without corner cutting; off the grid is
     -inf). V_s >= 0 exactly where some infinite run of moves stays on cells with l >= 0.
-    Values only fall and each is some cell's l, so the iteration stops after at most H * W
-    sweeps (``max_iterations`` caps it)."""
+    ``robust``: a move's value is the worst over its slip outcomes O(a) (:data:`OUTCOMES`), so
+    V_s >= 0 where some policy stays on l >= 0 whatever the slips. Values only fall and each is
+    some cell's l, so the iteration stops after at most H * W sweeps (``max_iterations``).
+    ``terminal`` (``B x H x W`` bool, the goal): a rollout ends there, so no move need follow:
+    V_s = l on those cells."""
     v = l[:, 0].float()
     top = v
     cap = max_iterations or v.shape[-1] * v.shape[-2]
-    neg = float("-inf")
+    outcomes = torch.as_tensor(OUTCOMES, device=v.device)
     for _ in range(cap):
-        best = torch.full_like(v, neg)
-        for dr, dc in DELTAS.tolist():
-            move = _shifted(v, dr, dc, neg)
-            if not corner_cutting and dr and dc:
-                move = torch.minimum(move, torch.minimum(_shifted(v, dr, 0, neg),
-                                                         _shifted(v, 0, dc, neg)))
-            best = torch.maximum(best, move)
-        new = torch.minimum(top, best)
+        moves = _move_values(v, corner_cutting)
+        if robust:
+            moves = moves[:, outcomes].amin(2)  # B x A x 3 x H x W -> the worst outcome
+        new = torch.minimum(top, moves.amax(1))
+        if terminal is not None:
+            new = torch.where(terminal, top, new)
         if torch.equal(new, v):
             break
         v = new
     return v.unsqueeze(1).to(l.dtype)
 
 
-def safe_moves(value: torch.Tensor, corner_cutting: bool = True) -> torch.Tensor:
+def safe_moves(value: torch.Tensor, corner_cutting: bool = True,
+               robust: bool = False) -> torch.Tensor:
     """``B x A x H x W`` bool: the moves a filter on safety value ``value`` (``B x 1 x H x W``,
-    >= 0 safe) allows."""
-    return ~blocked_moves(value[:, 0] < 0, corner_cutting)
+    >= 0 safe) allows; ``robust``: only those whose every slip outcome it allows."""
+    allowed = ~blocked_moves(value[:, 0] < 0, corner_cutting)
+    if robust:
+        allowed = allowed[:, torch.as_tensor(OUTCOMES, device=allowed.device)].all(2)
+    return allowed
 
 
 def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,

@@ -38,6 +38,7 @@ from hjvin.lit import EpochSummary, PlannerModule, load_module
 from hjvin.modules import HJ_BACKUPS
 from hjvin.planners import PlannerSpec, planner_specs
 from hjvin.results import RunRecord, check_run_folder, overrides, run_dir, write_json_atomic
+from hjvin.shield import NO_SHIELD, SHIELDS
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +56,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_choice(cfg, "model.margin", ("calibrated", "thesis"))
     C.check_choice(cfg, "model.zero_level", ("fixed", "learned"))
     C.check_choice(cfg, "model.backup", HJ_BACKUPS)
+    C.check_choice(cfg, "model.shield", (NO_SHIELD, *SHIELDS))
     C.check_float(cfg, "model.backup_slip", 0.0, 1.0)
     C.check_choice(cfg, "model.lam_schedule", ("fixed", "anneal"))
     C.check_float(cfg, "model.lam", 0.0, 1.0, lo_open=True)

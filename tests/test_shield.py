@@ -13,7 +13,7 @@ from torch import nn
 
 from hjvin.datasets import DataParams, GridData, generate_split
 from hjvin.evaluation import SHIELD_SUFFIX, evaluate_planners, evaluate_policy, shield_displays
-from hjvin.gridworld import DELTAS, World, network_input
+from hjvin.gridworld import DELTAS, SLIP_NEIGHBOURS, World, network_input
 from hjvin.modules import HJVIN, VIN
 from hjvin.rollout import VIOLATION, rollout_split, shielded_policy
 from hjvin.shield import (
@@ -43,9 +43,14 @@ def test_blocked_moves_are_the_worlds_rules(corner_cutting):
     assert np.array_equal(~blocked & free, allowed)
 
 
-def kernel_by_hand(safe: np.ndarray, corner_cutting: bool) -> np.ndarray:
+def kernel_by_hand(safe: np.ndarray, corner_cutting: bool, robust: bool = False,
+                   terminal: tuple[int, int] | None = None) -> np.ndarray:
     """The largest set of safe cells from each of which some move stays in the set: remove, one
-    cell at a time, any cell with no allowed move into the set, until none is left to remove."""
+    cell at a time, any cell with no allowed move into the set, until none is left to remove.
+    ``robust``: a move counts only if the move and both moves a slip makes of it (45 degrees
+    either side) stay in the set. A ``terminal`` cell (the goal) is never removed: the rollout
+    ends there."""
+    from hjvin.gridworld import SLIP_NEIGHBOURS
     h, w = safe.shape
     keep = safe.copy()
     changed = True
@@ -53,16 +58,17 @@ def kernel_by_hand(safe: np.ndarray, corner_cutting: bool) -> np.ndarray:
         changed = False
         for r in range(h):
             for c in range(w):
-                if not keep[r, c]:
+                if not keep[r, c] or (r, c) == terminal:
                     continue
-                ok = False
-                for dr, dc in DELTAS.tolist():
+                def stays(a):
+                    dr, dc = DELTAS[a]
                     nr, nc = r + dr, c + dc
                     if not (0 <= nr < h and 0 <= nc < w) or not keep[nr, nc]:
-                        continue
-                    if not corner_cutting and dr and dc and not (keep[nr, c] and keep[r, nc]):
-                        continue
-                    ok = True
+                        return False
+                    return corner_cutting or not (dr and dc) or (keep[nr, c] and keep[r, nc])
+
+                ok = any(stays(a) and (not robust or all(stays(b) for b in SLIP_NEIGHBOURS[a]))
+                         for a in range(8))
                 if not ok:
                     keep[r, c] = False
                     changed = True
@@ -77,6 +83,48 @@ def test_safety_value_is_the_discriminating_kernel(corner_cutting):
     assert (v <= l + 1e-6).all()  # V_s = min(l, ...)
     for i in range(len(l)):
         assert np.array_equal(v[i, 0] >= 0, kernel_by_hand(l[i, 0] >= 0, corner_cutting))
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_robust_safety_value_is_the_kernel_against_the_slip(corner_cutting):
+    rng = np.random.default_rng(2)
+    l = rng.normal(0.8, 1.0, size=(8, 1, 7, 7)).astype(np.float32)  # mostly safe cells
+    v = safety_value(torch.from_numpy(l), corner_cutting, robust=True).numpy()
+    plain = safety_value(torch.from_numpy(l), corner_cutting).numpy()
+    assert (v <= plain + 1e-6).all()  # robustly safe is safe
+    for i in range(len(l)):
+        assert np.array_equal(v[i, 0] >= 0, kernel_by_hand(l[i, 0] >= 0, corner_cutting, True))
+
+
+def test_robust_kernel_holds_the_oracles_robust_safe_set():
+    """The exact oracle's S_p (never a violation, and the goal reached almost surely) lies
+    inside the robust kernel of the true map (never a violation), which adds no reach."""
+    from hjvin.oracle import robust_safe_set
+
+    data = generate_split(DataParams(grid_size=8, n_test=20, max_obstacles=12), "test")
+    l = torch.from_numpy(np.where(data.obstacles, -1.0, 1.0)[:, None].astype(np.float32))
+    goal = torch.zeros(l[:, 0].shape, dtype=torch.bool)
+    goal[torch.arange(len(goal)), data.goals[:, 0], data.goals[:, 1]] = True
+    kernel = safety_value(l, robust=True, terminal=goal).numpy()[:, 0] >= 0
+    exact = robust_safe_set(data.obstacles, data.goals.astype(np.int64), data.world, 0.1)
+    assert (exact <= kernel).all() and exact.any()
+    for i in range(len(l)):  # and the kernel is the hand fixed point with the goal terminal
+        hand = kernel_by_hand(l[i, 0].numpy() >= 0, True, True, tuple(data.goals[i].tolist()))
+        assert np.array_equal(kernel[i], hand)
+
+
+def test_robust_filter_takes_away_a_move_along_a_wall_that_a_slip_turns_into_it():
+    """A corridor of free cells between two walls (rows 1 to 3 free, walls at rows 0 and 4):
+    east along row 1 is safe without slip, but a slip to the north-east hits the wall, so the
+    robust filter allows it only on row 2, the corridor's middle."""
+    value = -torch.ones(1, 1, 5, 8)
+    value[0, 0, 1:4, 1:7] = 1.0
+    plain = safe_moves(value)
+    robust = safe_moves(value, robust=True)
+    assert plain[0, E, 1, 2] and not robust[0, E, 1, 2]
+    assert robust[0, E, 2, 2]
+    v = safety_value(value, robust=True)[0, 0]
+    assert (v[1:4, 1:7] >= 0).all()  # every corridor cell can stay safe (east or west on row 2)
 
 
 def test_isolated_free_cell_is_safe_by_margin_but_not_by_safety_value():
@@ -175,7 +223,7 @@ def test_intervention_and_fallback_counts_on_a_hand_rollout():
 
 
 @pytest.mark.parametrize("corner_cutting", [True, False])
-@pytest.mark.parametrize("kind", ["margin", "safety"])
+@pytest.mark.parametrize("kind", ["margin", "safety", "robust"])
 def test_no_filtered_move_ever_enters_a_cell_the_filter_calls_unsafe(kind, corner_cutting):
     """Brute force over every cell of random maps with random logits and a deliberately wrong
     guard (a random HJ-VIN): wherever the filter allows some move, the move the filtered policy
@@ -194,13 +242,28 @@ def test_no_filtered_move_ever_enters_a_cell_the_filter_calls_unsafe(kind, corne
             for c in range(w):
                 if marks[i, r, c] & 2:  # the fallback: no move was safe
                     continue
-                dr, dc = DELTAS[policy[i, r, c]]
-                nr, nc = r + dr, c + dc
-                assert 0 <= nr < h and 0 <= nc < w and value[i, nr, nc] >= 0
-                if not corner_cutting and dr and dc:
-                    assert value[i, nr, c] >= 0 and value[i, r, nc] >= 0
+                a = policy[i, r, c]
+                for b in [a, *SLIP_NEIGHBOURS[a]] if kind == "robust" else [a]:
+                    dr, dc = DELTAS[b]  # robust: every slip outcome of the move too
+                    nr, nc = r + dr, c + dc
+                    assert 0 <= nr < h and 0 <= nc < w and value[i, nr, nc] >= 0
+                    if not corner_cutting and dr and dc:
+                        assert value[i, nr, c] >= 0 and value[i, r, nc] >= 0
                 checked += 1
     assert checked > 0
+
+
+def test_robust_filter_never_violates_under_slip_from_its_safe_set():
+    """Slipping rollouts (p = 0.2, 32 samples a start) of a planner under the robust filter of
+    an exact margin: a rollout that starts inside the robust kernel never violates."""
+    data = generate_split(DataParams(grid_size=8, n_test=30, max_obstacles=10), "test")
+    policy, marks, value = shielded_policy(VIN(k=3, l_h=4, reward_init="default"), data,
+                                           exact_hjvin(), "robust")
+    inside = value[data.traj_map, data.traj_start[:, 0], data.traj_start[:, 1]] >= 0
+    ro = rollout_split(policy, data, 2.0, slip=0.2, samples=32,
+                       rng=np.random.default_rng(0), marks=marks)
+    violated = (ro.outcome == VIOLATION).reshape(-1, 32).any(1)
+    assert inside.any() and not violated[inside].any()
 
 
 def test_filtered_rollouts_never_enter_an_unsafe_cell():
