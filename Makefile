@@ -42,17 +42,17 @@ bench: $(STAMP) ## benchmarks: data generation, training step, rollouts, the VI 
 bench-recipe: $(STAMP) ## training recipes: maps per batch x lr x optimizer vs time to 95 % (~15 min)
 	$(PY) -m hjvin.bench --epochs 30 --settings 8:0.005:rmsprop,8:0.002:adam,8:0.005:adam,32:0.01:adam recipe
 
-tables: $(STAMP) ## Tables 4.1/4.2 and the sweep tables from every metrics.json under $(OUT)
+tables: $(STAMP) ## Tables 4.1/4.2 and the sweep tables (the worst seed beside the mean) from every metrics.json under OUT (default outputs/)
 	$(PY) -m hjvin.tables $(OUT)
 
-figures: $(STAMP) ## figures 3.1, 4.1, 4.2 and the sweep plots under $(OUT)/figures
+figures: $(STAMP) ## figures 3.1, 4.1, 4.2 and the sweep plots under OUT/figures
 	$(PY) -m hjvin.figures $(OUT)
 
 reproduce: $(STAMP) ## the paper sweep (case1 + case2, 3 seeds), then tables and figures
 	$(PY) -m hjvin.train -m +experiment=paper
 	$(MAKE) tables figures OUT=outputs/paper
 
-tensorboard: $(STAMP) ## serve TensorBoard on $(OUT)
+tensorboard: $(STAMP) ## serve TensorBoard on OUT (default outputs/)
 	$(VENV)/bin/tensorboard --logdir $(OUT) --bind_all
 
 lint: $(STAMP) ## ruff

@@ -318,7 +318,7 @@ def write_tables(tables: dict[str, Table], out_dir: str | Path) -> list[Path]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m hjvin.tables",
-                                     description=__doc__.split("\n")[0])
+                                     description=" ".join(__doc__.split("\n\n")[0].split()))
     parser.add_argument("roots", nargs="*", default=["outputs"], metavar="ROOT",
                         help="folders searched recursively for metrics.json (default: outputs)")
     parser.add_argument("--out", help="output folder (default: <first ROOT>/tables)")

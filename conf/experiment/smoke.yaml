@@ -1,5 +1,5 @@
 # @package _global_
-# A tiny run (8x8, a few hundred maps, 4 epochs): tests and `make run` use it.
+# A tiny run (8x8, a few hundred maps, 4 epochs): the tests use it.
 name: smoke
 data:
   grid_size: 8
