@@ -39,7 +39,9 @@ if TYPE_CHECKING:
 EVAL_SPLITS = ("test", "detour")  # the thesis' Case I (Table 4.1) and Case II (Table 4.2)
 EXPERT = "expert"  # the sanity row: the Dijkstra expert must score success 1
 ORACLE = "oracle"  # under slip: the exact robust oracle on the true map (hjvin/oracle.py)
-REFERENCES = {EXPERT: "Expert", ORACLE: "Robust oracle"}  # rows from the true map: display names
+LIMIT = "max_reach"  # under slip: the exact max-reach limit (hjvin/limit.py), no policy table
+# rows from the true map: display names
+REFERENCES = {EXPERT: "Expert", ORACLE: "Robust oracle", LIMIT: "Max-reach limit"}
 
 
 @dataclass(frozen=True)
@@ -311,7 +313,8 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     rolled out again under each of these (``eval.slips``, :func:`check_slips`), planned once.
     Under slip (> 0) an oracle row comes
     after the expert's: the robust oracle's policy (:func:`hjvin.oracle.oracle_policy`), rolled
-    out the same way, with the fraction of starts inside the robust safe set. Without slip every
+    out the same way, with the fraction of starts inside the robust safe set; then the
+    max-reach limit's exact probabilities (:func:`hjvin.limit.max_reach_row`). Without slip every
     row has %Opt and %Suc over every free cell (:func:`every_cell`).
 
     ``shield`` (``eval.shield``): every planner again under the safety filter of ``shield_from``
@@ -319,6 +322,7 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     (:data:`SHIELD_SUFFIX`), with the filter's intervention rate and its safety value's
     classification errors. A planner with a filter of its own (HJ-VIN's ``shield``) is always
     rolled out under it, with its interventions. Planners with a margin add its errors."""
+    from hjvin.limit import max_reach_row
     from hjvin.oracle import oracle_policy, start_inside  # it builds on evaluate_policy
     from hjvin.shield import NO_SHIELD, margin_errors
 
@@ -327,7 +331,7 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     with planning_with(nets, k):
         ks = {name: planning_k(net) for name, net in nets.items()}
         common = set(ks.values())
-        ks[EXPERT] = ks[ORACLE] = common.pop() if len(common) == 1 else None
+        ks[EXPERT] = ks[ORACLE] = ks[LIMIT] = common.pop() if len(common) == 1 else None
         for split, data in datasets.items():
             expert = expert_table(data)
             planned, marks, errors = {}, {}, {}
@@ -361,6 +365,9 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                     if name == ORACLE:
                         row["robust_start_fraction"] = float(start_inside(data, p).mean())
                     rows.append(row)
+                    if name == ORACLE:  # the ceiling of every success row, computed exactly
+                        rows.append({"model": LIMIT, "split": split, "grid_size": size,
+                                     "k": ks[LIMIT], **max_reach_row(data, horizon_factor, p)})
     return rows
 
 

@@ -24,7 +24,7 @@ import hjvin.config  # noqa: F401  (registers the resolvers a saved config may n
 from hjvin import records
 from hjvin.atomic import atomic_path
 from hjvin.datasets import GridData
-from hjvin.evaluation import EXPERT, HEADLINE, METRIC, ORACLE, REFERENCES, expert_table
+from hjvin.evaluation import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES, expert_table
 from hjvin.gridworld import DELTAS, network_input
 from hjvin.plots import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
 from hjvin.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
@@ -353,8 +353,8 @@ def sweep_figure(rows: pd.DataFrame, key: str, context: str,
 def slip_figures(roots: Sequence[str], out: Path) -> list[Path]:
     """slip.png: the slip sweep (``eval.slips``) of the configuration with the most slips:
     violation and success probability against the slip p, one panel per split, one line per
-    planner (error bars: std over seeds), the expert dotted and the robust oracle as a dashed
-    black floor."""
+    planner (the band: min to max over seeds), the expert dotted, the robust oracle dashed black
+    and the max-reach limit dashed grey; ticks at the measured p only."""
     df, _ = records.load_runs(roots)
     ok = df[(df["status"] == "ok") & df["model"].notna() & df["native"]]
     swept = ok[ok["group"].isin(ok.loc[~ok["own_slip"], "group"])]
@@ -367,27 +367,35 @@ def slip_figures(roots: Sequence[str], out: Path) -> list[Path]:
     fig, axes = plt.subplots(len(metrics), len(splits), figsize=(4.6 * len(splits), 7.0),
                              squeeze=False)
     order = [m for m in dict.fromkeys(stats["model"]) if m not in REFERENCES]
+    slips = sorted(set(stats["slip"].dropna()))
     for (model, split), line in stats.groupby(["model", "split"], sort=False):
         if model == ORACLE:
             style = {"color": "k", "ls": "--", "marker": "s"}
+        elif model == LIMIT:
+            style = {"color": "0.45", "ls": "--", "marker": "^"}
         elif model == EXPERT:
             style = {"color": "tab:blue", "ls": ":", "marker": "."}
         else:
             style = {"color": PALETTE[order.index(model) % len(PALETTE)], "ls": "-", "marker": "o"}
         for i, (metric, _) in enumerate(metrics):
-            axes[i, splits.index(split)].errorbar(
-                line["slip"], 100 * line[f"{metric}_mean"],
-                yerr=100 * line[f"{metric}_std"].fillna(0.0), capsize=3,
-                label=line["display"].iloc[0], **style)
+            ax = axes[i, splits.index(split)]
+            ax.plot(line["slip"], 100 * line[f"{metric}_mean"], label=line["display"].iloc[0],
+                    **style)
+            # the spread over seeds as a min-max band: a probability band never dips below 0
+            ax.fill_between(line["slip"], 100 * line[f"{metric}_min"],
+                            100 * line[f"{metric}_max"], color=style["color"], alpha=0.15,
+                            linewidth=0)
     for i, (_, label) in enumerate(metrics):
         for j, split in enumerate(splits):
             axes[i, j].set(xlabel="slip probability p", ylabel="%", title=f"{split}: {label}")
+            axes[i, j].set_xticks(slips)  # ticks only where p was measured
+            axes[i, j].set_ylim(bottom=0)
             axes[i, j].grid(alpha=0.3)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=9,
                frameon=False)
     n = int(stats["n"].max())
-    fig.suptitle(f"Slip sweep: mean ± std over {n} seed{'s' * (n > 1)} "
+    fig.suptitle(f"Slip sweep: mean and min-max over {n} seed{'s' * (n > 1)} "
                  f"({stats['label'].iloc[0]})", fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.96))
     return [save(fig, out / "slip.png")]

@@ -90,7 +90,7 @@ def slip_outcomes(world: World, p: float) -> np.ndarray:
     return side if p == 1 else np.concatenate([chosen, side], axis=1)
 
 
-def _chunks(obstacles: np.ndarray):
+def map_chunks(obstacles: np.ndarray):
     n, h, w = obstacles.shape
     per = max(1, MAP_CELLS // (h * w))
     for lo in range(0, n, per):
@@ -147,7 +147,7 @@ def robust_safe_set(obstacles: np.ndarray, goals: np.ndarray, world: World,
     slips and reaches the goal with probability 1 (see the module docstring)."""
     goals = np.asarray(goals, dtype=np.int64)
     out = np.empty(obstacles.shape, dtype=bool)
-    for part in _chunks(obstacles):
+    for part in map_chunks(obstacles):
         out[part] = _safe_part(obstacles[part], goals[part], world, p)[0]
     return out
 
@@ -166,7 +166,7 @@ def _expected_q(cost: np.ndarray, safe: np.ndarray, outs: np.ndarray, weights: n
     return q
 
 
-def _outcome_weights(p: float) -> np.ndarray:
+def outcome_weights(p: float) -> np.ndarray:
     """The probabilities of the columns of :func:`slip_outcomes`."""
     return np.array([1.0]) if p == 0 else (np.array([0.5, 0.5]) if p == 1 else
                                            np.array([1.0 - p, p / 2, p / 2]))
@@ -212,7 +212,7 @@ def _cost_part(obstacles: np.ndarray, goals: np.ndarray, world: World, p: float)
     (proper, so every evaluation is finite; each improvement stays proper), with the Q table
     of the final J and S_p."""
     inside, safe, at_goal, policy = _safe_part(obstacles, goals, world, p)
-    outs, weights = slip_outcomes(world, p), _outcome_weights(check_p(p))
+    outs, weights = slip_outcomes(world, p), outcome_weights(check_p(p))
     unknown = inside & ~at_goal
     for _ in range(PI_MAX_ROUNDS):
         cost = _policy_costs(policy, inside, at_goal, outs, weights, world)
@@ -231,7 +231,7 @@ def robust_costs(obstacles: np.ndarray, goals: np.ndarray, world: World, p: floa
     S_p, ``N x H x W`` float64 (inf outside S_p; see the module docstring)."""
     goals = np.asarray(goals, dtype=np.int64)
     out = np.empty(obstacles.shape)
-    for part in _chunks(obstacles):
+    for part in map_chunks(obstacles):
         out[part] = _cost_part(obstacles[part], goals[part], world, p)[0]
     return out
 
@@ -241,7 +241,7 @@ def robust_policy(obstacles: np.ndarray, goals: np.ndarray, world: World, p: flo
     action inside S_p, the Dijkstra expert outside it (see the module docstring)."""
     goals = np.asarray(goals, dtype=np.int64)
     out = np.empty(obstacles.shape, dtype=np.int64)
-    for part in _chunks(obstacles):
+    for part in map_chunks(obstacles):
         obs, gl = obstacles[part], goals[part]
         cost, q, inside = _cost_part(obs, gl, world, p)
         robust_action = (q <= q.min(1, keepdims=True) + TIE_TOL).argmax(1)  # first of the least
@@ -263,7 +263,7 @@ def start_inside(data: GridData, p: float) -> np.ndarray:
     return safe[data.traj_map, data.traj_start[:, 0], data.traj_start[:, 1]]
 
 
-def _step_table(obstacles: np.ndarray, world: World):
+def step_table(obstacles: np.ndarray, world: World):
     """Every (map, action, cell) through :meth:`World.step`: the flat cell it ends on and its
     violation flag, each ``N x A x (H W)``."""
     n, h, w = obstacles.shape
@@ -294,14 +294,14 @@ def slip_outcome_probabilities(policy: np.ndarray, data: GridData, horizon_facto
     world = data.world
     side = world.slip_neighbours
     goals = data.goals.astype(np.int64)
-    for part in _chunks(data.obstacles):
+    for part in map_chunks(data.obstacles):
         obs = data.obstacles[part]
         n, h, w = obs.shape
         lo = part.start
         pick = np.flatnonzero((data.traj_map >= lo) & (data.traj_map < lo + n))
         if not len(pick):
             continue
-        dest, viol = _step_table(obs, world)
+        dest, viol = step_table(obs, world)
         chosen = policy[part].reshape(n, 1, h * w).astype(np.int64)
         slots = [(chosen, 1.0 - p), (side[chosen, 0], p / 2), (side[chosen, 1], p / 2)]
         moves = [(np.take_along_axis(dest, a, 1)[:, 0], np.take_along_axis(viol, a, 1)[:, 0], wt)

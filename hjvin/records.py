@@ -432,9 +432,9 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
 
 def aggregate(ok: pd.DataFrame, config_keys: Sequence[str]) -> pd.DataFrame:
     """Per (group, model, split, grid_size, k, slip): {metric}_mean, {metric}_std (sample std,
-    ddof=1; NaN, shown blank, when only one value), {metric}_min and _max (the best and worst
-    seeds) and {metric}_n (the values averaged: runs with that metric), n (the headline metrics' count), seeds, native, own_slip, label and the
-    group's `config_keys`."""
+    ddof=1; NaN, shown blank, when only one value), {metric}_min and _max (the two ends over
+    seeds) and {metric}_n (the values averaged: runs with that metric), n (the headline metrics'
+    count), seeds, native, own_slip, label and the group's `config_keys`."""
     rows = ok.dropna(subset=["model", "split"])
     grouped = rows.groupby(["group", "model", "split", *SETTING, "slip"], sort=False, dropna=False)
     stats = grouped[list(METRICS)].agg(["mean", "std", "count", "min", "max"])

@@ -249,10 +249,14 @@ def test_slip_figure_plots_violations_against_p_with_the_oracle(tmp_path, monkey
     figures.slip_figures([tmp_path], tmp_path / "fig")
     assert [path.name for _, path in shown] == ["slip.png"]
     panel = shown[0][0].axes[0]  # test: violation probability
-    lines = {c.get_label(): c for c in panel.containers}
+    lines = {c.get_label(): c for c in panel.get_lines()}
     assert set(lines) == {"VIN", "HJ-VIN", "Expert", "Robust oracle"}
-    vin, oracle = lines["VIN"][0], lines["Robust oracle"][0]
+    vin, oracle = lines["VIN"], lines["Robust oracle"]
     assert list(vin.get_xdata()) == [0.0, 0.1, 0.2] and list(oracle.get_xdata()) == [0.1, 0.2]
     assert np.allclose(vin.get_ydata(), [100 * statistics.mean(violation[("vin", p)])
                                          for p in (0.0, 0.1, 0.2)])
     assert oracle.get_linestyle() == "--"
+    assert list(panel.get_xticks()) == [0.0, 0.1, 0.2]  # ticks at the measured p only
+    assert panel.get_ylim()[0] == 0  # no negative probabilities
+    for band in panel.collections:  # the seeds' min-max bands
+        assert (band.get_paths()[0].vertices[:, 1] >= 0).all()

@@ -13,6 +13,7 @@ ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "hjvin"
 ENTRY_POINTS = ("train", "evaluate", "data", "bench", "bench_gppn", "bench_vi", "tables", "figures")
 LOW_LEVEL = ("gridworld", "experts", "datasets", "mazes", "modules", "vi_loop", "gppn", "rollout",
+             "shield", "limit",
              "evaluation", "oracle",
              "errors")
 FORBIDDEN_LOW = ("hydra", "omegaconf", "hjvin.config", "lightning")

@@ -60,7 +60,7 @@ def kernel_by_hand(safe: np.ndarray, corner_cutting: bool, robust: bool = False,
             for c in range(w):
                 if not keep[r, c] or (r, c) == terminal:
                     continue
-                def stays(a):
+                def stays(a, r=r, c=c):
                     dr, dc = DELTAS[a]
                     nr, nc = r + dr, c + dc
                     if not (0 <= nr < h and 0 <= nc < w) or not keep[nr, nc]:

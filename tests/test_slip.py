@@ -332,14 +332,15 @@ def test_evaluate_planners_rows(small_split):
     assert [json_row(r) for r in a] == [json_row(r) for r in b]  # reproducible from the seed
     assert [r["success_rate"] for r in a] != [r["success_rate"] for r in c]
     assert [r["model"] for r in plain] == ["expert", "vin"]
-    assert [r["model"] for r in a] == ["expert", "oracle", "vin"]  # under slip, the oracle too
-    for row, zero in zip([a[0], a[2]], plain, strict=True):
+    # under slip, the oracle and the limit too
+    assert [r["model"] for r in a] == ["expert", "oracle", "max_reach", "vin"]
+    for row, zero in zip([a[0], a[3]], plain, strict=True):
         assert row["slip"] == 0.2 and row["slip_samples"] == 8
         assert row["accuracy"] == zero["accuracy"]  # the greedy actions do not slip
         assert row["optimal_accuracy"] == zero["optimal_accuracy"]
         assert row["n_trajectories"] == zero["n_trajectories"]
     assert a[0]["violation_rate"] > 0  # even the expert hits obstacles when it slips
-    assert 0 < a[1]["robust_start_fraction"] < 1 and "robust_start_fraction" not in a[2]
+    assert 0 < a[1]["robust_start_fraction"] < 1 and "robust_start_fraction" not in a[3]
     out = json_row(a[1])
     assert list(out)[-len(EXTRAS):] == list(EXTRAS) and out["slip_samples"] == 8
 

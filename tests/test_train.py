@@ -142,7 +142,7 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     assert out["planners"]["rhjvin"] == "Robust HJ-VIN"
     models = {p: [r["model"] for r in out["results"] if r["slip"] == p] for p in (0.0, 0.3)}
     assert models == {0.0: ["expert", "vin", "hjvin", "rhjvin"],
-                      0.3: ["expert", "oracle", "vin", "hjvin", "rhjvin"]}
+                      0.3: ["expert", "oracle", "max_reach", "vin", "hjvin", "rhjvin"]}
     oracle = next(r for r in out["results"] if r["model"] == "oracle")
     assert 0 <= oracle["robust_start_fraction"] <= 1 and oracle["slip_samples"] == 2
     assert out["config"]["planner"]["rhjvin"]["net"]["backup"] == "robust"

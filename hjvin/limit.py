@@ -1,0 +1,98 @@
+"""The exact limit under slip (docs/method.md#the-max-reach-limit): the policy on the true map
+that maximises the probability of reaching the goal without a violation within the horizon.
+
+Finite-horizon dynamic programming per map, with k the moves left (g: the goal's indicator;
+for action a, the moves d it executes with probability w_d under slip p, O_p(a) of
+:func:`hjvin.oracle.slip_outcomes`; v_d, s_d: :meth:`World.step`'s violation flag and the cell
+it lands on):
+
+    P_0 = g,  P_{k+1}(s) = g(s) + (1 - g(s)) max_a sum_d w_d (1 - v_d) P_k(s_d)
+
+a*_{k+1}(s) is the maximising action, ties going to the one least likely to violate, and that
+(time-varying) policy's violation probability is
+
+    U_0 = 0,  U_{k+1}(s) = (1 - g(s)) sum_{d in O_p(a*)} w_d (v_d + (1 - v_d) U_k(s_d)).
+
+A start with horizon h (the split's, :func:`hjvin.rollout.horizon_of`) reads P_h and U_h. P_h is
+the largest success probability any policy, learned or not, can have from that start within h
+moves: the ceiling of every row of a slip table. Pure numpy, vectorised across maps.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from hjvin.datasets import GridData
+from hjvin.gridworld import World
+from hjvin.oracle import check_p, map_chunks, outcome_weights, slip_outcomes, step_table
+from hjvin.rollout import horizon_of
+
+MAX_REACH = "max_reach"  # the result rows' model key
+TIE = 1e-12  # success probabilities this close count as a tie
+
+
+def max_reach_steps(obstacles: np.ndarray, goals: np.ndarray, world: World, p: float,
+                    k_max: int, keep_policy: bool = False):
+    """Yield ``(k, P_k, U_k, a*_k)`` for k = 0 .. ``k_max`` on a few maps (each ``N x (H W)``;
+    a*_0 is None, and every a*_k is None unless ``keep_policy``): the module's recursion."""
+    p = check_p(p)
+    n, h, w = obstacles.shape
+    dest, viol = step_table(obstacles, world)  # N x A x HW
+    outs, weights = slip_outcomes(world, p), outcome_weights(p)  # A x D, D
+    goal = np.zeros((n, h * w))
+    goal[np.arange(n), goals[:, 0].astype(np.int64) * w + goals[:, 1]] = 1.0
+    rows = np.arange(n)[:, None]
+    success, violation = goal.copy(), np.zeros((n, h * w))
+    yield 0, success, violation, None
+    a_count = len(outs)
+    for k in range(1, k_max + 1):
+        q_success = np.zeros((n, a_count, h * w))
+        q_violation = np.zeros((n, a_count, h * w))
+        for a, row in enumerate(outs):
+            for d, wt in zip(row, weights, strict=True):
+                legal = ~viol[:, int(d)]
+                cell = dest[:, int(d)]
+                q_success[:, a] += wt * np.where(legal, success[rows, cell], 0.0)
+                q_violation[:, a] += wt * np.where(legal, violation[rows, cell], 1.0)
+        best = q_success.max(1, keepdims=True)
+        tied = q_success >= best - TIE
+        action = np.where(tied, q_violation, np.inf).argmin(1)  # N x HW
+        chosen = np.take_along_axis(q_violation, action[:, None], 1)[:, 0]
+        success = goal + (1 - goal) * best[:, 0]
+        violation = (1 - goal) * chosen
+        yield k, success, violation, action if keep_policy else None
+
+
+def max_reach_probabilities(data: GridData, horizon_factor: float, p: float) -> np.ndarray:
+    """``T x 3``: each start's probabilities of success, violation and timeout under the
+    max-reach policy with the split's horizon, exactly (no sampling)."""
+    horizon = horizon_of(data, horizon_factor)
+    out = np.zeros((len(data.traj_map), 3))
+    goals = data.goals.astype(np.int64)
+    for part in map_chunks(data.obstacles):
+        obs = data.obstacles[part]
+        n, _, w = obs.shape
+        lo = part.start
+        pick = np.flatnonzero((data.traj_map >= lo) & (data.traj_map < lo + n))
+        if not len(pick):
+            continue
+        t_map = data.traj_map[pick] - lo
+        t_cell = data.traj_start[pick, 0].astype(np.int64) * w + data.traj_start[pick, 1]
+        t_h = horizon[pick]
+        for k, success, violation, _ in max_reach_steps(obs, goals[part], data.world, p,
+                                                        int(t_h.max())):
+            now = np.flatnonzero(t_h == k)
+            out[pick[now], 0] = success[t_map[now], t_cell[now]]
+            out[pick[now], 1] = violation[t_map[now], t_cell[now]]
+    out[:, 2] = 1.0 - out[:, 0] - out[:, 1]
+    return out
+
+
+def max_reach_row(data: GridData, horizon_factor: float, p: float) -> dict[str, float]:
+    """The limit's result row metrics on a split: its exact success, violation and timeout
+    probabilities (means over starts). It has no policy table, so no accuracy."""
+    probs = max_reach_probabilities(data, horizon_factor, p)
+    mean = probs.mean(0) if len(probs) else np.zeros(3)
+    return {"success_rate": float(mean[0]), "violation_rate": float(mean[1]),
+            "timeout_rate": float(max(mean[2], 0.0)), "n_trajectories": int(len(probs)),
+            "slip": float(p)}
