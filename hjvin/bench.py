@@ -257,6 +257,30 @@ def bench_slip(args: argparse.Namespace) -> None:
             median = statistics.median(times)
             print(f"{name:<36}{slip:>6g}{median * 1000:>11.0f}{m['success_rate']:>9.3f}"
                   f"{m['violation_rate']:>10.3f}  <= 2000 ms {'ok' if median <= 2 else 'OVER'}")
+    # the max-reach limit (exact) and the robust filter, each on top of the evaluation above
+    from hjvin.limit import max_reach_row
+    from hjvin.modules import HJVIN
+    from hjvin.rollout import shielded_policy
+
+    guard = HJVIN(20)
+    for slip in (0.1, 0.3):
+        times = []
+        for _ in range(args.repeats):
+            begin = time.perf_counter()
+            m = max_reach_row(data, 2.0, slip)
+            times.append(time.perf_counter() - begin)
+        median = statistics.median(times)
+        print(f"{'max-reach limit (exact)':<36}{slip:>6g}{median * 1000:>11.0f}"
+              f"{m['success_rate']:>9.3f}{m['violation_rate']:>10.3f}  <= 10000 ms "
+              f"{'ok' if median <= 10 else 'OVER'}")
+    times = []
+    for _ in range(args.repeats):
+        begin = time.perf_counter()
+        shielded_policy(VIN(20), data, guard, "robust")
+        times.append(time.perf_counter() - begin - forward)
+    median = statistics.median(times)
+    print(f"{'robust filter (less one forward pass)':<36}{'':>6}{median * 1000:>11.0f}"
+          f"{'':>9}{'':>10}  <= 10000 ms {'ok' if median <= 10 else 'OVER'}")
 
 
 def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float,

@@ -41,19 +41,16 @@ def max_reach_steps(obstacles: np.ndarray, goals: np.ndarray, world: World, p: f
     outs, weights = slip_outcomes(world, p), outcome_weights(p)  # A x D, D
     goal = np.zeros((n, h * w))
     goal[np.arange(n), goals[:, 0].astype(np.int64) * w + goals[:, 1]] = 1.0
-    rows = np.arange(n)[:, None]
+    legal = ~viol
+    wt = weights[None, None, :, None]
     success, violation = goal.copy(), np.zeros((n, h * w))
     yield 0, success, violation, None
-    a_count = len(outs)
     for k in range(1, k_max + 1):
-        q_success = np.zeros((n, a_count, h * w))
-        q_violation = np.zeros((n, a_count, h * w))
-        for a, row in enumerate(outs):
-            for d, wt in zip(row, weights, strict=True):
-                legal = ~viol[:, int(d)]
-                cell = dest[:, int(d)]
-                q_success[:, a] += wt * np.where(legal, success[rows, cell], 0.0)
-                q_violation[:, a] += wt * np.where(legal, violation[rows, cell], 1.0)
+        # each move's landing value once (N x A x HW), then each action's mix of its outcomes
+        land_s = np.where(legal, np.take_along_axis(success[:, None, :], dest, 2), 0.0)
+        land_u = np.where(legal, np.take_along_axis(violation[:, None, :], dest, 2), 1.0)
+        q_success = (land_s[:, outs] * wt).sum(2)
+        q_violation = (land_u[:, outs] * wt).sum(2)
         best = q_success.max(1, keepdims=True)
         tied = q_success >= best - TIE
         action = np.where(tied, q_violation, np.inf).argmin(1)  # N x HW
