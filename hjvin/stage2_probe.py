@@ -57,6 +57,24 @@ def accuracy(net: torch.nn.Module, batch: MapBatch) -> float:
     return float((logits.argmax(1) == batch.actions).float().mean())
 
 
+def transfer_report(vin: torch.nn.Module, hjvin: torch.nn.Module, images: torch.Tensor) -> str:
+    """How far the calibrated HJ-VIN's starting point is from its VIN, before any step: the
+    share of free cells where their greedy moves agree, and the VIN's value V on obstacles
+    against HJ-VIN's margin l there (where V > l the HJ backup clamps V, and the VIN's values
+    that flowed through obstacles are gone)."""
+    with torch.no_grad():
+        a, b = vin.plan(images), hjvin.plan(images)
+        agree = vin.policy_logits(images).argmax(1) == hjvin.policy_logits(images).argmax(1)
+    obstacle = images[:, 0] > 0.5
+    v_obs, l_obs = a["value"][:, 0][obstacle], b["l"][:, 0][obstacle]
+    q = [f"{float(x):.1f}" for x in torch.quantile(v_obs.double(), torch.tensor(
+        [0.05, 0.5, 0.95], dtype=torch.float64))]
+    return (f"greedy moves agree on {100 * float(agree[~obstacle].float().mean()):.1f} % of free "
+            f"cells; VIN's V on obstacles (5/50/95 %): {' / '.join(q)}, HJ-VIN's l there: "
+            f"median {float(l_obs.median()):.1f}; V > l (clamped) on "
+            f"{100 * float((v_obs > l_obs).float().mean()):.1f} % of obstacle cells")
+
+
 def probe(net: torch.nn.Module, collate: MapCollate, n_maps: int, val: MapBatch, lr: float,
           steps: int, batch_maps: int, seed: int) -> list[tuple[int, float, float]]:
     """(step, training loss, validation accuracy) at step 0 and at each of REPORT_AT."""
@@ -106,6 +124,8 @@ def main(argv: list[str] | None = None) -> None:
             if name == "HJ-VIN":
                 net = build_net(cfg.planner.hjvin.net, "planner.hjvin.net")
                 start_stage2(net, vin, train, **transfer)
+                if lr == args.lr[0]:
+                    print(transfer_report(vin, net, val_batch.images))
             else:
                 net = vin  # stage 2's frozen layers frozen here too
                 for layer in FROZEN:
