@@ -1,4 +1,4 @@
-"""The run record ``metrics.json`` (README, "metrics.json"), written atomically in the run dir."""
+"""The run record ``metrics.json`` (docs/configuration.md, "metrics.json"), written atomically in the run dir."""
 
 from __future__ import annotations
 

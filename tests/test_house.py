@@ -64,3 +64,30 @@ def test_docs_anchors_cited_in_the_code_exist():
     for p in [*PACKAGE.glob("*.py"), *(ROOT / "conf").rglob("*.yaml"), ROOT / "README.md"]:
         cited |= set(re.findall(r"docs/method\.md#([a-z0-9-]+)", p.read_text()))
     assert cited and cited <= anchors, cited - anchors
+
+
+def _anchors(path: Path) -> set[str]:
+    """The anchors of a Markdown file: explicit <a id="..."> tags and GitHub's heading slugs."""
+    text = path.read_text()
+    found = set(re.findall(r'<a id="([^"]+)"></a>', text))
+    for heading in re.findall(r"^#+ (.+)$", text, flags=re.M):
+        found.add(re.sub(r"[^a-z0-9 _-]", "", heading.lower()).strip().replace(" ", "-"))
+    return found
+
+
+def test_every_link_in_the_docs_resolves():
+    """README.md and every page under docs/: each relative link names a file that exists, and
+    each #anchor one that file has."""
+    pages = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+    broken = []
+    for page in pages:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if re.match(r"[a-z]+://", target) or target.startswith("mailto:"):
+                continue
+            file, _, anchor = target.partition("#")
+            where = (page.parent / file).resolve() if file else page
+            if not where.exists():
+                broken.append(f"{page.relative_to(ROOT)}: {target} (no such file)")
+            elif anchor and where.suffix == ".md" and anchor not in _anchors(where):
+                broken.append(f"{page.relative_to(ROOT)}: {target} (no such anchor)")
+    assert not broken, "\n".join(broken)

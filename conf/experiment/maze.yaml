@@ -5,7 +5,7 @@
 # Every row adds %Opt and %Suc over every free cell (optimal_all, success_all).
 # python -m hjvin.train -m +experiment=maze; make tables OUT=outputs/maze
 # (GPPN is about 8x slower per epoch than VIN on one CPU thread: 'planner=[vin,hjvin]' leaves it out;
-# the README's GPPN rows ran 'planner=[gppn]' planner.gppn.net.k=30 trainer.max_epochs=20 at 15x15 and
+# docs/results/mazes.md's GPPN rows ran 'planner=[gppn]' planner.gppn.net.k=30 trainer.max_epochs=20 at 15x15 and
 # planner.gppn.net.k=56 trainer.max_epochs=10 at 28x28, for time)
 defaults:
   - paper
