@@ -406,6 +406,7 @@ def headline(rows: Sequence[Mapping]) -> str:
         parts = []
         for split in splits:
             row = cell.get((model, split))
-            parts.append(" ".join(f"{100 * row[m]:>10.2f}" if row else f"{'':>10}" for m in HEADLINE))
+            parts.append(" ".join(f"{100 * row[m]:>10.2f}" if row and row.get(m) is not None
+                                  else f"{'':>10}" for m in HEADLINE))  # the limit: no accuracy
         lines.append(f"{model:<{width}} | " + " | ".join(parts))
     return "\n".join(lines)

@@ -236,7 +236,8 @@ def log_hparams(cfg: DictConfig, out: Path, record: RunRecord) -> None:
         flat[key] = OmegaConf.select(cfg, key)
     own = (cfg.data.grid_size, cfg.model.k)
     metrics = {f"hp/{r['model']}/{r['split']}{setting_tag(r, own)}/{m}": r[m]
-               for r in record.payload["results"] for m in HEADLINE}
+               for r in record.payload["results"] for m in HEADLINE
+               if r.get(m) is not None}  # the max-reach limit has no accuracy
     with SummaryWriter(str(out / "tb" / "hparams")) as writer:
         writer.add_hparams(flat, metrics, run_name=".")
 
