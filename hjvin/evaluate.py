@@ -32,7 +32,7 @@ from hjvin.evaluation import (
     shield_displays,
 )
 from hjvin.lit import load_module
-from hjvin.results import RunRecord, overrides, run_dir
+from hjvin.results import RunRecord, best_checkpoint, overrides, run_dir
 
 log = logging.getLogger(__name__)
 
@@ -107,12 +107,15 @@ def run_checkpoints(run: str) -> tuple[list[str], int | None]:
     A stage-2-only run (``stage2.vin_checkpoint=...``) evaluated its source VIN beside its own
     planners: that source is one of its planners here too, read from where the run read it."""
     folder = Path(run)
+    if not folder.is_dir():
+        raise C.ConfigError(f"eval.run={run!r}: no such run folder")
     try:
         record = json.loads((folder / "metrics.json").read_text())
     except (OSError, ValueError):
         record = {}
     record = record if isinstance(record, dict) else {}
-    found = {p.parents[1].name: p for p in folder.glob("*/checkpoints/best.ckpt")}
+    found = {d.name: best for d in sorted(folder.iterdir()) if d.is_dir()
+             and (best := best_checkpoint(folder, d.name)) is not None}  # as done.json says
     source = ((record.get("config") or {}).get("stage2") or {}).get("vin_checkpoint")
     external = [n for n in (record.get("planners") or {}) if n not in found and n != EXPERT]
     if found and source and len(external) == 1:
@@ -123,7 +126,8 @@ def run_checkpoints(run: str) -> tuple[list[str], int | None]:
     order = [n for n in (record.get("planners") or {}) if n in found] + sorted(found)
     paths = [str(found[n]) for n in dict.fromkeys(order)]
     if not paths:
-        raise C.ConfigError(f"eval.run={run!r}: no <planner>/checkpoints/best.ckpt in that folder")
+        raise C.ConfigError(f"eval.run={run!r}: no finished planner in that folder "
+                            "(<planner>/done.json naming its best checkpoint)")
     seed = record.get("seed")
     return paths, seed if isinstance(seed, int) and not isinstance(seed, bool) else None
 

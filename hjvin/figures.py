@@ -27,6 +27,7 @@ from hjvin.datasets import GridData
 from hjvin.evaluation import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES, expert_table
 from hjvin.gridworld import DELTAS, network_input
 from hjvin.plots import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
+from hjvin.results import best_checkpoint
 from hjvin.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
 
 SEARCHED_MAPS = 200  # figs. 4.1/4.2 choose their instances among the first maps of a split
@@ -37,7 +38,6 @@ SPLIT_STYLE = {"test": "-", "detour": "--"}
 SWEEP_METRICS = tuple((m, METRIC[m].display) for m in HEADLINE)
 TICK_NAMES = {"model.k": "K", "data.max_obstacles": "obstacles"}  # keys that follow the swept one
 TRAIN_HINT = "python -m hjvin.train +experiment=case1"
-CKPT = "checkpoints/best.ckpt"
 
 
 def save(fig, path: Path) -> Path:
@@ -68,8 +68,9 @@ def run_problem(run_dir: Path) -> str | None:
     models = planner_names(metrics)
     if metrics.get("status") != "ok" or not models:
         return "not an ok run with planner results"
-    missing = [k for k in models if not (run_dir / k / CKPT).is_file()]
-    return f"no {' or '.join(f'{k}/{CKPT}' for k in missing)}" if missing else None
+    missing = [k for k in models if best_checkpoint(run_dir, k) is None]
+    return (f"no best checkpoint of {' or '.join(missing)} (<planner>/done.json)" if missing
+            else None)
 
 
 def pick_run(roots: Sequence[str]) -> Path | None:
@@ -106,7 +107,7 @@ def load_run(run_dir: Path, data_dir: str | None = None):
     if data_dir:
         cfg.data.dir = data_dir
     names = planner_names(metrics)
-    modules = {k: load_module(run_dir / k / CKPT) for k in names}
+    modules = {k: load_module(best_checkpoint(run_dir, k)) for k in names}
     nets = RunPlanners({k: m.net.eval() for k, m in modules.items()},
                        {k: m.display for k, m in modules.items()},
                        {k: OmegaConf.select(cfg, f"planner.{k}.role", default="scratch")

@@ -1,4 +1,5 @@
-"""The run record ``metrics.json`` (docs/configuration.md, "metrics.json"), written atomically in the run dir."""
+"""The run record ``metrics.json`` (docs/configuration.md, "metrics.json"), written atomically in
+the run dir, and the planners' ``done.json``, which name their best checkpoints."""
 
 from __future__ import annotations
 
@@ -30,6 +31,35 @@ def git_commit() -> str:
 
 def now() -> str:
     return datetime.now(UTC).isoformat(timespec="seconds")
+
+
+DONE = "done.json"  # <run>/<planner>/done.json: the planner finished; its best checkpoint
+
+
+def done_record(run: Path, best: Path, score: float | None) -> dict:
+    """A planner's done.json: its best checkpoint relative to the run folder, so that a copied or
+    moved folder reads its own files."""
+    return {"best": Path(best).resolve().relative_to(Path(run).resolve()).as_posix(),
+            "best_val_acc": score}
+
+
+def best_checkpoint(run: str | Path, planner: str) -> Path | None:
+    """A finished planner's best checkpoint in a run folder, as its done.json names it, or None.
+
+    The name is relative to the run folder; records written before named it absolute, and then
+    the file of that name in the planner's own ``checkpoints/`` is read, not the path, which
+    may be another folder's after a copy. Without done.json: ``checkpoints/best.ckpt``."""
+    folder = Path(run) / planner
+    try:
+        best = json.loads((folder / DONE).read_text()).get("best")
+    except (OSError, ValueError, AttributeError):
+        best = None
+    if isinstance(best, str) and best:
+        path = Path(best)
+        where = folder / "checkpoints" / path.name if path.is_absolute() else Path(run) / path
+    else:
+        where = folder / "checkpoints" / "best.ckpt"
+    return where if where.is_file() else None
 
 
 def run_dir() -> Path:

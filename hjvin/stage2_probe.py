@@ -1,10 +1,10 @@
 """``python -m hjvin.stage2_probe RUN_DIR [KEY=VALUE ...] [--lr 0.005 0.0001]``: stage 2's first
 optimiser steps, measured.
 
-From a training run's VIN (``RUN_DIR/vin/checkpoints/best.ckpt``, or ``--vin PATH``) and the run's
-config (``RUN_DIR/.hydra/config.yaml``, with ``KEY=VALUE`` overrides such as ``model.lam=0.9999``),
-HJ-VIN starts as stage 2 starts it (:func:`hjvin.transfer.start_stage2`) and takes ``--steps``
-Adam steps on random training batches at each learning rate, printing its validation accuracy
+From a training run's VIN (the best checkpoint ``RUN_DIR/vin/done.json`` names, or ``--vin
+PATH``) and the run's config (``RUN_DIR/.hydra/config.yaml``, with ``KEY=VALUE`` overrides such
+as ``model.lam=0.9999``), HJ-VIN starts as stage 2 starts it
+(:func:`hjvin.transfer.start_stage2`) and takes ``--steps`` Adam steps on random training batches at each learning rate, printing its validation accuracy
 along the way. ``--control`` steps the VIN itself too (h and r frozen) from the same point.
 This is how the 28x28 maze stage-2 collapse was traced to Adam's restart at full learning rate
 (docs/method.md#mazes). A diagnostic, not a test: nothing here fails a build.
@@ -26,6 +26,7 @@ from hjvin.datamodule import MapBatch, MapCollate
 from hjvin.errors import ConfigError
 from hjvin.planners import build_net
 from hjvin.records import ADDED_DEFAULTS
+from hjvin.results import best_checkpoint
 from hjvin.store import load_splits
 from hjvin.transfer import FROZEN, load_source, start_stage2
 
@@ -108,7 +109,9 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = run_config(args.run, args.overrides)
-    vin_path = args.vin or args.run / "vin" / "checkpoints" / "best.ckpt"
+    vin_path = args.vin or best_checkpoint(args.run, "vin")
+    if vin_path is None:
+        raise ConfigError(f"{args.run}: no finished VIN (vin/done.json naming its best checkpoint)")
     data = load_splits(data_params(cfg), ("train", "val"), cfg.data.dir)
     train, val = data["train"], data["val"]
     val_batch = MapCollate(val)(list(range(min(args.val_maps, val.n_maps))))

@@ -6,7 +6,6 @@ Restarted in the same folder, a run resumes where it stopped.
 
 from __future__ import annotations
 
-import json
 import logging
 import shlex
 import signal
@@ -37,7 +36,16 @@ from hjvin.evaluation import (
 from hjvin.lit import EpochSummary, PlannerModule, load_module
 from hjvin.modules import HJ_BACKUPS
 from hjvin.planners import PlannerSpec, planner_specs
-from hjvin.results import RunRecord, check_run_folder, overrides, run_dir, write_json_atomic
+from hjvin.results import (
+    DONE,
+    RunRecord,
+    best_checkpoint,
+    check_run_folder,
+    done_record,
+    overrides,
+    run_dir,
+    write_json_atomic,
+)
 from hjvin.shield import NO_SHIELD, SHIELDS
 
 log = logging.getLogger(__name__)
@@ -170,11 +178,11 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     """Train one planner (resuming from ``last.ckpt`` if present); return its best checkpoint.
     Scratch planners train for ``trainer.max_epochs`` at ``optim.lr``; transfer planners (stage
     2) for ``stage2.max_epochs`` at ``stage2.lr``, from their source's checkpoint."""
-    done = out / spec.name / "done.json"
+    done = out / spec.name / DONE
     progress.planner, progress.epoch = spec.name, None
     if done.exists():  # finished before an interruption: keep it
-        best = Path(json.loads(done.read_text())["best"])
-        if best.is_file():
+        best = best_checkpoint(out, spec.name)
+        if best is not None:
             return best
     optim = OmegaConf.to_container(cfg.optim, resolve=True) | spec.optim
     callbacks, max_epochs = [], cfg.trainer.max_epochs
@@ -211,7 +219,7 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     if callbacks:
         write_json_atomic(out / spec.name / "transfer.json", getattr(callbacks[0], "report", {}))
     score = float(best_ckpt.best_model_score) if best_ckpt.best_model_score is not None else None
-    write_json_atomic(done, {"best": str(best), "best_val_acc": score})
+    write_json_atomic(done, done_record(out, best, score))
     return best
 
 

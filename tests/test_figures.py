@@ -126,7 +126,7 @@ def test_run_without_checkpoints_is_refused_in_one_line(smoke_run, tmp_path, cap
     shutil.copy(smoke_run / "metrics.json", copy_dir / "metrics.json")
     assert figures.main([str(tmp_path), "--run", str(copy_dir), "--out", str(tmp_path / "f")]) == 2
     printed = capsys.readouterr().out.strip().splitlines()
-    assert len(printed) == 1 and "checkpoints/best.ckpt" in printed[0]
+    assert len(printed) == 1 and "no best checkpoint of vin" in printed[0]
 
 
 def test_violation_cell_is_the_obstacle_the_agent_ran_into():

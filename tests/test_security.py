@@ -4,6 +4,7 @@ name with a path in it is refused before any folder is made."""
 
 from __future__ import annotations
 
+import json
 import pickle
 import shlex
 import subprocess
@@ -89,3 +90,55 @@ def test_a_bad_name_on_the_command_line_is_one_line_and_no_folder(tmp_path):
     assert done.returncode == 2
     assert done.stderr.strip().count("\n") == 0 and "name='../escaped'" in done.stderr
     assert not (tmp_path / "escaped").exists() and not (tmp_path / "out").exists()
+
+
+# ---------------------------------------------------------------- a run names its files relatively
+
+
+def fake_run(root: Path, best: str | None, files=("best.ckpt",)) -> Path:
+    run = root / "run"
+    (run / "vin" / "checkpoints").mkdir(parents=True)
+    for name in files:
+        (run / "vin" / "checkpoints" / name).write_bytes(b"x")
+    if best is not None:
+        (run / "vin" / "done.json").write_text(json.dumps({"best": best, "best_val_acc": 0.9}))
+    return run
+
+
+def test_done_json_names_the_best_checkpoint_relative_to_the_run(tmp_path):
+    from hjvin.results import best_checkpoint, done_record
+
+    run = fake_run(tmp_path, None, files=("best.ckpt", "best-v1.ckpt"))
+    record = done_record(run, run / "vin" / "checkpoints" / "best-v1.ckpt", 0.5)
+    assert record == {"best": "vin/checkpoints/best-v1.ckpt", "best_val_acc": 0.5}
+    (run / "vin" / "done.json").write_text(json.dumps(record))
+    # Lightning wrote best-v1.ckpt after a resume: readers follow done.json, not best.ckpt
+    assert best_checkpoint(run, "vin") == run / "vin" / "checkpoints" / "best-v1.ckpt"
+    moved = tmp_path / "moved"
+    run.rename(moved)  # a moved folder reads its own files
+    assert best_checkpoint(moved, "vin") == moved / "vin" / "checkpoints" / "best-v1.ckpt"
+
+
+def test_a_copied_old_run_reads_its_own_checkpoint_not_the_original(tmp_path):
+    import shutil
+
+    from hjvin.results import best_checkpoint
+
+    original = fake_run(tmp_path / "a", None)
+    absolute = str(original / "vin" / "checkpoints" / "best.ckpt")  # as records before named it
+    (original / "vin" / "done.json").write_text(json.dumps({"best": absolute}))
+    copy = tmp_path / "copy"
+    shutil.copytree(original, copy)
+    assert best_checkpoint(copy, "vin") == copy / "vin" / "checkpoints" / "best.ckpt"
+    assert best_checkpoint(fake_run(tmp_path / "b", None), "vin").name == "best.ckpt"  # no done
+    assert best_checkpoint(tmp_path / "nowhere", "vin") is None
+
+
+def test_eval_run_takes_the_checkpoints_done_json_names(tmp_path):
+    from hjvin.evaluate import run_checkpoints
+
+    run = fake_run(tmp_path, "vin/checkpoints/best-v1.ckpt", files=("best.ckpt", "best-v1.ckpt"))
+    paths, _ = run_checkpoints(str(run))
+    assert paths == [str(run / "vin" / "checkpoints" / "best-v1.ckpt")]
+    with pytest.raises(ConfigError, match="no such run folder"):
+        run_checkpoints(str(tmp_path / "gone"))
