@@ -5,9 +5,10 @@ From a training run's VIN (the best checkpoint ``RUN_DIR/vin/done.json`` names, 
 PATH``) and the run's config (``RUN_DIR/.hydra/config.yaml``, with ``KEY=VALUE`` overrides such
 as ``model.lam=0.9999``), HJ-VIN starts as stage 2 starts it
 (:func:`hjvin.transfer.start_stage2`) and takes ``--steps`` Adam steps on random training
-batches at each learning rate, printing its validation accuracy along the way. ``--control`` steps the VIN itself too (h and r frozen) from the same point.
-This is how the 28x28 maze stage-2 collapse was traced to Adam's restart at full learning rate
-(docs/method.md#mazes). A diagnostic, not a test: nothing here fails a build.
+batches at each learning rate, printing its validation accuracy along the way. ``--control``
+steps the VIN itself too (h and r frozen) from the same point. This is how the 28x28 maze
+stage-2 collapse was traced to Adam's restart at full learning rate (docs/method.md#mazes). A
+diagnostic, not a test: nothing here fails a build.
 """
 
 from __future__ import annotations
