@@ -170,7 +170,8 @@ def _table(name: str, title: str, stats: pd.DataFrame, keys: Sequence[str],
 
 
 def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str, Table]:
-    """Table name -> Table: table_4_1, table_4_2, and sweep_<key> / ablation where those vary.
+    """Table name -> Table: table_4_1, table_4_2, and sweep_<key> / ablation where those vary,
+    safety where rows carry a filter's or a margin's metrics, plan_sizes, slip.
 
     Only ok runs are averaged; every table lists failed runs, the `problems` (unreadable or
     rejected records, dropped rows, missing multirun jobs), ignored duplicates and the seeds each
@@ -218,6 +219,9 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
     if not planned.empty:
         rows = planned[~planned["model"].isin(list(REFERENCES))].assign(context=lambda s: s["label"])
         tables["plan_sizes"] = plan_table(rows, notes(rows))
+    if any(stats[f"{m}_n"].fillna(0).gt(0).any() for m in SAFETY_METRICS):
+        rows = stats.assign(context=lambda s: s["label"])
+        tables["safety"] = safety_table(rows, notes(rows))
     native = every[every["native"]]
     slipped = native[native["group"].isin(native.loc[~native["own_slip"], "group"])]
     if not slipped.empty:
@@ -269,6 +273,54 @@ def plan_table(stats: pd.DataFrame, notes: list[str]) -> Table:
     title = ("Planning at other grid sizes and K (eval.plan_sizes): success and violation "
              "rates, mean ± std over seeds")
     return Table("plan_sizes", title, pd.DataFrame(shown), pd.DataFrame(numbers), notes)
+
+
+# The safety table: per planner the mean and the worst seed, the filter's work and the margin's
+# classification errors (header, metric, the worst end or None for the mean ± std alone)
+SAFETY = (("Success", "success_rate", None), ("Worst success", "success_rate", "min"),
+          ("Violations", "violation_rate", None), ("Worst violation", "violation_rate", "max"),
+          ("Interventions", "intervention_rate", None), ("Fallbacks", "fallback_rate", None),
+          ("Margin false-safe", "margin_false_safe", None),
+          ("Worst false-safe", "margin_false_safe", "max"),
+          ("False-safe by the goal", "margin_false_safe_goal", None),
+          ("Worst false-safe by the goal", "margin_false_safe_goal", "max"),
+          ("Margin false-unsafe", "margin_false_unsafe", None))
+SAFETY_METRICS = ("intervention_rate", "margin_false_safe")  # a table when a row has one
+
+
+def _rate(value, digits: int = 2) -> str:
+    return "" if pd.isna(value) else f"{100 * value:.{digits}f}"
+
+
+def safety_table(stats: pd.DataFrame, notes: list[str]) -> Table:
+    """Safety on every seed (docs/results/safety.md): one row per group, planner and split, the
+    filtered planners (``eval.shield``) beside their own rows, with the worst seed beside each
+    mean, the filter's intervention and fallback rates and the margin's false-safe rates (three
+    decimals: one obstacle cell in a thousand maps shows)."""
+    rows = stats[~stats["model"].isin(list(REFERENCES))]
+    rows = rows.sort_values(["_label", "_split", "_model"], kind="stable")
+    with_group = rows["context"].nunique() > 1
+    shown, numbers = [], []
+    for _, row in rows.iterrows():
+        cells = {"Group": row["context"]} if with_group else {}
+        cells |= {"Model": row["display"], "Split": row["split"]}
+        for header, metric, end in SAFETY:
+            digits = 3 if metric.startswith("margin_") else 2
+            if end is None:
+                mean, std = row[f"{metric}_mean"], row[f"{metric}_std"]
+                cells[header] = ("" if pd.isna(mean) else _rate(mean, digits) if pd.isna(std)
+                                 else f"{_rate(mean, digits)} ± {_rate(std, digits)}")
+            else:
+                cells[header] = _rate(row[f"{metric}_{end}"], digits)
+        shown.append({**cells, "n": int(row["n"])})
+        number = {"label": row["label"], "model": row["model"], "split": row["split"],
+                  "n": int(row["n"])}
+        number |= {f"{m}_{s}": row[f"{m}_{s}"] for _, m, _ in SAFETY
+                   for s in ("mean", "std", "min", "max", "n")}
+        numbers.append(number)
+    title = ("Safety on every seed: rates in %, mean ± std over seeds beside the worst seed; "
+             "'+ filter': the planner under an HJ-VIN's safety filter (eval.shield)")
+    return Table("safety", title, pd.DataFrame(shown), pd.DataFrame(numbers), notes)
 
 
 def slip_table(stats: pd.DataFrame, notes: list[str]) -> Table:

@@ -497,3 +497,37 @@ def test_a_planner_with_its_own_k_is_native_at_that_k(tmp_path):
     tables_ = built(tmp_path)
     assert "gppn" in set(tables_["table_4_1"].numbers["model"])
     assert "plan_sizes" not in tables_ or tables_["plan_sizes"].numbers.empty
+
+
+def test_safety_table_has_the_worst_seed_beside_the_mean(tmp_path):
+    """Filtered rows (eval.shield) and margin errors: the safety table shows each mean with
+    the worst seed (lowest success, highest violation and false-safe rates), counted by hand."""
+    success = {0: 0.99, 1: 0.80, 2: 0.95}
+    violation = {0: 0.0, 1: 0.07, 2: 0.01}
+    false_safe = {0: 0.0, 1: 0.002, 2: 0.0005}
+    for seed in (0, 1, 2):
+        rows = []
+        for model in ("vin", "hjvin", "vin+shield", "expert"):
+            row = {"model": model, "split": "detour", "accuracy": 0.9, "n_trajectories": 10,
+                   "success_rate": success[seed], "violation_rate": violation[seed],
+                   "timeout_rate": round(1 - success[seed] - violation[seed], 6)}
+            if model == "hjvin":
+                row["margin_false_safe"] = false_safe[seed]
+            if model == "vin+shield":
+                row |= {"violation_rate": 0.0, "intervention_rate": 0.1 * (seed + 1),
+                        "fallback_rate": 0.0, "margin_false_safe": 0.0}
+            rows.append(row)
+        write_run(tmp_path, f"run{seed}", seed, config(), rows)
+    table = built(tmp_path)["safety"]
+    shown = table.shown.set_index("Model")
+    assert list(table.shown["Model"]) == ["VIN", "HJ-VIN", "vin+shield"]  # no reference rows
+    assert shown.loc["VIN", "Worst success"] == "80.00"
+    assert shown.loc["VIN", "Worst violation"] == "7.00"
+    assert shown.loc["HJ-VIN", "Worst false-safe"] == "0.200"
+    assert shown.loc["HJ-VIN", "Margin false-safe"].startswith(
+        f"{100 * statistics.mean(false_safe.values()):.3f} ± ")
+    assert shown.loc["vin+shield", "Interventions"].startswith("20.00 ± ")
+    assert shown.loc["vin+shield", "Worst violation"] == "0.00"
+    assert shown.loc["VIN", "Interventions"] == ""  # not filtered
+    four_two = built(tmp_path)["table_4_2"].shown.set_index("Model")
+    assert four_two.loc["VIN", "Worst success"] == "80.00"  # Table 4.2 shows the worst seed too
