@@ -24,7 +24,7 @@ import numpy as np
 
 from hjvin.datasets import GridData
 from hjvin.gridworld import World
-from hjvin.oracle import check_p, map_chunks, outcome_weights, slip_outcomes, step_table
+from hjvin.oracle import at_horizons, check_p, outcome_weights, slip_outcomes, step_table
 from hjvin.rollout import horizon_of
 
 MAX_REACH = "max_reach"  # the result rows' model key
@@ -63,26 +63,10 @@ def max_reach_steps(obstacles: np.ndarray, goals: np.ndarray, world: World, p: f
 def max_reach_probabilities(data: GridData, horizon_factor: float, p: float) -> np.ndarray:
     """``T x 3``: each start's probabilities of success, violation and timeout under the
     max-reach policy with the split's horizon, exactly (no sampling)."""
-    horizon = horizon_of(data, horizon_factor)
-    out = np.zeros((len(data.traj_map), 3))
-    goals = data.goals.astype(np.int64)
-    for part in map_chunks(data.obstacles):
-        obs = data.obstacles[part]
-        n, _, w = obs.shape
-        lo = part.start
-        pick = np.flatnonzero((data.traj_map >= lo) & (data.traj_map < lo + n))
-        if not len(pick):
-            continue
-        t_map = data.traj_map[pick] - lo
-        t_cell = data.traj_start[pick, 0].astype(np.int64) * w + data.traj_start[pick, 1]
-        t_h = horizon[pick]
-        for k, success, violation, _ in max_reach_steps(obs, goals[part], data.world, p,
-                                                        int(t_h.max())):
-            now = np.flatnonzero(t_h == k)
-            out[pick[now], 0] = success[t_map[now], t_cell[now]]
-            out[pick[now], 1] = violation[t_map[now], t_cell[now]]
-    out[:, 2] = 1.0 - out[:, 0] - out[:, 1]
-    return out
+    def recursion(part: slice, obs: np.ndarray, goals: np.ndarray, k_max: int):
+        return max_reach_steps(obs, goals, data.world, p, k_max)
+
+    return at_horizons(data, horizon_of(data, horizon_factor), recursion)
 
 
 def max_reach_row(data: GridData, horizon_factor: float, p: float) -> dict[str, float]:

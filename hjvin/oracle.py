@@ -289,34 +289,21 @@ def slip_outcome_probabilities(policy: np.ndarray, data: GridData, horizon_facto
 
     a start with horizon h reads P_h and U_h; timeout is the rest."""
     p = check_p(p)
-    horizon = horizon_of(data, horizon_factor)
-    out = np.zeros((len(data.traj_map), 3))
-    world = data.world
-    side = world.slip_neighbours
-    goals = data.goals.astype(np.int64)
-    for part in map_chunks(data.obstacles):
-        obs = data.obstacles[part]
+    side = data.world.slip_neighbours
+
+    def recursion(part: slice, obs: np.ndarray, goals: np.ndarray, k_max: int):
         n, h, w = obs.shape
-        lo = part.start
-        pick = np.flatnonzero((data.traj_map >= lo) & (data.traj_map < lo + n))
-        if not len(pick):
-            continue
-        dest, viol = step_table(obs, world)
+        dest, viol = step_table(obs, data.world)
         chosen = policy[part].reshape(n, 1, h * w).astype(np.int64)
         slots = [(chosen, 1.0 - p), (side[chosen, 0], p / 2), (side[chosen, 1], p / 2)]
         moves = [(np.take_along_axis(dest, a, 1)[:, 0], np.take_along_axis(viol, a, 1)[:, 0], wt)
                  for a, wt in slots if wt > 0]
         goal = np.zeros((n, h * w))
-        goal[np.arange(n), goals[part][:, 0] * w + goals[part][:, 1]] = 1.0
+        goal[np.arange(n), goals[:, 0] * w + goals[:, 1]] = 1.0
         rows = np.arange(n)[:, None]
         success, violation = goal.copy(), np.zeros((n, h * w))
-        t_map = data.traj_map[pick] - lo
-        t_cell = data.traj_start[pick, 0].astype(np.int64) * w + data.traj_start[pick, 1]
-        t_h = horizon[pick]
-        for k in range(int(t_h.max()) + 1):
-            now = np.flatnonzero(t_h == k)
-            out[pick[now], 0] = success[t_map[now], t_cell[now]]
-            out[pick[now], 1] = violation[t_map[now], t_cell[now]]
+        for k in range(k_max + 1):
+            yield k, success, violation
             s_next, v_next = np.zeros((n, h * w)), np.zeros((n, h * w))
             for d_cell, d_viol, wt in moves:
                 legal = ~d_viol
@@ -324,6 +311,31 @@ def slip_outcome_probabilities(policy: np.ndarray, data: GridData, horizon_facto
                 v_next += wt * np.where(legal, violation[rows, d_cell], 1.0)
             success = goal + (1 - goal) * s_next
             violation = (1 - goal) * v_next
+
+    return at_horizons(data, horizon_of(data, horizon_factor), recursion)
+
+
+def at_horizons(data: GridData, horizon: np.ndarray, recursion) -> np.ndarray:
+    """``T x 3``: each start's (success, violation, timeout) probabilities read off a backward
+    recursion over the moves left, at the start's own horizon. ``recursion(part, obstacles,
+    goals, k_max)`` runs on one chunk of maps (:func:`map_chunks`) and yields ``(k, P_k, U_k,
+    ...)`` for k = 0 .. k_max, each ``N x (H W)``."""
+    out = np.zeros((len(data.traj_map), 3))
+    goals = data.goals.astype(np.int64)
+    for part in map_chunks(data.obstacles):
+        obs = data.obstacles[part]
+        n, _, w = obs.shape
+        lo = part.start
+        pick = np.flatnonzero((data.traj_map >= lo) & (data.traj_map < lo + n))
+        if not len(pick):
+            continue
+        t_map = data.traj_map[pick] - lo
+        t_cell = data.traj_start[pick, 0].astype(np.int64) * w + data.traj_start[pick, 1]
+        t_h = horizon[pick]
+        for k, success, violation, *_ in recursion(part, obs, goals[part], int(t_h.max())):
+            now = np.flatnonzero(t_h == k)
+            out[pick[now], 0] = success[t_map[now], t_cell[now]]
+            out[pick[now], 1] = violation[t_map[now], t_cell[now]]
     out[:, 2] = 1.0 - out[:, 0] - out[:, 1]
     return out
 

@@ -123,21 +123,39 @@ def horizon_of(data: GridData, horizon_factor: float) -> np.ndarray:
     return np.ceil(horizon_factor * data.traj_steps.astype(float)).astype(np.int64)
 
 
-def greedy_policy(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -> np.ndarray:
-    """The network's argmax action at every cell of every map, ``N x H x W``."""
+def per_map_batch(nets, data: GridData, fn, outputs: int = 1,
+                  batch_maps: int = 256) -> list[np.ndarray]:
+    """``fn(images)`` on every map of a split, ``batch_maps`` maps at a time, with ``nets`` in
+    eval mode (restored after) and no gradients: ``fn`` returns a tuple of ``outputs`` tensors,
+    each with one entry per map, and each comes back concatenated over the maps as a numpy
+    array (empty ``0 x H x W`` ones for a split without maps)."""
     import torch  # here, so that the tables (which read the metric schema) never load torch
 
-    was_training = net.training
-    net.eval()
-    device = next(net.parameters()).device
+    nets = list(nets)
+    was_training = [net.training for net in nets]
+    for net in nets:
+        net.eval()
+    device = next(nets[0].parameters()).device
     images = torch.from_numpy(network_input(data.obstacles, data.goals))
-    out = []
-    with torch.no_grad():
-        for start in range(0, data.n_maps, batch_maps):
-            logits = net.policy_logits(images[start : start + batch_maps].to(device))
-            out.append(logits.argmax(1).cpu().numpy())
-    net.train(was_training)
-    return np.concatenate(out) if out else np.zeros((0,) + data.obstacles.shape[1:], np.int64)
+    parts = []
+    try:
+        with torch.no_grad():
+            for start in range(0, data.n_maps, batch_maps):
+                out = fn(images[start : start + batch_maps].to(device))
+                parts.append([t.cpu().numpy() for t in out])
+    finally:
+        for net, was in zip(nets, was_training, strict=True):
+            net.train(was)
+    if not parts:
+        empty = np.zeros((0,) + data.obstacles.shape[1:], np.int64)
+        return [empty] * outputs
+    return [np.concatenate(column) for column in zip(*parts, strict=True)]
+
+
+def greedy_policy(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -> np.ndarray:
+    """The network's argmax action at every cell of every map, ``N x H x W``."""
+    return per_map_batch([net], data, lambda x: (net.policy_logits(x).argmax(1),),
+                         batch_maps=batch_maps)[0]
 
 
 def _raw_logits(net: torch.nn.Module, images: torch.Tensor) -> torch.Tensor:
@@ -154,54 +172,28 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
     (the filtered argmax ``N x H x W``, the rollout marks ``N x H x W`` uint8, bit 0 where the
     filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
     ``N x H x W``)."""
-    import torch
-
     from hjvin.shield import ROBUST, safe_moves, shield_logits
 
-    nets = (net, guard)
-    was_training = [m.training for m in nets]
-    for m in nets:
-        m.eval()
-    device = next(net.parameters()).device
-    images = torch.from_numpy(network_input(data.obstacles, data.goals))
     cut = data.world.corner_cutting
-    policy, marks, values = [], [], []
-    with torch.no_grad():
-        for start in range(0, data.n_maps, batch_maps):
-            x = images[start : start + batch_maps].to(device)
-            raw = _raw_logits(net, x)
-            value = guard.filter_value(x, kind, cut)
-            masked, none = shield_logits(raw, safe_moves(value, cut, robust=kind == ROBUST))
-            chosen = masked.argmax(1)
-            mark = (chosen != raw.argmax(1)).to(torch.uint8) | (none.to(torch.uint8) << 1)
-            policy.append(chosen.cpu().numpy())
-            marks.append(mark.cpu().numpy())
-            values.append(value[:, 0].cpu().numpy())
-    for m, was in zip(nets, was_training, strict=True):
-        m.train(was)
-    if not policy:
-        empty = np.zeros((0,) + data.obstacles.shape[1:])
-        return empty.astype(np.int64), empty.astype(np.uint8), empty
-    return np.concatenate(policy), np.concatenate(marks), np.concatenate(values)
+
+    def filtered(x):
+        raw = _raw_logits(net, x)
+        value = guard.filter_value(x, kind, cut)
+        masked, none = shield_logits(raw, safe_moves(value, cut, robust=kind == ROBUST))
+        chosen = masked.argmax(1)
+        mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
+        return chosen, mark, value[:, 0]
+
+    policy, marks, values = per_map_batch((net, guard), data, filtered, 3, batch_maps)
+    return policy, marks.astype(np.uint8), values
 
 
 def margin_table(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -> np.ndarray | None:
     """The margin l a planner's own backup reads, ``N x H x W``; None for a planner without one."""
-    import torch
-
     if not hasattr(net, "margin_of"):
         return None
-    was_training = net.training
-    net.eval()
-    device = next(net.parameters()).device
-    images = torch.from_numpy(network_input(data.obstacles, data.goals))
-    out = []
-    with torch.no_grad():
-        for start in range(0, data.n_maps, batch_maps):
-            x = images[start : start + batch_maps].to(device)
-            out.append(net.margins(x, net.reward(x))["l"][:, 0].cpu().numpy())
-    net.train(was_training)
-    return np.concatenate(out) if out else np.zeros((0,) + data.obstacles.shape[1:])
+    return per_map_batch([net], data, lambda x: (net.margins(x, net.reward(x))["l"][:, 0],),
+                         batch_maps=batch_maps)[0]
 
 
 def rollout_split(policy: np.ndarray, data: GridData, horizon_factor: float,
