@@ -171,6 +171,11 @@ class HJValueIteration(ValueIteration):
         return margins["pad"]  # pad: B x 1 x 1, one constant per map
 
 
+def without_goal(images: torch.Tensor) -> torch.Tensor:
+    """The network input with its goal channel zeroed: the map as if it had no goal."""
+    return torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1)
+
+
 class Planner(nn.Module):
     """Shared body of VIN and HJ-VIN: h, r -> reward image R; VI module; fc on Q at a state."""
 
@@ -345,7 +350,7 @@ class HJVIN(Planner):
         starts lie (docs/method.md#the-goal-in-the-margin)."""
         if self.margin_reward == "full":
             return reward
-        return self.reward(torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1))
+        return self.reward(without_goal(images))
 
     def margin_of(self, reward: torch.Tensor) -> torch.Tensor:
         """The margin l (thesis eq. 3.6) of a reward image, in the configured form."""
@@ -375,8 +380,7 @@ class HJVIN(Planner):
         if kind not in SHIELDS:
             raise ValueError(f"shield={kind!r}: must be {', '.join(SHIELDS)}")
         with torch.no_grad():
-            no_goal = torch.cat([images[:, :1], torch.zeros_like(images[:, 1:])], 1)
-            l_margin = self.margin_of(self.reward(no_goal))
+            l_margin = self.margin_of(self.reward(without_goal(images)))
             if kind == "margin":
                 return l_margin
             goal = images[:, 1] > 0  # the rollout ends there: no move need follow
