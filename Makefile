@@ -37,7 +37,7 @@ test-slow: $(STAMP) ## only the slow tests (multi-process training, bigger runs)
 
 bench: $(STAMP) ## benchmarks: data generation, training step, rollouts, the VI loop vs conv2d (a few minutes)
 	$(PY) -m hjvin.bench all
-	$(PY) -m hjvin.bench_vi
+	$(PY) -m hjvin.bench.step_vi
 
 bench-recipe: $(STAMP) ## training recipes: maps per batch x lr x optimizer vs time to 95 % (~15 min)
 	$(PY) -m hjvin.bench --epochs 30 --settings 8:0.005:rmsprop,8:0.002:adam,8:0.005:adam,32:0.01:adam recipe

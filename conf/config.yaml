@@ -30,7 +30,7 @@ hydra:
     chdir: false
   callbacks:
     sweep_status:  # a multirun exits non-zero when any job did not finish ok
-      _target_: hjvin.results.SweepStatus
+      _target_: hjvin.reporting.run_record.SweepStatus
 
 stage2:
   max_epochs: ${trainer.max_epochs}

@@ -8,14 +8,17 @@ import sys
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import wraps
+from pathlib import Path
 from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
-from hjvin.datasets import TIE_BREAKS, WORLDS, DataParams
-from hjvin.errors import ConfigError
-from hjvin.evaluation import check_splits
-from hjvin.mazes import free_cells, maze_maps_bound
+from hjvin.core.errors import ConfigError
+from hjvin.data.splits import TIE_BREAKS, WORLDS, DataParams
+from hjvin.metrics.schema import check_splits
+from hjvin.worlds.mazes import free_cells, maze_maps_bound
+
+CONF = Path(__file__).resolve().parent.parent / "conf"  # the Hydra config tree of every entry point
 
 
 def k_for_grid(grid_size: int) -> int:

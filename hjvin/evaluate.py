@@ -20,9 +20,9 @@ import hydra
 from omegaconf import DictConfig, OmegaConf, open_dict
 
 from hjvin import config as C
-from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import (
-    EXPERT,
+from hjvin.imitation.batches import GridDataModule
+from hjvin.imitation.lit import load_module
+from hjvin.metrics.protocol import (
     check_shield,
     check_slip,
     check_slips,
@@ -31,8 +31,8 @@ from hjvin.evaluation import (
     planning_k,
     shield_displays,
 )
-from hjvin.lit import load_module
-from hjvin.results import RunRecord, best_checkpoint, overrides, run_dir
+from hjvin.metrics.schema import EXPERT
+from hjvin.reporting.run_record import RunRecord, best_checkpoint, overrides, run_dir
 
 log = logging.getLogger(__name__)
 
@@ -40,7 +40,7 @@ log = logging.getLogger(__name__)
 def datasets(cfg: DictConfig) -> dict:
     """The evaluation data: the configured splits, or the chosen half of a VIN-format file."""
     if cfg.eval.npz is not None:
-        from hjvin.vin_format import import_vin
+        from hjvin.data.vin_format import import_vin
 
         part = C.check_choice(cfg, "eval.npz_part", ("test", "train"))
         return {"test": import_vin(cfg.eval.npz, C.data_params(cfg).world(), part)}

@@ -21,14 +21,15 @@ from matplotlib.lines import Line2D
 from omegaconf import OmegaConf
 
 import hjvin.config  # noqa: F401  (registers the resolvers a saved config may name)
-from hjvin import records
-from hjvin.atomic import atomic_path
-from hjvin.datasets import GridData
-from hjvin.evaluation import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES, expert_table
-from hjvin.gridworld import DELTAS, network_input
-from hjvin.plots import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
-from hjvin.results import best_checkpoint
-from hjvin.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
+from hjvin.core.atomic import atomic_path
+from hjvin.data.splits import GridData
+from hjvin.metrics.protocol import expert_table
+from hjvin.metrics.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
+from hjvin.metrics.schema import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES
+from hjvin.reporting import collect
+from hjvin.reporting.pictures import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
+from hjvin.reporting.run_record import best_checkpoint
+from hjvin.worlds.gridworld import DELTAS, network_input
 
 SEARCHED_MAPS = 200  # figs. 4.1/4.2 choose their instances among the first maps of a split
 EXPERT_COLOR = "tab:blue"
@@ -75,7 +76,7 @@ def run_problem(run_dir: Path) -> str | None:
 
 def pick_run(roots: Sequence[str]) -> Path | None:
     """The newest usable run below `roots` ("finished" in metrics.json), 16x16 ones first."""
-    usable = [p.parent for p in records.find_metrics(roots) if run_problem(p.parent) is None]
+    usable = [p.parent for p in collect.find_metrics(roots) if run_problem(p.parent) is None]
 
     def rank(run_dir: Path) -> tuple:
         metrics = json.loads((run_dir / "metrics.json").read_text())
@@ -99,8 +100,8 @@ class RunPlanners:
 
 def load_run(run_dir: Path, data_dir: str | None = None):
     """(config, RunPlanners, {"test": GridData, "detour": GridData})."""
-    from hjvin.datamodule import GridDataModule
-    from hjvin.lit import load_module
+    from hjvin.imitation.batches import GridDataModule
+    from hjvin.imitation.lit import load_module
 
     metrics = json.loads((run_dir / "metrics.json").read_text())
     cfg = OmegaConf.create(metrics["config"])
@@ -285,18 +286,18 @@ def sweep_figures(roots: Sequence[str], out: Path) -> list[Path]:
     count follow the size: they label its ticks, and make no K plot). Where several such sets of
     runs exist, the one with the most values of the key is drawn. Only rows at their run's own
     grid size and K count (not those of eval.plan_sizes)."""
-    df, _ = records.load_runs(roots)
+    df, _ = collect.load_runs(roots)
     ok = df[(df["status"] == "ok") & df["model"].notna() & ~df["model"].isin(list(REFERENCES))
             & df["native"] & df["own_slip"]]
     if ok.empty:
         return []
-    config_keys = [c for c in ok.columns if c not in (*records.RUN_COLUMNS, *records.RESULT_COLUMNS)]
-    varying = records.varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
-    stats = records.aggregate(ok, varying)  # mean and std over seeds per config, model and split
+    config_keys = [c for c in ok.columns if c not in (*collect.RUN_COLUMNS, *collect.RESULT_COLUMNS)]
+    varying = collect.varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
+    stats = collect.aggregate(ok, varying)  # mean and std over seeds per config, model and split
     written = []
-    for key, follow in records.sweeps(stats, varying):
+    for key, follow in collect.sweeps(stats, varying):
         others = [k for k in varying if k != key and k not in follow]
-        context = [", ".join(f"{k}={records.text(row[k])}" for k in others)
+        context = [", ".join(f"{k}={collect.text(row[k])}" for k in others)
                    for _, row in stats.iterrows()]
         stats = stats.assign(_context=context, _x=pd.to_numeric(stats[key], errors="coerce"))
         spread = stats.groupby("_context")["_x"].agg(["nunique", "size"])
@@ -330,7 +331,7 @@ def sweep_figure(rows: pd.DataFrame, key: str, context: str,
     ticks = sorted(rows["_x"].unique())
     first = rows.drop_duplicates("_x").set_index("_x")
     labels = ["\n".join([f"{x:g}", *(f"{TICK_NAMES.get(k, k.split('.')[-1])}="
-                                      f"{records.text(first.loc[x, k])}" for k in follow)])
+                                      f"{collect.text(first.loc[x, k])}" for k in follow)])
               for x in ticks]
     for ax, (_, label) in zip(axes, SWEEP_METRICS, strict=True):
         ax.set(xlabel=key, ylabel="%", title=label)
@@ -356,13 +357,13 @@ def slip_figures(roots: Sequence[str], out: Path) -> list[Path]:
     violation and success probability against the slip p, one panel per split, one line per
     planner (the band: min to max over seeds), the expert dotted, the robust oracle dashed black
     and the max-reach limit dashed grey; ticks at the measured p only."""
-    df, _ = records.load_runs(roots)
+    df, _ = collect.load_runs(roots)
     ok = df[(df["status"] == "ok") & df["model"].notna() & df["native"]]
     swept = ok[ok["group"].isin(ok.loc[~ok["own_slip"], "group"])]
     if swept.empty:
         return []
     group = swept.groupby("group")["slip"].nunique().sort_values(ascending=False).index[0]
-    stats = records.aggregate(swept[swept["group"] == group], []).sort_values(["_model", "slip"])
+    stats = collect.aggregate(swept[swept["group"] == group], []).sort_values(["_model", "slip"])
     splits = [s for s in ("test", "detour") if s in set(stats["split"])]
     metrics = (("violation_rate", "violation probability"), ("success_rate", "success probability"))
     fig, axes = plt.subplots(len(metrics), len(splits), figsize=(4.6 * len(splits), 7.0),

@@ -4,7 +4,7 @@ optimiser steps, measured.
 From a training run's VIN (the best checkpoint ``RUN_DIR/vin/done.json`` names, or ``--vin
 PATH``) and the run's config (``RUN_DIR/.hydra/config.yaml``, with ``KEY=VALUE`` overrides such
 as ``model.lam=0.9999``), HJ-VIN starts as stage 2 starts it
-(:func:`hjvin.transfer.start_stage2`) and takes ``--steps`` Adam steps on random training
+(:func:`hjvin.imitation.transfer.start_stage2`) and takes ``--steps`` Adam steps on random training
 batches at each learning rate, printing its validation accuracy along the way. ``--control``
 steps the VIN itself too (h and r frozen) from the same point. This is how the 28x28 maze
 stage-2 collapse was traced to Adam's restart at full learning rate (docs/method.md#mazes). A
@@ -23,13 +23,13 @@ import yaml
 from omegaconf import OmegaConf
 
 from hjvin.config import data_params, one_line_errors
-from hjvin.datamodule import MapBatch, MapCollate
-from hjvin.errors import ConfigError
-from hjvin.planners import build_net
-from hjvin.records import ADDED_DEFAULTS
-from hjvin.results import best_checkpoint
-from hjvin.store import load_splits
-from hjvin.transfer import FROZEN, load_source, start_stage2
+from hjvin.core.errors import ConfigError
+from hjvin.data.cache import load_splits
+from hjvin.imitation.batches import MapBatch, MapCollate
+from hjvin.imitation.transfer import FROZEN, load_source, start_stage2
+from hjvin.planners.registry import build_net
+from hjvin.reporting.collect import ADDED_DEFAULTS
+from hjvin.reporting.run_record import best_checkpoint
 
 REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)
 HJVIN_NODE = Path(__file__).resolve().parents[1] / "conf" / "planner" / "hjvin.yaml"

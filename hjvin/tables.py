@@ -16,9 +16,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from hjvin.atomic import write_text_atomic
-from hjvin.evaluation import HEADLINE, METRIC, ORACLE, REFERENCES
-from hjvin.records import (
+from hjvin.core.atomic import write_text_atomic
+from hjvin.metrics.schema import HEADLINE, METRIC, ORACLE, REFERENCES
+from hjvin.reporting.collect import (
     METRICS,
     RESULT_COLUMNS,
     RUN_COLUMNS,

@@ -23,9 +23,9 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
-from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import (
-    HEADLINE,
+from hjvin.imitation.batches import GridDataModule
+from hjvin.imitation.lit import EpochSummary, PlannerModule, load_module
+from hjvin.metrics.protocol import (
     check_shield,
     check_slip,
     check_slips,
@@ -33,10 +33,11 @@ from hjvin.evaluation import (
     headline,
     shield_displays,
 )
-from hjvin.lit import EpochSummary, PlannerModule, load_module
-from hjvin.modules import HJ_BACKUPS
-from hjvin.planners import PlannerSpec, planner_specs
-from hjvin.results import (
+from hjvin.metrics.schema import HEADLINE
+from hjvin.planners.networks import HJ_BACKUPS
+from hjvin.planners.registry import PlannerSpec, planner_specs
+from hjvin.planners.shield import NO_SHIELD, SHIELDS
+from hjvin.reporting.run_record import (
     DONE,
     RunRecord,
     best_checkpoint,
@@ -46,7 +47,6 @@ from hjvin.results import (
     run_dir,
     write_json_atomic,
 )
-from hjvin.shield import NO_SHIELD, SHIELDS
 
 log = logging.getLogger(__name__)
 

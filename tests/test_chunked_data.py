@@ -9,10 +9,11 @@ import tracemalloc
 import numpy as np
 import pytest
 
-from hjvin import datasets, experts
-from hjvin.datasets import DRAW_BATCH, DRAWS_PER_KEPT, SPLITS, DataParams, draw_batch, generate_split
-from hjvin.gridworld import World
-from hjvin.store import checksum
+from hjvin.data import splits
+from hjvin.data.cache import checksum
+from hjvin.data.splits import DRAW_BATCH, DRAWS_PER_KEPT, SPLITS, DataParams, draw_batch, generate_split
+from hjvin.worlds import experts
+from hjvin.worlds.gridworld import World
 
 PARAMS = {
     "default": DataParams(),
@@ -91,7 +92,7 @@ def test_chunk_sizes_do_not_change_the_bytes(monkeypatch, name, maps, sweep):
     """A handful of maps per judged or labelled chunk and per relaxation sweep: the chunks'
     rng draws in order are the whole's."""
     cells = PARAMS[name].grid_size ** 2
-    monkeypatch.setattr(datasets, "CHUNK_CELLS", maps * cells)
+    monkeypatch.setattr(splits, "CHUNK_CELLS", maps * cells)
     monkeypatch.setattr(experts, "SWEEP_CELLS", sweep * cells)
     assert checksums(name) == before(name)
 
@@ -107,7 +108,7 @@ def test_draw_rounds():
 
 
 def test_cut_rounds_still_give_a_valid_split(monkeypatch):
-    monkeypatch.setattr(datasets, "DRAW_BATCH", (10, 70))  # at most 70 maps a round
+    monkeypatch.setattr(splits, "DRAW_BATCH", (10, 70))  # at most 70 maps a round
     params = PARAMS["small8"]
     params = DataParams(**{**params.__dict__, "n_train": 300})
     data = generate_split(params, "train")
@@ -131,8 +132,8 @@ def traced_peak(params) -> tuple[float, float]:
 def test_memory_grows_with_the_split_only(monkeypatch):
     """Small rounds and chunks: four times the maps cost what the larger split itself takes
     (and its assembly at the end), not the experts' tables of every map."""
-    monkeypatch.setattr(datasets, "DRAW_BATCH", (50, 50))  # 50 maps a round
-    monkeypatch.setattr(datasets, "CHUNK_CELLS", 32 * 32 * 16)
+    monkeypatch.setattr(splits, "DRAW_BATCH", (50, 50))  # 50 maps a round
+    monkeypatch.setattr(splits, "CHUNK_CELLS", 32 * 32 * 16)
     small, _ = traced_peak(DataParams(grid_size=32, max_obstacles=200, n_train=50))
     large, output = traced_peak(DataParams(grid_size=32, max_obstacles=200, n_train=200))
     assert large < small + 4 * output, (small, large, output)

@@ -242,7 +242,7 @@ def test_constructor_defaults_agree_with_the_config(planner):
 
 def test_transfer_defaults_agree_with_the_config():
     # RewardTransfer's own defaults, and calibrate_margin's for the keywords it passes on
-    from hjvin.transfer import RewardTransfer, calibrate_margin
+    from hjvin.imitation.transfer import RewardTransfer, calibrate_margin
 
     node = resolved()["planner"]["hjvin"]["transfer"]
     assert hydra.utils.get_class(node["_target_"]) is RewardTransfer

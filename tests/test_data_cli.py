@@ -6,8 +6,8 @@ import subprocess
 import sys
 from pathlib import Path
 
-from hjvin.gridworld import World
-from hjvin.vin_format import import_vin
+from hjvin.data.vin_format import import_vin
+from hjvin.worlds.gridworld import World
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -14,11 +14,11 @@ import torch
 from hydra import compose, initialize_config_dir
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
-from hjvin import store
 from hjvin.config import ConfigError, data_params
-from hjvin.datamodule import GridDataModule
-from hjvin.datasets import SPLITS, DataParams, generate_split
-from hjvin.gridworld import World
+from hjvin.data import cache
+from hjvin.data.splits import SPLITS, DataParams, generate_split
+from hjvin.imitation.batches import GridDataModule
+from hjvin.worlds.gridworld import World
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
@@ -73,7 +73,7 @@ def test_same_seed_same_bytes_other_seed_differs(params):
 
 
 def test_splits_are_disjoint_by_map(params, tmp_path):
-    data = store.load_splits(params, SPLITS, tmp_path / "data")
+    data = cache.load_splits(params, SPLITS, tmp_path / "data")
     keys = {s: map_keys(d) for s, d in data.items()}
     for split, k in keys.items():
         assert len(k) == params.split_size(split)
@@ -84,7 +84,7 @@ def test_splits_are_disjoint_by_map(params, tmp_path):
 
 
 def test_every_detour_instance_meets_the_criterion(params, tmp_path):
-    data = store.load_splits(params, ("detour",), tmp_path / "data")["detour"]
+    data = cache.load_splits(params, ("detour",), tmp_path / "data")["detour"]
     assert data.n_maps == params.n_detour
     assert set(data.traj_map.tolist()) == set(range(data.n_maps))  # every map has a detour
     for t in range(len(data.traj_map)):
@@ -117,17 +117,17 @@ def fail(*args, **kwargs):
 
 
 def test_second_load_reads_the_cache(params, tmp_path, monkeypatch):
-    first = store.load_splits(params, ("train", "test"), tmp_path / "data")
+    first = cache.load_splits(params, ("train", "test"), tmp_path / "data")
     files = sorted(p.name for p in (tmp_path / "data").iterdir())
     assert len(files) == 3 and not [f for f in files if f.endswith(".tmp")]  # train, val, test
-    monkeypatch.setattr(store, "generate_split", fail)
-    second = store.load_splits(params, ("train", "test"), tmp_path / "data")
+    monkeypatch.setattr(cache, "generate_split", fail)
+    second = cache.load_splits(params, ("train", "test"), tmp_path / "data")
     for split in first:
         assert_same(first[split], second[split])
 
 
 def test_only_needed_splits_are_built(params, tmp_path):
-    store.load_splits(params, ("train",), tmp_path / "data")
+    cache.load_splits(params, ("train",), tmp_path / "data")
     assert [p.name.split("-")[0] for p in (tmp_path / "data").iterdir()] == ["train"]
 
 
@@ -152,17 +152,17 @@ def flip_bit(path: Path) -> None:
 
 @pytest.mark.parametrize("damage", [truncate, flip_bit])
 def test_damaged_cache_is_regenerated(params, tmp_path, monkeypatch, caplog, damage):
-    first = store.load_split(params, "train", tmp_path / "data")
-    path = store.cache_path(tmp_path / "data", params, "train")
+    first = cache.load_split(params, "train", tmp_path / "data")
+    path = cache.cache_path(tmp_path / "data", params, "train")
     damage(path)
-    with caplog.at_level(logging.WARNING, logger="hjvin.store"):
-        again = store.load_split(params, "train", tmp_path / "data")
+    with caplog.at_level(logging.WARNING, logger="hjvin.data.cache"):
+        again = cache.load_split(params, "train", tmp_path / "data")
     assert any(str(path) in r.getMessage() and r.levelno == logging.WARNING
                for r in caplog.records)
     assert_same(first, again)
     caplog.clear()
-    monkeypatch.setattr(store, "generate_split", fail)  # the rewritten file is intact
-    assert_same(first, store.load_split(params, "train", tmp_path / "data"))
+    monkeypatch.setattr(cache, "generate_split", fail)  # the rewritten file is intact
+    assert_same(first, cache.load_split(params, "train", tmp_path / "data"))
     assert not caplog.records
 
 
@@ -200,7 +200,7 @@ def test_unknown_split_name(params, tmp_path):
     with pytest.raises(ConfigError, match="bogus"):
         params.split_size("bogus")
     with pytest.raises(ConfigError, match="bogus"):
-        store.load_splits(params, ("test", "bogus"), tmp_path / "data")
+        cache.load_splits(params, ("test", "bogus"), tmp_path / "data")
 
 
 @pytest.mark.parametrize(

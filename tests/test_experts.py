@@ -9,8 +9,8 @@ import numpy as np
 import pytest
 from reference import MOVES, ref_dijkstra, ref_graph, ref_optimal_sets, ref_successor  # noqa: E402,F401
 
-from hjvin.datasets import DataParams, generate_split
-from hjvin.experts import (
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.worlds.experts import (
     bits_to_mask,
     expert_policy,
     goal_distances,
@@ -20,7 +20,7 @@ from hjvin.experts import (
     rollout_expert,
     sample_starts,
 )
-from hjvin.gridworld import DELTAS, World, generate_maps
+from hjvin.worlds.gridworld import DELTAS, World, generate_maps
 
 # ---------------------------------------------------------------- maps
 

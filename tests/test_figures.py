@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from hjvin import figures
-from hjvin.gridworld import DELTAS, World
-from hjvin.rollout import VIOLATION, rollout
+from hjvin.metrics.rollout import VIOLATION, rollout
+from hjvin.worlds.gridworld import DELTAS, World
 
 ROOT = Path(__file__).resolve().parents[1]
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"

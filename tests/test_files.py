@@ -11,13 +11,13 @@ from pathlib import Path
 
 import pytest
 
-from hjvin import store
-from hjvin.atomic import write_text_atomic
 from hjvin.config import one_line_errors
-from hjvin.data import run
-from hjvin.datasets import SPLITS, DataParams
-from hjvin.errors import ConfigError
-from hjvin.vin_format import export_vin
+from hjvin.core.atomic import write_text_atomic
+from hjvin.core.errors import ConfigError
+from hjvin.data import cache
+from hjvin.data.cli import run
+from hjvin.data.splits import SPLITS, DataParams
+from hjvin.data.vin_format import export_vin
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = DataParams(grid_size=8, n_train=4, n_val=2, n_test=2, n_detour=2, paths_per_domain=2,
@@ -81,11 +81,11 @@ def read_only(monkeypatch):
 def test_new_files_follow_the_umask(tmp_path, umask, mask, want):
     umask(mask)
     write_text_atomic(tmp_path / "r.json", "{}")
-    data = store.load_splits(TINY, ("train", "test"), tmp_path / "data")
+    data = cache.load_splits(TINY, ("train", "test"), tmp_path / "data")
     export_vin(tmp_path / "x.npz", data["train"], data["test"])
-    cache = list((tmp_path / "data").glob("*.npz"))
-    assert len(cache) == 3  # train, val, test
-    for path in [tmp_path / "r.json", tmp_path / "x.npz", *cache]:
+    cached = list((tmp_path / "data").glob("*.npz"))
+    assert len(cached) == 3  # train, val, test
+    for path in [tmp_path / "r.json", tmp_path / "x.npz", *cached]:
         assert mode(path) == want, (path.name, oct(mode(path)))
     assert os.umask(mask) == mask  # reading the umask did not change it
 
@@ -123,7 +123,7 @@ def test_read_only_data_dir_fails_before_generating(tmp_path, read_only, monkeyp
 
     (tmp_path / "data").mkdir()
     read_only(tmp_path / "data")
-    monkeypatch.setattr(store, "generate_split", never)
+    monkeypatch.setattr(cache, "generate_split", never)
     with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
         cfg = compose("config", overrides=[*CLI_TINY, f"data.dir={tmp_path / 'data'}"])
     with pytest.raises(SystemExit) as exit_:
@@ -144,20 +144,20 @@ def test_read_only_data_dir_by_chmod(tmp_path):
 
 
 def test_intact_cache_is_read_from_a_read_only_folder(tmp_path, read_only, monkeypatch):
-    first = store.load_splits(TINY, SPLITS, tmp_path / "data")
+    first = cache.load_splits(TINY, SPLITS, tmp_path / "data")
     read_only(tmp_path / "data")
-    monkeypatch.setattr(store, "generate_split", never)
-    again = store.load_splits(TINY, SPLITS, tmp_path / "data")
+    monkeypatch.setattr(cache, "generate_split", never)
+    again = cache.load_splits(TINY, SPLITS, tmp_path / "data")
     for split in SPLITS:
         assert again[split].arrays()["obstacles"].tobytes() == \
             first[split].arrays()["obstacles"].tobytes()
     # one damaged file must be regenerated, so then the read-only folder is an error
     next((tmp_path / "data").glob("test-*.npz")).write_bytes(b"damaged")
     with pytest.raises(ConfigError, match=r"^data\.dir="):
-        store.load_splits(TINY, SPLITS, tmp_path / "data")
+        cache.load_splits(TINY, SPLITS, tmp_path / "data")
 
 
 def test_folder_in_the_way_of_a_cache_file(tmp_path):
-    store.cache_path(tmp_path / "data", TINY, "train").mkdir(parents=True)
+    cache.cache_path(tmp_path / "data", TINY, "train").mkdir(parents=True)
     with pytest.raises(ConfigError, match=r"^data\.dir="):
-        store.load_splits(TINY, ("train",), tmp_path / "data")
+        cache.load_splits(TINY, ("train",), tmp_path / "data")

@@ -9,9 +9,9 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from hjvin.datamodule import MapCollate
-from hjvin.datasets import DataParams, generate_split
-from hjvin.gppn import GPPN, fold_taps, lstm_step, lstm_weight, map_conv
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.imitation.batches import MapCollate
+from hjvin.planners.gppn import GPPN, fold_taps, lstm_step, lstm_weight, map_conv
 
 
 def rows(t: torch.Tensor) -> torch.Tensor:

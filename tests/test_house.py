@@ -1,5 +1,7 @@
-"""The house rules, checked on the source: no entry point imports another, the low-level modules
-never import Hydra, OmegaConf or the config helpers, and the repository cites no file it lacks."""
+"""The house rules, checked on the source: the package's rooms sit on floors and import only
+downwards, no module cycle, no two modules whose names differ by a suffix, no entry point imports
+another, the low-level rooms never import Hydra, OmegaConf or the config helpers, and the
+repository cites no file it lacks."""
 
 from __future__ import annotations
 
@@ -11,35 +13,122 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGE = ROOT / "hjvin"
-ENTRY_POINTS = ("train", "evaluate", "data", "bench", "bench_gppn", "bench_vi", "tables", "figures")
-LOW_LEVEL = ("gridworld", "experts", "datasets", "mazes", "modules", "vi_loop", "gppn", "rollout",
-             "shield", "limit",
-             "evaluation", "oracle",
-             "errors")
+# A room is a sub-package, or a top-level module. Each room may import its own floor's rooms only
+# where named here, and any room on a lower floor: the architecture, read bottom to top.
+FLOORS = {
+    "core": 1, "worlds": 1,                   # errors and atomic writes; rules, maps, experts
+    "data": 2, "planners": 2,                 # splits, cache, file format; VIN, HJ-VIN, GPPN
+    "metrics": 3,                             # rollouts, the metric schema, the exact oracles
+    "config": 4, "reporting": 4,              # config checks; run records, reading them
+    "imitation": 5,                           # LightningModule, DataModule, transfer
+    "train": 6, "evaluate": 6, "tables": 6, "figures": 6, "stage2_probe": 6, "bench": 6,
+}
+ENTRY_POINTS = ("train", "evaluate", "tables", "figures", "stage2_probe", "bench", "data.cli")
+LOW_LEVEL = ("core", "worlds", "data", "planners", "metrics")
+CONFIG_AWARE = ("planners.registry",)  # builds a planner from its config node (hydra's instantiate)
 FORBIDDEN_LOW = ("hydra", "omegaconf", "hjvin.config", "lightning")
+MAX_FLOORS = 7
+
+
+def modules() -> dict[str, Path]:
+    """Every module of the package by dotted name below ``hjvin`` (``metrics.rollout``)."""
+    found = {}
+    for path in PACKAGE.rglob("*.py"):
+        parts = path.relative_to(PACKAGE).with_suffix("").parts
+        if parts[-1] != "__init__":
+            found[".".join(parts)] = path
+    return found
+
+
+def room(module: str) -> str:
+    """The room of a module: ``data.cli`` (the ``python -m hjvin.data`` entry point) and
+    ``data.__main__`` are entry points of their own; otherwise the first name."""
+    if module in ("data.cli", "data.__main__"):
+        return "train"  # an entry point: the top floor
+    return module.split(".")[0]
 
 
 def imports(module: str) -> set[str]:
     """Every module ``module`` imports, at any depth of its code (lazy imports included)."""
-    tree = ast.parse((PACKAGE / f"{module}.py").read_text())
+    tree = ast.parse(modules()[module].read_text())
     found = set()
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             found |= {alias.name for alias in node.names}
         elif isinstance(node, ast.ImportFrom) and node.module:
             found.add(node.module)
-            if node.module == "hjvin":  # from hjvin import records
-                found |= {f"hjvin.{alias.name}" for alias in node.names}
+            if node.module.startswith("hjvin"):  # from hjvin.data import cache
+                found |= {f"{node.module}.{alias.name}" for alias in node.names}
     return found
 
 
-@pytest.mark.parametrize("module", ENTRY_POINTS)
+def own_imports(module: str) -> set[str]:
+    """The package's modules that ``module`` imports (names below ``hjvin``)."""
+    known = modules()
+    return {m.removeprefix("hjvin.") for m in imports(module)
+            if m.startswith("hjvin.") and m.removeprefix("hjvin.") in known}
+
+
+def test_every_room_has_a_floor():
+    assert {room(m) for m in modules()} <= set(FLOORS), {room(m) for m in modules()} - set(FLOORS)
+    assert max(FLOORS.values()) <= MAX_FLOORS
+
+
+def test_rooms_import_only_downwards():
+    """A room imports its own modules and the rooms on lower floors, never one beside or above."""
+    bad = []
+    for module in modules():
+        here = room(module)
+        for other in own_imports(module):
+            there = room(other)
+            if there != here and FLOORS[there] >= FLOORS[here]:
+                bad.append(f"{module} (floor {FLOORS[here]}) imports {other} (floor {FLOORS[there]})")
+    assert not bad, "\n".join(bad)
+
+
+def test_no_import_cycle():
+    graph = {m: own_imports(m) for m in modules()}
+    state: dict[str, int] = {}
+
+    def visit(node, path):
+        state[node] = 1
+        for nxt in graph[node]:
+            if state.get(nxt) == 1:
+                raise AssertionError(" -> ".join([*path, node, nxt]))
+            if nxt not in state:
+                visit(nxt, [*path, node])
+        state[node] = 2
+
+    for m in graph:
+        if m not in state:
+            visit(m, [])
+
+
+def test_no_two_module_names_differ_by_a_suffix():
+    """evaluate/evaluation, data/datasets/datamodule: one name a prefix of another reads as the
+    same thing twice. Packages count as names too."""
+    names = {p.split(".")[-1] for p in modules()} | {d.name for d in PACKAGE.iterdir() if d.is_dir()
+                                                     and (d / "__init__.py").exists()}
+    names -= {"__main__", "__pycache__"}
+    clash = sorted((a, b) for a in names for b in names if a != b and b.startswith(a))
+    assert not clash
+
+
+def entry_point(module: str) -> str | None:
+    """The entry point a module belongs to (``bench`` for ``bench.step_vi``), or None."""
+    if module in ("data.cli", "data.__main__"):
+        return "data.cli"
+    return module.split(".")[0] if module.split(".")[0] in ENTRY_POINTS else None
+
+
+@pytest.mark.parametrize("module", [m for m in modules() if entry_point(m)])
 def test_no_entry_point_imports_another(module):
-    others = {f"hjvin.{m}" for m in ENTRY_POINTS if m != module}
-    assert not imports(module) & others
+    mine = entry_point(module)
+    assert not {entry_point(m) for m in own_imports(module)} - {None, mine}
 
 
-@pytest.mark.parametrize("module", LOW_LEVEL)
+@pytest.mark.parametrize("module", [m for m in modules() if room(m) in LOW_LEVEL
+                                    and m not in CONFIG_AWARE])
 def test_low_level_modules_import_no_config_machinery(module):
     bad = {m for m in imports(module) for f in FORBIDDEN_LOW if m == f or m.startswith(f + ".")}
     assert not bad

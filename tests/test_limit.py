@@ -1,4 +1,4 @@
-"""The max-reach limit (hjvin/limit.py) against independent computations: known probabilities
+"""The max-reach limit (hjvin/metrics/limit.py) against independent computations: known probabilities
 on a hand-made corridor, a plain-Python recursion on small random maps, Monte Carlo rollouts of
 the same time-varying policy, breadth-first reachability at p = 0, and every stationary policy
 it must dominate."""
@@ -10,12 +10,12 @@ import functools
 import numpy as np
 import pytest
 
-from hjvin.datasets import DataParams, generate_split
-from hjvin.evaluation import evaluate_planners, expert_table
-from hjvin.gridworld import DELTAS, SLIP_NEIGHBOURS, World
-from hjvin.limit import MAX_REACH, max_reach_probabilities, max_reach_steps
-from hjvin.oracle import oracle_policy, slip_outcome_probabilities
-from hjvin.rollout import horizon_of
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.metrics.limit import MAX_REACH, max_reach_probabilities, max_reach_steps
+from hjvin.metrics.oracle import oracle_policy, slip_outcome_probabilities
+from hjvin.metrics.protocol import evaluate_planners, expert_table
+from hjvin.metrics.rollout import horizon_of
+from hjvin.worlds.gridworld import DELTAS, SLIP_NEIGHBOURS, World
 
 E = 2
 
@@ -161,7 +161,7 @@ def test_the_limit_dominates_the_expert_and_the_robust_oracle(p):
 
 
 def test_slip_rows_include_the_limit():
-    from hjvin.modules import VIN
+    from hjvin.planners.networks import VIN
 
     data = generate_split(DataParams(grid_size=8, n_test=6, max_obstacles=10), "test")
     rows = evaluate_planners({"vin": VIN(k=3, l_h=4)}, {"test": data}, 2.0, slips=(0.1,),

@@ -17,13 +17,13 @@ from reference import optimal_sets as reference_sets
 from test_train import run_in
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
-from hjvin import data as data_cli
-from hjvin import store
 from hjvin.config import ConfigError, data_params
-from hjvin.datasets import SPLITS, DataParams, generate_split
-from hjvin.gridworld import World
-from hjvin.mazes import generate_mazes, maze_maps_bound
-from hjvin.vin_format import import_vin
+from hjvin.data import cache
+from hjvin.data import cli as data_cli
+from hjvin.data.splits import SPLITS, DataParams, generate_split
+from hjvin.data.vin_format import import_vin
+from hjvin.worlds.gridworld import World
+from hjvin.worlds.mazes import generate_mazes, maze_maps_bound
 
 
 def optimal_sets(obstacles, goal):
@@ -105,7 +105,7 @@ def test_goals_are_uniform_free_cells():
 def maze_splits(tmp_path_factory):
     out = tmp_path_factory.mktemp("maze")
     params = data_params(make_cfg(*MAZE15))
-    return params, store.load_splits(params, SPLITS, out / "data"), out
+    return params, cache.load_splits(params, SPLITS, out / "data"), out
 
 
 def test_maze_config_composes_and_builds_every_split(maze_splits):
@@ -158,8 +158,8 @@ def test_maze_splits_are_cached_and_reproducible(maze_splits, monkeypatch):
     def fail(*args, **kwargs):
         raise AssertionError("generate_split called although the cache holds the split")
 
-    monkeypatch.setattr(store, "generate_split", fail)
-    cached = store.load_splits(params, SPLITS, out / "data")
+    monkeypatch.setattr(cache, "generate_split", fail)
+    cached = cache.load_splits(params, SPLITS, out / "data")
     for split in SPLITS:
         assert cached[split].arrays().keys() == splits[split].arrays().keys()
         for name, a in cached[split].arrays().items():
@@ -253,7 +253,7 @@ def test_a_denser_test_split_is_fresh_and_recorded(tmp_path):
     density = [generate_split(p, "test").stats()["obstacle_density"] for p in (pb, pd)]
     assert density[1] > density[0] + 0.05
     module = SimpleNamespace(display="VIN", hparams=SimpleNamespace(
-        name="vin", net={"_target_": "hjvin.modules.VIN", "k": 20}))
+        name="vin", net={"_target_": "hjvin.planners.networks.VIN", "k": 20}))
     recorded = OmegaConf.to_container(ran_config(dense, module), resolve=True)
     assert recorded["data"]["max_obstacles"] == 80
 

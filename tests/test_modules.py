@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 import torch
 
-from hjvin.modules import HJVIN, VIN, HJValueIteration, ValueIteration
-from hjvin.transfer import calibrate_margin
+from hjvin.imitation.transfer import calibrate_margin
+from hjvin.planners.networks import HJVIN, VIN, HJValueIteration, ValueIteration
 
 # the thesis' action order N S E W NE NW SE SW as (d_row, d_col), written out again
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]

@@ -1,4 +1,4 @@
-"""The exact robust oracle under slip (hjvin.oracle): its safe set on hand-made maps whose set
+"""The exact robust oracle under slip (hjvin.metrics.oracle): its safe set on hand-made maps whose set
 is known, against an independent plain-Python implementation on small random maps, and its
 policy's guarantees (never a violation from the set, the least expected cost)."""
 
@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from test_slip import SLIP_TABLE, legal, tiny_split
 
-from hjvin import oracle
-from hjvin.datasets import DataParams, generate_split
-from hjvin.evaluation import expert_table
-from hjvin.experts import goal_distances
-from hjvin.gridworld import World
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.metrics import oracle
+from hjvin.metrics.protocol import expert_table, oracle_report
+from hjvin.worlds.experts import goal_distances
+from hjvin.worlds.gridworld import World
 
 NAMES = "N S E W NE NW SE SW".split()
 MOVES = dict(zip(NAMES, [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)],
@@ -248,7 +248,7 @@ def test_oracle_never_violates_from_the_robust_set(split, p):
     assert long[inside, 0].mean() > 0.98 and long[inside, 0].min() > short[inside, 0].min()
     np.testing.assert_allclose(short.sum(1), 1.0)
     # the Monte Carlo rollouts of the same table: no violation from inside either
-    from hjvin.rollout import VIOLATION, rollout_split
+    from hjvin.metrics.rollout import VIOLATION, rollout_split
 
     ro = rollout_split(policy, split, 2.0, slip=p, samples=64, rng=np.random.default_rng(0))
     per_start = ro.outcome.reshape(len(inside), 64)
@@ -261,7 +261,7 @@ def test_oracle_never_violates_from_the_robust_set(split, p):
 
 def test_oracle_report(split):
     p = 0.3
-    row = oracle.oracle_report(split, p, 2.0, 64, np.random.default_rng(1))
+    row = oracle_report(split, p, 2.0, 64, np.random.default_rng(1))
     inside = oracle.start_inside(split, p)
     assert row["slip"] == p and row["slip_samples"] == 64
     assert row["robust_start_fraction"] == pytest.approx(inside.mean())

@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 from test_train import main_in, run_in
 
-import hjvin.evaluation
+import hjvin.metrics.protocol
 from hjvin import evaluate
 
 SPLITS = "eval.splits=[test,detour]"
@@ -34,13 +34,13 @@ def evaluate_in(out: Path, data_dir: Path, *overrides: str) -> dict:
 def planned(monkeypatch) -> list[tuple[int | None, tuple]]:
     """(K, maps' shape) of every network policy the evaluation computes."""
     calls = []
-    greedy = hjvin.evaluation.greedy_policy
+    greedy = hjvin.metrics.protocol.greedy_policy
 
     def spy(net, data):
         calls.append((net.k, data.obstacles.shape))
         return greedy(net, data)
 
-    monkeypatch.setattr(hjvin.evaluation, "greedy_policy", spy)
+    monkeypatch.setattr(hjvin.metrics.protocol, "greedy_policy", spy)
     return calls
 
 

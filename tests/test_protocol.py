@@ -16,12 +16,12 @@ from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
 
 import hjvin.config  # noqa: F401  (registers the resolvers the config tree uses)
-from hjvin.datamodule import GridDataModule
-from hjvin.datasets import DataParams, detour_cells
-from hjvin.experts import expert_policy, goal_distances, optimal_actions, policy_steps
-from hjvin.gridworld import World
-from hjvin.lit import PlannerModule
-from hjvin.modules import HJVIN
+from hjvin.data.splits import DataParams, detour_cells
+from hjvin.imitation.batches import GridDataModule
+from hjvin.imitation.lit import PlannerModule
+from hjvin.planners.networks import HJVIN
+from hjvin.worlds.experts import expert_policy, goal_distances, optimal_actions, policy_steps
+from hjvin.worlds.gridworld import World
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 # 8x8 maps, tiny nets: a fit of a few steps takes about a second

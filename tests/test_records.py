@@ -1,4 +1,4 @@
-"""hjvin.records on hand-made records: bad fields become notes, rows outside the metric schema
+"""hjvin.reporting.collect on hand-made records: bad fields become notes, rows outside the metric schema
 are dropped, and a Hydra multirun's missing jobs are listed by their overrides."""
 
 from __future__ import annotations
@@ -13,7 +13,8 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 # The fake-run helpers of test_tables (tests/ is on sys.path under pytest's default import mode).
 from test_tables import built, config, results, write_run
 
-from hjvin import records, tables
+from hjvin import tables
+from hjvin.reporting import collect
 
 
 def notes_of(root, kind: str) -> list[str]:
@@ -153,17 +154,17 @@ def test_sweep_jobs_match_hydras_basic_sweeper(tmp_path, params, task):
     sweep = write_sweep(tmp_path / "multirun", params, task)
     lines = [f"{k}={v}" for k, v in (params or {}).items()] + task
     hydra = BasicSweeper.split_arguments(OverridesParser.create().parse_overrides(lines), None)
-    assert records.sweep_jobs(sweep / "multirun.yaml") == hydra[0]
+    assert collect.sweep_jobs(sweep / "multirun.yaml") == hydra[0]
 
 
 def test_other_sweepers_are_not_expanded(tmp_path):
     sweep = write_sweep(tmp_path / "multirun", {"seed": "0,1"}, [],
                         sweeper="hydra_plugins.hydra_optuna_sweeper.optuna_sweeper.OptunaSweeper")
-    assert records.sweep_jobs(sweep / "multirun.yaml") is None
+    assert collect.sweep_jobs(sweep / "multirun.yaml") is None
 
 
 def test_records_without_later_keys_read_as_their_defaults():
-    from hjvin.records import ADDED_DEFAULTS, with_added_defaults
+    from hjvin.reporting.collect import ADDED_DEFAULTS, with_added_defaults
 
     old = {"model.k": 20, "planner.hjvin.net.margin": "calibrated"}
     new = {**old, **ADDED_DEFAULTS, "planner.hjvin.net.margin_reward": "full",

@@ -8,10 +8,10 @@ import math
 import numpy as np
 import pytest
 
-from hjvin.datasets import DataParams, GridData, generate_split
-from hjvin.evaluation import evaluate_policy, expert_table
-from hjvin.gridworld import World
-from hjvin.rollout import SUCCESS, TIMEOUT, VIOLATION, horizon_of, rollout
+from hjvin.data.splits import DataParams, GridData, generate_split
+from hjvin.metrics.protocol import evaluate_policy, expert_table
+from hjvin.metrics.rollout import SUCCESS, TIMEOUT, VIOLATION, horizon_of, rollout
+from hjvin.worlds.gridworld import World
 
 N, S, E, W, NE, NW, SE, SW = range(8)
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]

@@ -15,8 +15,8 @@ from omegaconf import OmegaConf
 from test_train import TINY, run_in
 
 import hjvin.train
-from hjvin.lit import EpochSummary
-from hjvin.results import SweepStatus
+from hjvin.imitation.lit import EpochSummary
+from hjvin.reporting.run_record import SweepStatus
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -14,7 +14,7 @@ from pathlib import Path
 import pytest
 
 from hjvin import config as C
-from hjvin.errors import ConfigError
+from hjvin.core.errors import ConfigError
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -37,9 +37,9 @@ def plant(path: Path, marker: Path) -> Path:
 
 @pytest.mark.filterwarnings("ignore:Detected pickle protocol")
 def test_a_planted_pickle_never_runs_where_checkpoints_are_read(tmp_path):
-    from hjvin.lit import load_module
+    from hjvin.imitation.lit import load_module
+    from hjvin.imitation.transfer import load_source
     from hjvin.train import readable_checkpoint
-    from hjvin.transfer import load_source
 
     marker = tmp_path / "ran"
     last = plant(tmp_path / "run" / "vin" / "checkpoints" / "last.ckpt", marker)
@@ -106,7 +106,7 @@ def fake_run(root: Path, best: str | None, files=("best.ckpt",)) -> Path:
 
 
 def test_done_json_names_the_best_checkpoint_relative_to_the_run(tmp_path):
-    from hjvin.results import best_checkpoint, done_record
+    from hjvin.reporting.run_record import best_checkpoint, done_record
 
     run = fake_run(tmp_path, None, files=("best.ckpt", "best-v1.ckpt"))
     record = done_record(run, run / "vin" / "checkpoints" / "best-v1.ckpt", 0.5)
@@ -122,7 +122,7 @@ def test_done_json_names_the_best_checkpoint_relative_to_the_run(tmp_path):
 def test_a_copied_old_run_reads_its_own_checkpoint_not_the_original(tmp_path):
     import shutil
 
-    from hjvin.results import best_checkpoint
+    from hjvin.reporting.run_record import best_checkpoint
 
     original = fake_run(tmp_path / "a", None)
     absolute = str(original / "vin" / "checkpoints" / "best.ckpt")  # as records before named it

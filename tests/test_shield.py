@@ -1,4 +1,4 @@
-"""The safety filter (hjvin/shield.py) against independent computations: the world's own move
+"""The safety filter (hjvin/planners/shield.py) against independent computations: the world's own move
 rules, a plain-Python discriminating kernel, hand-made maps where the unfiltered policy walks
 into an obstacle, a brute-force check over random maps that no filtered move enters an unsafe
 cell, and margin error rates counted by hand."""
@@ -11,18 +11,19 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hjvin.datasets import DataParams, GridData, generate_split
-from hjvin.evaluation import SHIELD_SUFFIX, evaluate_planners, evaluate_policy, shield_displays
-from hjvin.gridworld import DELTAS, SLIP_NEIGHBOURS, World, network_input
-from hjvin.modules import HJVIN, VIN
-from hjvin.rollout import VIOLATION, rollout_split, shielded_policy
-from hjvin.shield import (
+from hjvin.data.splits import DataParams, GridData, generate_split
+from hjvin.metrics.protocol import evaluate_planners, evaluate_policy, shield_displays
+from hjvin.metrics.rollout import VIOLATION, rollout_split, shielded_policy
+from hjvin.metrics.schema import SHIELD_SUFFIX
+from hjvin.planners.networks import HJVIN, VIN
+from hjvin.planners.shield import (
     blocked_moves,
     margin_errors,
     safe_moves,
     safety_value,
     shield_logits,
 )
+from hjvin.worlds.gridworld import DELTAS, SLIP_NEIGHBOURS, World, network_input
 
 N, S, E, W = 0, 1, 2, 3
 
@@ -50,7 +51,7 @@ def kernel_by_hand(safe: np.ndarray, corner_cutting: bool, robust: bool = False,
     ``robust``: a move counts only if the move and both moves a slip makes of it (45 degrees
     either side) stay in the set. A ``terminal`` cell (the goal) is never removed: the rollout
     ends there."""
-    from hjvin.gridworld import SLIP_NEIGHBOURS
+    from hjvin.worlds.gridworld import SLIP_NEIGHBOURS
     h, w = safe.shape
     keep = safe.copy()
     changed = True
@@ -99,7 +100,7 @@ def test_robust_safety_value_is_the_kernel_against_the_slip(corner_cutting):
 def test_robust_kernel_holds_the_oracles_robust_safe_set():
     """The exact oracle's S_p (never a violation, and the goal reached almost surely) lies
     inside the robust kernel of the true map (never a violation), which adds no reach."""
-    from hjvin.oracle import robust_safe_set
+    from hjvin.metrics.oracle import robust_safe_set
 
     data = generate_split(DataParams(grid_size=8, n_test=20, max_obstacles=12), "test")
     l = torch.from_numpy(np.where(data.obstacles, -1.0, 1.0)[:, None].astype(np.float32))
@@ -331,7 +332,7 @@ def test_evaluate_planners_adds_filtered_rows_with_their_diagnostics():
 
 
 def test_eval_shield_needs_an_hjvin():
-    from hjvin.errors import ConfigError
+    from hjvin.core.errors import ConfigError
 
     data = generate_split(DataParams(grid_size=8, n_test=4, max_obstacles=10), "test")
     with pytest.raises(ConfigError, match="eval.shield"):

@@ -13,22 +13,21 @@ import numpy as np
 import pytest
 import torch
 
-from hjvin.datasets import DataParams, GridData, generate_split
-from hjvin.errors import ConfigError
-from hjvin.evaluation import (
-    EXTRAS,
+from hjvin.core.errors import ConfigError
+from hjvin.data.splits import DataParams, GridData, generate_split
+from hjvin.metrics.oracle import slip_outcome_probabilities
+from hjvin.metrics.protocol import (
     check_slip,
     check_slips,
     evaluate_planners,
     evaluate_policy,
     expert_table,
-    json_row,
     rollout_metrics,
     slip_rng,
 )
-from hjvin.gridworld import DELTAS, World, network_input
-from hjvin.oracle import slip_outcome_probabilities
-from hjvin.rollout import SUCCESS, TIMEOUT, VIOLATION, Rollouts, horizon_of, rollout, rollout_split
+from hjvin.metrics.rollout import SUCCESS, TIMEOUT, VIOLATION, Rollouts, horizon_of, rollout, rollout_split
+from hjvin.metrics.schema import EXTRAS, json_row
+from hjvin.worlds.gridworld import DELTAS, World, network_input
 
 N, S, E, W, NE, NW, SE, SW = range(8)
 NAMES = "N S E W NE NW SE SW".split()
@@ -218,7 +217,7 @@ def test_standard_error_over_starts():
 
 
 def legacy_rollout(obstacles, goals, policy, traj_map, traj_start, horizon, world):
-    """hjvin.rollout.rollout as it was before slip (frozen copy, keep_paths dropped)."""
+    """hjvin.metrics.rollout.rollout as it was before slip (frozen copy, keep_paths dropped)."""
     t = len(traj_map)
     pos = traj_start.astype(np.int64).copy()
     outcome = np.full(t, TIMEOUT)
@@ -245,7 +244,7 @@ def legacy_rollout(obstacles, goals, policy, traj_map, traj_start, horizon, worl
 
 
 def legacy_evaluate_policy(policy, data, horizon_factor):
-    """hjvin.evaluation.evaluate_policy as it was before slip (frozen copy)."""
+    """hjvin.metrics.protocol.evaluate_policy as it was before slip (frozen copy)."""
     r, c = data.pair_pos[:, 0], data.pair_pos[:, 1]
     chosen = policy[data.pair_map, r, c]
     outcome, _, cost_made = legacy_rollout(data.obstacles, data.goals, policy, data.traj_map,

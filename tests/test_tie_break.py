@@ -12,9 +12,9 @@ from reference import optimal_sets
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
 from hjvin.config import ConfigError, data_params
-from hjvin.datasets import DataParams, generate_split
-from hjvin.experts import random_tie_policy
-from hjvin.vin_format import export_vin
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.data.vin_format import export_vin
+from hjvin.worlds.experts import random_tie_policy
 
 CONF = Path(__file__).resolve().parents[1] / "conf"
 # the action order N S E W NE NW SE SW, written out again rather than imported

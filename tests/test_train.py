@@ -14,7 +14,7 @@ from omegaconf import open_dict
 
 import hjvin.config  # noqa: F401  (resolvers)
 import hjvin.train
-from hjvin.lit import EpochSummary
+from hjvin.imitation.lit import EpochSummary
 from hjvin.train import run
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
@@ -105,17 +105,17 @@ def test_finished_stages_are_not_trained_again(tmp_path, caplog):
     out = tmp_path / "run"
     first = run_in(out, "trainer.max_epochs=1")
     caplog.clear()
-    with caplog.at_level(logging.INFO, logger="hjvin.lit"):
+    with caplog.at_level(logging.INFO, logger="hjvin.imitation.lit"):
         second = run_in(out, "trainer.max_epochs=1")
-    assert not [r for r in caplog.records if r.name == "hjvin.lit"]
+    assert not [r for r in caplog.records if r.name == "hjvin.imitation.lit"]
     assert first["results"] == second["results"]
 
 
 def test_non_finite_loss_names_the_model_and_step():
 
-    from hjvin.datamodule import MapCollate
-    from hjvin.datasets import DataParams, generate_split
-    from hjvin.lit import PlannerModule
+    from hjvin.data.splits import DataParams, generate_split
+    from hjvin.imitation.batches import MapCollate
+    from hjvin.imitation.lit import PlannerModule
 
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         cfg = compose("config", overrides=TINY)

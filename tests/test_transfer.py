@@ -17,9 +17,9 @@ from omegaconf import OmegaConf
 
 import hjvin.config  # noqa: F401  (registers the resolvers the config tree uses)
 from hjvin.config import ConfigError
-from hjvin.datamodule import GridDataModule
-from hjvin.lit import PlannerModule
-from hjvin.transfer import RewardTransfer
+from hjvin.imitation.batches import GridDataModule
+from hjvin.imitation.lit import PlannerModule
+from hjvin.imitation.transfer import RewardTransfer
 
 ROOT = Path(__file__).resolve().parents[1]
 CONF = ROOT / "conf"
@@ -125,8 +125,8 @@ def test_stage2_loads_freezes_and_trains_the_rest(stage1):
 
 def test_monitor_splits_are_evaluated_every_epoch_and_logged(stage1):
     # the monitored split's numbers equal an evaluation of the trained net done here
-    from hjvin.evaluation import evaluate_policy
-    from hjvin.rollout import greedy_policy
+    from hjvin.metrics.protocol import evaluate_policy
+    from hjvin.metrics.rollout import greedy_policy
 
     cfg = make_cfg(stage1["tmp"] / "data", "eval.monitor_splits=[test]")
     dm = GridDataModule(cfg, ("train", "val", "test"))

@@ -1,12 +1,12 @@
-"""The compiled value-iteration loop (hjvin/vi_loop.py) against the plain autograd loop, which
+"""The compiled value-iteration loop (hjvin/planners/vi_loop.py) against the plain autograd loop, which
 tests/test_modules.py checks against tabular value iteration and the tabular HJ backups."""
 
 import pytest
 import torch
 import torch.nn.functional as F
 
-from hjvin import vi_loop
-from hjvin.modules import HJVIN, VIN
+from hjvin.planners import vi_loop
+from hjvin.planners.networks import HJVIN, VIN
 
 pytestmark = pytest.mark.skipif(vi_loop.numba is None, reason="numba is not installed")
 

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 
 from hjvin.config import ConfigError
-from hjvin.datasets import DataParams, generate_split
-from hjvin.experts import bits_to_mask
-from hjvin.gridworld import World
-from hjvin.vin_format import export_vin, import_vin
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.data.vin_format import export_vin, import_vin
+from hjvin.worlds.experts import bits_to_mask
+from hjvin.worlds.gridworld import World
 
 SAME = ("obstacles", "goals", "pair_map", "pair_pos", "pair_action", "pair_opt",
         "traj_map", "traj_start", "traj_steps", "traj_cost", "pair_traj")

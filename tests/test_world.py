@@ -16,11 +16,11 @@ from test_rollout import ref_rollout  # the plain-Python stepper
 
 import hjvin.config  # noqa: F401  (resolvers)
 from hjvin import figures
-from hjvin.datamodule import GridDataModule
-from hjvin.evaluation import evaluate_planners, expert_table
-from hjvin.gridworld import DELTAS, World
-from hjvin.lit import PlannerModule
-from hjvin.rollout import VIOLATION, horizon_of
+from hjvin.imitation.batches import GridDataModule
+from hjvin.imitation.lit import PlannerModule
+from hjvin.metrics.protocol import evaluate_planners, expert_table
+from hjvin.metrics.rollout import VIOLATION, horizon_of
+from hjvin.worlds.gridworld import DELTAS, World
 
 CONF = Path(__file__).resolve().parent.parent / "conf"
 
@@ -50,7 +50,7 @@ class TableNet(torch.nn.Module):
         self.p = torch.nn.Parameter(torch.zeros(()))  # something for the optimizer
         self.tables = {}
         for data in splits.values():
-            from hjvin.gridworld import network_input
+            from hjvin.worlds.gridworld import network_input
 
             images = network_input(data.obstacles, data.goals)
             for image, table in zip(images, corner_policy(data), strict=True):

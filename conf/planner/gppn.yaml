@@ -5,7 +5,7 @@ gppn:
   display: GPPN
   role: scratch
   net:
-    _target_: hjvin.gppn.GPPN
+    _target_: hjvin.planners.gppn.GPPN
     k: ${model.k}      # K recurrence steps, as VIN
     l_h: 32            # LSTM channels (the paper: 150, about 7x slower per step on one CPU thread)
     kernel: 7          # F, the conv that carries information between cells (the paper's best, 15x15 8-move mazes)

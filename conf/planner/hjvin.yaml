@@ -5,7 +5,7 @@ display: HJ-VIN
 role: transfer
 source: vin
 net:
-  _target_: hjvin.modules.HJVIN
+  _target_: hjvin.planners.networks.HJVIN
   k: ${model.k}
   l_h: ${model.l_h}
   l_q: ${model.l_q}
@@ -27,7 +27,7 @@ net:
   lam_start: ${model.lam_start}
   lam_halving_steps: ${model.lam_halving_steps}
 transfer:
-  _target_: hjvin.transfer.RewardTransfer
+  _target_: hjvin.imitation.transfer.RewardTransfer
   transfer_vi: ${model.transfer_vi}
   calibration_maps: ${model.calibration.maps}
   headroom: ${model.calibration.headroom}

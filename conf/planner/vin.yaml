@@ -3,7 +3,7 @@ vin:
   display: VIN
   role: scratch
   net:
-    _target_: hjvin.modules.VIN
+    _target_: hjvin.planners.networks.VIN
     k: ${model.k}
     l_h: ${model.l_h}
     l_q: ${model.l_q}

@@ -14,10 +14,10 @@ import lightning as L
 import numpy as np
 import torch
 
-from hjvin.datasets import GridData
-from hjvin.errors import ConfigError
-from hjvin.gridworld import network_input
-from hjvin.modules import HJVIN, VIN
+from hjvin.core.errors import ConfigError
+from hjvin.data.splits import GridData
+from hjvin.planners.networks import HJVIN, VIN
+from hjvin.worlds.gridworld import network_input
 
 log = logging.getLogger(__name__)
 
@@ -27,7 +27,7 @@ VI_PARTS = ("vi.q", "vi.w", "fc")  # optionally initialised from the VIN, left t
 
 def load_source(path: str | Path) -> VIN:
     """The stage-1 VIN a transfer starts from, or a one-line ConfigError saying what is wrong."""
-    from hjvin.lit import load_module
+    from hjvin.imitation.lit import load_module
 
     module = load_module(path, "stage2.vin_checkpoint")
     if not isinstance(module.net, VIN):

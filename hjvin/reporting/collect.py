@@ -17,8 +17,8 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
-from hjvin.evaluation import EVAL_SPLITS, HEADLINE, REFERENCES, SETTING
-from hjvin.evaluation import METRICS as SCHEMA
+from hjvin.metrics.schema import EVAL_SPLITS, HEADLINE, REFERENCES, SETTING
+from hjvin.metrics.schema import METRICS as SCHEMA
 
 # Config keys that describe where or how a job ran, not what was trained: runs differing only
 # in these (and the seed) are repeats of one experiment. Prefixes match whole dot-components.

@@ -12,9 +12,9 @@ from pathlib import Path
 
 import numpy as np
 
-from hjvin.atomic import atomic_path, writable_dir
-from hjvin.datasets import SPLITS, DataParams, GridData, generate_split
-from hjvin.errors import ConfigError
+from hjvin.core.atomic import atomic_path, writable_dir
+from hjvin.core.errors import ConfigError
+from hjvin.data.splits import SPLITS, DataParams, GridData, generate_split
 
 log = logging.getLogger(__name__)
 

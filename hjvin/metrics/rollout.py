@@ -2,7 +2,7 @@
 
 One forward pass per map gives the greedy action of every cell; rollouts of all starts of all
 maps then run together as array look-ups, with no network call per step. The metrics computed
-from them live in :mod:`hjvin.evaluation`.
+from them live in :mod:`hjvin.metrics.protocol`.
 
 Slipping dynamics (``eval.slip``, docs/method.md#slip-and-the-robust-oracle): with probability
 ``slip`` the executed move is one of the two moves 45 degrees either side of the chosen one
@@ -17,8 +17,8 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hjvin.datasets import GridData
-from hjvin.gridworld import World, network_input
+from hjvin.data.splits import GridData
+from hjvin.worlds.gridworld import World, network_input
 
 if TYPE_CHECKING:
     import torch
@@ -168,11 +168,11 @@ def _raw_logits(net: torch.nn.Module, images: torch.Tensor) -> torch.Tensor:
 def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module, kind: str,
                     batch_maps: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``net``'s greedy policy under the safety filter of ``guard`` (an HJ-VIN; ``kind``: its
-    safety value, :data:`hjvin.shield.SHIELDS`), judged by the split's corner rule:
+    safety value, :data:`hjvin.planners.shield.SHIELDS`), judged by the split's corner rule:
     (the filtered argmax ``N x H x W``, the rollout marks ``N x H x W`` uint8, bit 0 where the
     filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
     ``N x H x W``)."""
-    from hjvin.shield import ROBUST, safe_moves, shield_logits
+    from hjvin.planners.shield import ROBUST, safe_moves, shield_logits
 
     cut = data.world.corner_cutting
 

@@ -72,7 +72,7 @@ def generate_mazes(n: int, size: int, rng: np.random.Generator) -> tuple[np.ndar
     with the largest one is carved to next), then the goal of every maze, a uniform free cell.
 
     Returns obstacles ``N x H x W`` (bool, True = wall) and goals ``N x 2`` (row, col), as
-    :func:`hjvin.gridworld.generate_maps` does.
+    :func:`hjvin.worlds.gridworld.generate_maps` does.
     """
     if size < 5:
         raise ValueError(f"a maze needs a grid of at least 5x5, not {size}x{size}")

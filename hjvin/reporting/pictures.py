@@ -11,10 +11,10 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
 
-from hjvin.datasets import GridData  # noqa: E402
-from hjvin.evaluation import expert_table  # noqa: E402
-from hjvin.gridworld import network_input  # noqa: E402
-from hjvin.rollout import OUTCOME_NAMES, greedy_policy, rollout_split  # noqa: E402
+from hjvin.data.splits import GridData  # noqa: E402
+from hjvin.metrics.protocol import expert_table  # noqa: E402
+from hjvin.metrics.rollout import OUTCOME_NAMES, greedy_policy, rollout_split  # noqa: E402
+from hjvin.worlds.gridworld import network_input  # noqa: E402
 
 PANELS = (("reward", "reward R"), ("l", "safety margin l"), ("value", "value V"))  # if planned
 # Published VIN success rates (%) by grid size, marked on the grid-size sweep plot

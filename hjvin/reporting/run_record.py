@@ -13,15 +13,15 @@ from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
-from hjvin.atomic import write_json_atomic
-from hjvin.errors import ConfigError
-from hjvin.evaluation import EXPERT, REFERENCES, ROW_KEY, json_row
-from hjvin.records import flatten, has_prefix
+from hjvin.core.atomic import write_json_atomic
+from hjvin.core.errors import ConfigError
+from hjvin.metrics.schema import EXPERT, REFERENCES, ROW_KEY, json_row
+from hjvin.reporting.collect import flatten, has_prefix
 
 
 def git_commit() -> str:
     try:
-        root = Path(__file__).resolve().parent.parent
+        root = Path(__file__).resolve().parents[2]
         out = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True,
                              text=True, timeout=5)
         return out.stdout.strip() or "unknown"
@@ -168,7 +168,7 @@ class RunRecord:
         self.payload["planners"] = {**names, EXPERT: "Expert"}
 
     def add(self, row: dict) -> None:
-        """One result row of :func:`hjvin.evaluation.evaluate_planners`, replacing an older one
+        """One result row of :func:`hjvin.metrics.protocol.evaluate_planners`, replacing an older one
         of the same model, split, grid size, K and slip."""
         row = json_row(row)
         key = tuple(row.get(k) for k in ROW_KEY)

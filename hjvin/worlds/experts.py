@@ -18,7 +18,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from hjvin.gridworld import COSTS, DELTAS, N_ACTIONS, World, shift
+from hjvin.worlds.gridworld import COSTS, DELTAS, N_ACTIONS, World, shift
 
 TIE_TOL = 1e-9  # two path costs this close are equal: s + d*sqrt(2) sums of the same (s, d)
 SWEEP_CELLS = 1 << 19  # map cells relaxed together (~64 bytes a cell): larger is no faster

@@ -17,7 +17,7 @@ own learned reward, never from the true map:
 
 A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
 squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
-obstacle (:meth:`hjvin.gridworld.World.move_allowed`). Masked logits go to -inf before the
+obstacle (:meth:`hjvin.worlds.gridworld.World.move_allowed`). Masked logits go to -inf before the
 argmax, in training too (so the cross-entropy is over the allowed moves), and a cell where no
 move is allowed keeps all its logits: the fallback, counted.
 
@@ -31,7 +31,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hjvin.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
+from hjvin.worlds.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
 
 SHIELDS = ("margin", "safety", "robust")  # the safety value a filter reads
 ROBUST = "robust"

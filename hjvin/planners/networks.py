@@ -8,9 +8,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hjvin.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
-from hjvin.shield import NO_SHIELD, ROBUST, SHIELDS, safe_moves, safety_value, shield_logits
-from hjvin.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
+from hjvin.planners.shield import NO_SHIELD, ROBUST, SHIELDS, safe_moves, safety_value, shield_logits
+from hjvin.planners.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
+from hjvin.worlds.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
 
 
 class ValueIteration(nn.Module):
@@ -37,7 +37,7 @@ class ValueIteration(nn.Module):
         elif w_init != "zeros":
             raise ValueError(f"model.w_init={w_init!r}: must be zeros, default or shift")
 
-    fused = True  # run the loop compiled as one autograd node (hjvin/vi_loop.py); False: plain
+    fused = True  # run the loop compiled as one autograd node (hjvin/planners/vi_loop.py); False: plain
 
     def backup(self, best: torch.Tensor, margins: dict) -> torch.Tensor:
         """V from max_a Q; VIN: V = max_a Q (eq. 2.3 with the max over channels)."""
@@ -57,7 +57,7 @@ class ValueIteration(nn.Module):
         return None
 
     def taps(self, v: torch.Tensor, margins: dict) -> torch.Tensor:
-        """The 3x3 neighbourhoods conv(V, w) reads, ``B x 9 x HW`` (:func:`hjvin.vi_loop.taps`):
+        """The 3x3 neighbourhoods conv(V, w) reads, ``B x 9 x HW`` (:func:`hjvin.planners.vi_loop.taps`):
         conv(V, w) is then one batched matmul ``w (l_q x 9) @ taps``, the same numbers as
         ``F.conv2d``, with the add of conv(R, q) fused into it (``torch.baddbmm``)."""
         return taps(v, self.off_grid(margins))
@@ -115,7 +115,7 @@ class HJValueIteration(ValueIteration):
     ``backup="robust"``: the safety backup (eq. 3.7) as a game against the slip (Fisac et al.
     2019, V = min(l, max_u min_d V(next))): with the shift-structured Q (channel a reads the cell
     move a leads to), move a's Q is the worst of the Qs of its slip outcomes, a itself and the
-    two moves 45 degrees either side (:data:`hjvin.gridworld.SLIP_NEIGHBOURS`). Channels past
+    two moves 45 degrees either side (:data:`hjvin.worlds.gridworld.SLIP_NEIGHBOURS`). Channels past
     the 8 moves are kept as they are. The policy head reads the plain Q of the last iteration,
     R + V(s + delta_a) with V the robust value: the worst-case Q of N, NE and NW is often one
     and the same cell, so a head reading it could not tell those moves apart (docs/method.md#
@@ -260,7 +260,7 @@ class HJVIN(Planner):
     """HJ-VIN (thesis 3.3): the safety margin l is built from VIN's reward R.
 
     ``margin="thesis"``: l = theta * R, theta learnable. ``margin="calibrated"``: set from the
-    stage-1 VIN's statistics before stage 2 (:func:`hjvin.transfer.calibrate_margin`), floored at
+    stage-1 VIN's statistics before stage 2 (:func:`hjvin.imitation.transfer.calibrate_margin`), floored at
     ``l_floor``, with its zero level ``fixed`` (l = theta * (R - c), c set once) or ``learned``
     (l = theta * R + b). Why the literal form fails and the zero level must stay fixed:
     docs/method.md#the-margin. ``backup="reach_avoid"`` adds the goal margin
@@ -368,7 +368,7 @@ class HJVIN(Planner):
         pad = l_margin.detach().amin(dim=(2, 3), keepdim=True).clamp(max=0.0) - self.failure_gap
         return {"l": l_margin, "g": goal_margin, "pad": pad}
 
-    # --- the safety filter (hjvin/shield.py, docs/method.md#the-safety-filter) ---
+    # --- the safety filter (hjvin/planners/shield.py, docs/method.md#the-safety-filter) ---
 
     def filter_value(self, images: torch.Tensor, kind: str = "margin",
                      corner_cutting: bool | None = None) -> torch.Tensor:
@@ -398,7 +398,7 @@ class HJVIN(Planner):
                 cols: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:
         """Action logits ``S x 8``; with the planner's own filter (``shield``), masked: the
         cross-entropy then runs over the allowed moves (the ``labels`` kept, see
-        :func:`hjvin.shield.shield_logits`)."""
+        :func:`hjvin.planners.shield.shield_logits`)."""
         logits = super().forward(images, map_index, rows, cols)
         if self.shield == NO_SHIELD:
             return logits

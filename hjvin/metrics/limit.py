@@ -3,7 +3,7 @@ that maximises the probability of reaching the goal without a violation within t
 
 Finite-horizon dynamic programming per map, with k the moves left (g: the goal's indicator;
 for action a, the moves d it executes with probability w_d under slip p, O_p(a) of
-:func:`hjvin.oracle.slip_outcomes`; v_d, s_d: :meth:`World.step`'s violation flag and the cell
+:func:`hjvin.metrics.oracle.slip_outcomes`; v_d, s_d: :meth:`World.step`'s violation flag and the cell
 it lands on):
 
     P_0 = g,  P_{k+1}(s) = g(s) + (1 - g(s)) max_a sum_d w_d (1 - v_d) P_k(s_d)
@@ -13,7 +13,7 @@ a*_{k+1}(s) is the maximising action, ties going to the one least likely to viol
 
     U_0 = 0,  U_{k+1}(s) = (1 - g(s)) sum_{d in O_p(a*)} w_d (v_d + (1 - v_d) U_k(s_d)).
 
-A start with horizon h (the split's, :func:`hjvin.rollout.horizon_of`) reads P_h and U_h. P_h is
+A start with horizon h (the split's, :func:`hjvin.metrics.rollout.horizon_of`) reads P_h and U_h. P_h is
 the largest success probability any policy, learned or not, can have from that start within h
 moves: the ceiling of every row of a slip table. Pure numpy, vectorised across maps.
 """
@@ -22,10 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hjvin.datasets import GridData
-from hjvin.gridworld import World
-from hjvin.oracle import at_horizons, check_p, outcome_weights, slip_outcomes, step_table
-from hjvin.rollout import horizon_of
+from hjvin.data.splits import GridData
+from hjvin.metrics.oracle import at_horizons, check_p, outcome_weights, slip_outcomes, step_table
+from hjvin.metrics.rollout import horizon_of
+from hjvin.worlds.gridworld import World
 
 MAX_REACH = "max_reach"  # the result rows' model key
 TIE = 1e-12  # success probabilities this close count as a tie

@@ -13,13 +13,14 @@ import lightning as L
 import torch
 import torch.nn.functional as F
 
-from hjvin.datamodule import MapBatch
-from hjvin.errors import ConfigError
-from hjvin.evaluation import HEADLINE, evaluate_policy
-from hjvin.gridworld import N_ACTIONS
-from hjvin.planners import build_net
-from hjvin.rollout import greedy_policy, margin_table
-from hjvin.shield import margin_errors
+from hjvin.core.errors import ConfigError
+from hjvin.imitation.batches import MapBatch
+from hjvin.metrics.protocol import evaluate_policy
+from hjvin.metrics.rollout import greedy_policy, margin_table
+from hjvin.metrics.schema import HEADLINE
+from hjvin.planners.registry import build_net
+from hjvin.planners.shield import margin_errors
+from hjvin.worlds.gridworld import N_ACTIONS
 
 log = logging.getLogger(__name__)
 # A train loss this many times its first value (or a uniform guess's, ln 8, if that is larger)
@@ -100,13 +101,13 @@ class PlannerModule(L.LightningModule):
                 self.log(f"monitor/{split}/{key}", m[key], sync_dist=True)
         diagnostics = getattr(self.net, "diagnostics", dict)()  # e.g. HJ-VIN's lam and margin
         margin = margin_table(self.net, data["val"])
-        if margin is not None:  # how the margin classifies the true maps (hjvin/shield.py)
+        if margin is not None:  # how the margin classifies the true maps (hjvin/planners/shield.py)
             errors = margin_errors(margin, data["val"].obstacles, data["val"].goals)
             diagnostics |= {f"margin/{k.removeprefix('margin_')}": v for k, v in errors.items()}
         for key, value in diagnostics.items():
             self.log(key, value, sync_dist=True)
         if self.eval_cfg.get("image_maps", 0) and self.logger is not None:
-            from hjvin.plots import planner_figure  # matplotlib only when images are wanted
+            from hjvin.reporting.pictures import planner_figure  # matplotlib only when images are wanted
 
             fig = planner_figure(self.net, data["val"], range(self.eval_cfg["image_maps"]),
                                  self.eval_cfg["horizon_factor"])

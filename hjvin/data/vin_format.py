@@ -14,17 +14,17 @@ from pathlib import Path
 
 import numpy as np
 
-from hjvin.atomic import atomic_path
-from hjvin.datasets import GridData
-from hjvin.errors import ConfigError
-from hjvin.experts import (
+from hjvin.core.atomic import atomic_path
+from hjvin.core.errors import ConfigError
+from hjvin.data.splits import GridData
+from hjvin.worlds.experts import (
     expert_policy,
     goal_distances,
     mask_to_bits,
     optimal_actions,
     policy_steps,
 )
-from hjvin.gridworld import DELTAS, N_ACTIONS, World, network_input
+from hjvin.worlds.gridworld import DELTAS, N_ACTIONS, World, network_input
 
 log = logging.getLogger(__name__)
 

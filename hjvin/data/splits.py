@@ -11,8 +11,8 @@ from dataclasses import asdict, dataclass, fields
 
 import numpy as np
 
-from hjvin.errors import ConfigError
-from hjvin.experts import (
+from hjvin.core.errors import ConfigError
+from hjvin.worlds.experts import (
     bits_to_mask,
     expert_policy,
     goal_distances,
@@ -23,8 +23,8 @@ from hjvin.experts import (
     rollout_expert,
     sample_starts,
 )
-from hjvin.gridworld import World, generate_maps
-from hjvin.mazes import MAZE_VERSION, generate_mazes
+from hjvin.worlds.gridworld import World, generate_maps
+from hjvin.worlds.mazes import MAZE_VERSION, generate_mazes
 
 SPLITS = ("train", "val", "test", "detour")
 GENERATOR_VERSION = 1  # bump when generation changes: it is part of every cache key

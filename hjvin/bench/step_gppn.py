@@ -1,4 +1,4 @@
-"""`python -m hjvin.bench_gppn`: the time of a GPPN training step against VIN's, on one CPU thread.
+"""`python -m hjvin.bench.step_gppn`: the time of a GPPN training step against VIN's, on one CPU thread.
 
 Random 16x16 maps, batches of 8 maps with 40 labelled states each, K = 20: the median time of
 forward + cross-entropy + backward + Adam step, and what it makes an epoch and a whole run.
@@ -18,8 +18,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hjvin.gppn import GPPN, fold_taps, lstm_step, lstm_weight, map_conv
-from hjvin.modules import VIN
+from hjvin.planners.gppn import GPPN, fold_taps, lstm_step, lstm_weight, map_conv
+from hjvin.planners.networks import VIN
 
 
 class RowsGPPN(GPPN):
@@ -126,7 +126,7 @@ def parts(args: argparse.Namespace) -> None:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m hjvin.bench_gppn", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m hjvin.bench.step_gppn", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--l-h", type=int, nargs="+", default=[32, 64, 150])
     parser.add_argument("--kernel", type=int, nargs="+", default=[5, 9])

@@ -1,13 +1,13 @@
-"""`python -m hjvin.bench_vi`: the VIN training step against a plain conv2d value iteration.
+"""`python -m hjvin.bench.step_vi`: the VIN training step against a plain conv2d value iteration.
 
 One training step (forward, cross-entropy on every labelled state, backward, RMSprop) of
-``hjvin.modules.VIN`` (shift and obstacle init), 8 maps per batch, at 16x16 K=20, 28x28 K=36
+``hjvin.planners.networks.VIN`` (shift and obstacle init), 8 maps per batch, at 16x16 K=20, 28x28 K=36
 and 64x64 K=80, three ways, interleaved in one run so that machine noise hits all alike:
 
 - ``conv2d``: value iteration written the public way, per map: ``conv2d(cat[R, V], [q; w])``
   then a max over channels, K times, recorded by autograd (same network and parameters);
 - ``autograd``: our loop (batched matmul on 9-tap neighbourhoods) recorded op by op;
-- ``fused``: our loop as one autograd node with the hand-written backward (hjvin/vi_loop.py),
+- ``fused``: our loop as one autograd node with the hand-written backward (hjvin/planners/vi_loop.py),
   what training runs.
 
 ``autograd`` and ``fused`` share the compiled reward convolution (``vi_loop.reward_conv``).
@@ -26,9 +26,9 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hjvin.datamodule import MapCollate
-from hjvin.datasets import DataParams, generate_split
-from hjvin.modules import VIN
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.imitation.batches import MapCollate
+from hjvin.planners.networks import VIN
 
 SIZES = ((16, 20), (28, 36), (64, 80))  # (grid size, K) as the VIN literature pairs them
 TARGET, STRETCH = 3.0, 5.0
@@ -95,7 +95,7 @@ def measure(size: int, k: int, maps: int, repeats: int) -> dict[str, float]:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser(prog="python -m hjvin.bench_vi", description=__doc__,
+    parser = argparse.ArgumentParser(prog="python -m hjvin.bench.step_vi", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", type=int, default=1, help="torch threads")
     parser.add_argument("--maps", type=int, default=8, help="maps per batch")

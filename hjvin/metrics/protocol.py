@@ -8,21 +8,15 @@ from __future__ import annotations
 
 from collections.abc import Iterable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 
-from hjvin.datasets import SPLITS, GridData
-from hjvin.errors import ConfigError
-from hjvin.experts import (
-    expert_policy,
-    goal_distances,
-    mask_to_bits,
-    optimal_actions,
-    policy_steps,
-)
-from hjvin.rollout import (
+from hjvin.core.errors import ConfigError
+from hjvin.data.splits import SPLITS, GridData
+from hjvin.metrics.limit import max_reach_row
+from hjvin.metrics.oracle import oracle_policy, slip_outcome_probabilities, start_inside
+from hjvin.metrics.rollout import (
     SUCCESS,
     TIMEOUT,
     VIOLATION,
@@ -32,73 +26,29 @@ from hjvin.rollout import (
     rollout_split,
     shielded_policy,
 )
+from hjvin.metrics.schema import (
+    EXPERT,
+    HEADLINE,
+    LIMIT,
+    ORACLE,
+    SETTING,
+    SHIELD_SUFFIX,
+    SLIP_SAMPLES,
+    STANDARD_ERRORS,
+)
+from hjvin.planners.shield import NO_SHIELD, SHIELDS, margin_errors
+from hjvin.worlds.experts import (
+    expert_policy,
+    goal_distances,
+    mask_to_bits,
+    optimal_actions,
+    policy_steps,
+)
 
 if TYPE_CHECKING:
     import torch
 
-EVAL_SPLITS = ("test", "detour")  # the thesis' Case I (Table 4.1) and Case II (Table 4.2)
-EXPERT = "expert"  # the sanity row: the Dijkstra expert must score success 1
-ORACLE = "oracle"  # under slip: the exact robust oracle on the true map (hjvin/oracle.py)
-LIMIT = "max_reach"  # under slip: the exact max-reach limit (hjvin/limit.py), no policy table
-# rows from the true map: display names
-REFERENCES = {EXPERT: "Expert", ORACLE: "Robust oracle", LIMIT: "Max-reach limit"}
-
-
-@dataclass(frozen=True)
-class Metric:
-    name: str  # key in result rows and metrics.json
-    display: str  # column header in tables and plots
-    rate: bool  # a fraction in [0, 1], shown in percent
-
-
-METRICS = (
-    Metric("accuracy", "Testing accuracy", True),
-    Metric("optimal_accuracy", "Optimal-action accuracy", True),
-    Metric("success_rate", "Success rate", True),
-    Metric("violation_rate", "Safety violation rate", True),
-    Metric("timeout_rate", "Timeout rate", True),
-    Metric("path_ratio", "Path ratio", False),  # successful paths' cost / the expert's
-    # the GPPN paper's (Lee et al. 2018) %Opt and %Suc: over every free cell that reaches the
-    # goal, not the split's starts and labels (:func:`every_cell`; without slip only)
-    Metric("optimal_all", "%Opt (every free cell)", True),
-    Metric("success_all", "%Suc (every free cell)", True),
-    # the safety filter (hjvin/shield.py): the share of decisions along the rollouts where it
-    # changed the planner's move, and where it allowed no move (the fallback kept the argmax)
-    Metric("intervention_rate", "Filter interventions", True),
-    Metric("fallback_rate", "Filter fallbacks", True),
-    # a safety value against the true map (:func:`hjvin.shield.margin_errors`): an HJ-VIN row's
-    # own margin l, a filtered row's filter value
-    Metric("margin_false_safe", "Margin false-safe", True),
-    Metric("margin_false_unsafe", "Margin false-unsafe", True),
-    Metric("margin_false_safe_goal", "Margin false-safe (goal)", True),
-    Metric("margin_false_unsafe_goal", "Margin false-unsafe (goal)", True),
-    Metric("n_trajectories", "Rollouts", False),
-)
-METRIC = {m.name: m for m in METRICS}
-HEADLINE = ("accuracy", "success_rate", "violation_rate")  # the thesis' three columns
-# What a result row ran at, beside its model and split: the evaluated maps' grid size and the
-# K the planners planned with (the expert's row: the planners' common K, so that it belongs to
-# that evaluation). A row is identified by all four.
-SETTING = ("grid_size", "k")
-ROW_KEY = ("model", "split", *SETTING, "slip")  # a run evaluates under eval.slip and eval.slips
-# Carried in result rows (and metrics.json) beside the schema, not averaged by the tables: the
-# slip the rollouts ran under, the Monte Carlo rollouts per start (1 at slip 0, where a rollout
-# is deterministic), and each rate's standard error over starts
-# (docs/method.md#slip-and-the-robust-oracle).
-# The oracle's row adds the fraction of starts inside the robust safe set.
-STANDARD_ERRORS = ("success_se", "violation_se", "timeout_se")
-EXTRAS = ("slip", "slip_samples", *STANDARD_ERRORS, "robust_start_fraction")
-SLIP_SAMPLES = 32  # eval.slip_samples' default
 SLIP_STREAM = 0x511D  # tags the slip draws' seed, apart from the data's streams
-
-
-def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) -> tuple[str, ...]:
-    """A list of evaluation splits from config key ``key``, checked (one-line ConfigError)."""
-    splits = tuple(value or ())
-    if (not splits and not empty_ok) or any(s not in EVAL_SPLITS for s in splits):
-        kind = "list" if empty_ok else "non-empty list"
-        raise ConfigError(f"{key}={list(splits)}: must be a {kind} of {', '.join(EVAL_SPLITS)}")
-    return splits
 
 
 def check_slip(eval_cfg: Mapping, seed: int = 0) -> dict:
@@ -129,15 +79,12 @@ def check_slips(eval_cfg: Mapping) -> tuple[float, ...]:
     return tuple(out)
 
 
-SHIELD_SUFFIX = "+shield"  # a planner under eval.shield: its result rows' model key is name + this
 
 
 def check_shield(eval_cfg: Mapping, names: Sequence[str] = ()) -> dict:
-    """``eval.shield`` (null, or a safety value of :data:`hjvin.shield.SHIELDS`) and
+    """``eval.shield`` (null, or a safety value of :data:`hjvin.planners.shield.SHIELDS`) and
     ``eval.shield_from`` (the planner whose safety value filters, default the first with one;
     checked against ``names`` where given), as keyword arguments of :func:`evaluate_planners`."""
-    from hjvin.shield import SHIELDS
-
     kind, source = eval_cfg.get("shield"), eval_cfg.get("shield_from")
     if kind is not None and kind not in SHIELDS:
         raise ConfigError(f"eval.shield={kind!r}: must be null or one of {', '.join(SHIELDS)}")
@@ -206,7 +153,7 @@ def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
 
     ``slip`` > 0: the rollout metrics are Monte Carlo estimates from ``slip_samples`` slipping
     rollouts per start drawn from ``rng`` (default: seed 0); accuracies do not depend on it.
-    ``marks``: a safety filter's (:func:`hjvin.rollout.shielded_policy`), adding its
+    ``marks``: a safety filter's (:func:`hjvin.metrics.rollout.shielded_policy`), adding its
     intervention and fallback rates."""
     r, c = data.pair_pos[:, 0], data.pair_pos[:, 1]
     chosen = policy[data.pair_map, r, c]
@@ -221,6 +168,25 @@ def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
         "slip": float(slip),
         "slip_samples": ro.samples,
     }
+
+def oracle_report(data: GridData, p: float, horizon_factor: float = 2.0,
+                  samples: int = SLIP_SAMPLES, rng: np.random.Generator | None = None) -> dict:
+    """The oracle on a split under slip p: the fraction of starts in the robust safe set,
+    every metric of its policy table from the Monte Carlo slipping rollouts
+    (:func:`hjvin.metrics.protocol.evaluate_policy`: ``success_rate``, ``violation_rate``, their
+    ``*_se`` ...), and the exact probabilities (``exact_*``, means over starts), also among the
+    robust starts alone (``robust_exact_*``; NaN when there are none)."""
+    policy = oracle_policy(data, p)
+    inside = start_inside(data, p)
+    exact = slip_outcome_probabilities(policy, data, horizon_factor, p)
+    row = {"slip": float(p), "robust_start_fraction": float(inside.mean()) if len(inside) else 0.0,
+           **evaluate_policy(policy, data, horizon_factor, p, samples, rng)}
+    for i, name in enumerate(("success", "violation", "timeout")):
+        row[f"exact_{name}_rate"] = float(exact[:, i].mean()) if len(exact) else 0.0
+        row[f"robust_exact_{name}_rate"] = (float(exact[inside, i].mean()) if inside.any()
+                                            else float("nan"))
+    return row
+
 
 
 def every_cell(data: GridData) -> GridData:
@@ -312,9 +278,9 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     drawn from :func:`slip_rng` of ``seed`` and the split; ``slips``: the same policy tables
     rolled out again under each of these (``eval.slips``, :func:`check_slips`), planned once.
     Under slip (> 0) an oracle row comes
-    after the expert's: the robust oracle's policy (:func:`hjvin.oracle.oracle_policy`), rolled
+    after the expert's: the robust oracle's policy (:func:`hjvin.metrics.oracle.oracle_policy`), rolled
     out the same way, with the fraction of starts inside the robust safe set; then the
-    max-reach limit's exact probabilities (:func:`hjvin.limit.max_reach_row`). Without slip every
+    max-reach limit's exact probabilities (:func:`hjvin.metrics.limit.max_reach_row`). Without slip every
     row has %Opt and %Suc over every free cell (:func:`every_cell`).
 
     ``shield`` (``eval.shield``): every planner again under the safety filter of ``shield_from``
@@ -322,10 +288,6 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     (:data:`SHIELD_SUFFIX`), with the filter's intervention rate and its safety value's
     classification errors. A planner with a filter of its own (HJ-VIN's ``shield``) is always
     rolled out under it, with its interventions. Planners with a margin add its errors."""
-    from hjvin.limit import max_reach_row
-    from hjvin.oracle import oracle_policy, start_inside  # it builds on evaluate_policy
-    from hjvin.shield import NO_SHIELD, margin_errors
-
     guard = _guard(nets, shield, shield_from)
     rows = []
     with planning_with(nets, k):
@@ -369,16 +331,6 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                         rows.append({"model": LIMIT, "split": split, "grid_size": size,
                                      "k": ks[LIMIT], **max_reach_row(data, horizon_factor, p)})
     return rows
-
-
-def json_row(row: Mapping) -> dict:
-    """A result row with exactly the schema's keys, then those of ``EXTRAS`` it has; NaN (not
-    JSON) and a metric the row lacks become null."""
-    out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING}}
-    for name in (*METRIC, *(e for e in EXTRAS if e in row)):
-        value = row.get(name)  # a metric not measured (%Opt, %Suc under slip) is null
-        out[name] = None if isinstance(value, float) and value != value else value
-    return out
 
 
 def headline(rows: Sequence[Mapping]) -> str:

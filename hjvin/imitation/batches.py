@@ -15,9 +15,9 @@ from omegaconf import DictConfig
 from torch.utils.data import DataLoader, Sampler
 
 from hjvin.config import check_int, data_params
-from hjvin.datasets import GridData
-from hjvin.gridworld import network_input
-from hjvin.store import load_splits
+from hjvin.data.cache import load_splits
+from hjvin.data.splits import GridData
+from hjvin.worlds.gridworld import network_input
 
 
 @dataclass

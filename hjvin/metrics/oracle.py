@@ -62,11 +62,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hjvin.datasets import GridData
-from hjvin.evaluation import SLIP_SAMPLES, evaluate_policy
-from hjvin.experts import TIE_TOL, expert_policy, goal_distances, optimal_actions
-from hjvin.gridworld import World, shift
-from hjvin.rollout import horizon_of
+from hjvin.data.splits import GridData
+from hjvin.metrics.rollout import horizon_of
+from hjvin.worlds.experts import TIE_TOL, expert_policy, goal_distances, optimal_actions
+from hjvin.worlds.gridworld import World, shift
 
 MAP_CELLS = 1 << 18  # map cells handled together (up to ~400 bytes a cell)
 SOLVE_FLOATS = 1 << 23  # float64 entries of the linear systems solved at once (64 MB)
@@ -339,21 +338,3 @@ def at_horizons(data: GridData, horizon: np.ndarray, recursion) -> np.ndarray:
     out[:, 2] = 1.0 - out[:, 0] - out[:, 1]
     return out
 
-
-def oracle_report(data: GridData, p: float, horizon_factor: float = 2.0,
-                  samples: int = SLIP_SAMPLES, rng: np.random.Generator | None = None) -> dict:
-    """The oracle on a split under slip p: the fraction of starts in the robust safe set,
-    every metric of its policy table from the Monte Carlo slipping rollouts
-    (:func:`hjvin.evaluation.evaluate_policy`: ``success_rate``, ``violation_rate``, their
-    ``*_se`` ...), and the exact probabilities (``exact_*``, means over starts), also among the
-    robust starts alone (``robust_exact_*``; NaN when there are none)."""
-    policy = oracle_policy(data, p)
-    inside = start_inside(data, p)
-    exact = slip_outcome_probabilities(policy, data, horizon_factor, p)
-    row = {"slip": float(p), "robust_start_fraction": float(inside.mean()) if len(inside) else 0.0,
-           **evaluate_policy(policy, data, horizon_factor, p, samples, rng)}
-    for i, name in enumerate(("success", "violation", "timeout")):
-        row[f"exact_{name}_rate"] = float(exact[:, i].mean()) if len(exact) else 0.0
-        row[f"robust_exact_{name}_rate"] = (float(exact[inside, i].mean()) if inside.any()
-                                            else float("nan"))
-    return row

@@ -10,7 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hjvin.gridworld import N_ACTIONS
+from hjvin.worlds.gridworld import N_ACTIONS
 
 
 def lstm_weight(cell: nn.LSTMCell) -> torch.Tensor:
@@ -55,7 +55,7 @@ def map_conv(
 
     Each tap's sum over channels is one batched matmul, the shifted sum of the taps one
     ``F.fold``: on the CPU conv2d with a single output channel is slow in both directions
-    (this is 2.5-5x faster forward plus backward, ``python -m hjvin.bench_gppn --parts``),
+    (this is 2.5-5x faster forward plus backward, ``python -m hjvin.bench.step_gppn --parts``),
     and nothing builds the ``l_h f^2 x N`` patches an unfold would."""
     f = math.isqrt(taps.shape[1])
     cols = torch.bmm(taps.expand(h.shape[0], -1, -1), h)
@@ -82,7 +82,7 @@ class GPPN(nn.Module):
     its step runs fused over whole maps (:func:`lstm_step`).
 
     Defaults: sized for one CPU thread, where 30 epochs of 5000 16x16 maps (K = 20, 8 maps a
-    batch) take about 18 min (``python -m hjvin.bench_gppn``). ``l_h=32``: the paper's 150
+    batch) take about 18 min (``python -m hjvin.bench.step_gppn``). ``l_h=32``: the paper's 150
     costs about 7x the time a step, 64 about 2x. ``kernel=7``: the authors' best F for their
     8-move (Moore) 15x15 mazes at 10k and 100k maps (9 at 25k); 9 costs about 15 % more.
     """

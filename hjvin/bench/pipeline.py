@@ -14,18 +14,17 @@ import time
 import tracemalloc
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
-from pathlib import Path
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hjvin.datamodule import MapCollate
-from hjvin.datasets import DataParams, generate_split
-from hjvin.evaluation import evaluate_policy
-from hjvin.modules import VIN
-from hjvin.rollout import greedy_policy
-from hjvin.store import load_splits
+from hjvin.data.cache import load_splits
+from hjvin.data.splits import DataParams, generate_split
+from hjvin.imitation.batches import MapCollate
+from hjvin.metrics.protocol import evaluate_policy
+from hjvin.metrics.rollout import greedy_policy
+from hjvin.planners.networks import VIN
 
 BENCHES: dict[str, Callable[[argparse.Namespace], None]] = {}
 
@@ -234,7 +233,7 @@ def bench_eval(args: argparse.Namespace) -> None:
 def bench_slip(args: argparse.Namespace) -> None:
     """Slipping rollouts (``eval.slip``): 1000 16x16 test maps x 7 starts x 32 samples, after
     one forward pass per map."""
-    from hjvin.evaluation import expert_table, slip_rng
+    from hjvin.metrics.protocol import expert_table, slip_rng
 
     torch.set_num_threads(args.threads)
     data = load_splits(DataParams(), ("test",), args.data_dir)["test"]
@@ -258,9 +257,9 @@ def bench_slip(args: argparse.Namespace) -> None:
             print(f"{name:<36}{slip:>6g}{median * 1000:>11.0f}{m['success_rate']:>9.3f}"
                   f"{m['violation_rate']:>10.3f}  <= 2000 ms {'ok' if median <= 2 else 'OVER'}")
     # the max-reach limit (exact) and the robust filter, each on top of the evaluation above
-    from hjvin.limit import max_reach_row
-    from hjvin.modules import HJVIN
-    from hjvin.rollout import shielded_policy
+    from hjvin.metrics.limit import max_reach_row
+    from hjvin.metrics.rollout import shielded_policy
+    from hjvin.planners.networks import HJVIN
 
     guard = HJVIN(20)
     for slip in (0.1, 0.3):
@@ -292,11 +291,11 @@ def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float
     from omegaconf import OmegaConf
 
     import hjvin.config  # noqa: F401  (resolvers)
-    from hjvin.datamodule import GridDataModule
-    from hjvin.lit import PlannerModule
+    from hjvin.imitation.batches import GridDataModule
+    from hjvin.imitation.lit import PlannerModule
 
     torch.set_num_threads(1)
-    conf = str(Path(__file__).resolve().parent.parent / "conf")
+    conf = str(hjvin.config.CONF)
     overrides = [f"data.batch_size={maps}", f"data.dir={data_dir}"]
     overrides += [f"model.{k}={v}" for k, v in (("w_init", w_init), ("reward_init", reward_init)) if v]
     with initialize_config_dir(config_dir=conf, version_base="1.3"):
@@ -391,6 +390,3 @@ def main(argv: list[str] | None = None) -> None:
     for name in quick if args.which == "all" else [args.which]:
         BENCHES[name](args)
 
-
-if __name__ == "__main__":
-    main()

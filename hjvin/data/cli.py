@@ -9,19 +9,18 @@ from __future__ import annotations
 
 import errno
 import os
-import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
-from hjvin.atomic import writable_dir
-from hjvin.config import check_argv, check_choice, data_params, one_line_errors
-from hjvin.datasets import SPLITS, GridData
-from hjvin.errors import ConfigError
-from hjvin.store import load_splits
-from hjvin.vin_format import export_vin
+from hjvin.config import CONF, check_choice, data_params, one_line_errors
+from hjvin.core.atomic import writable_dir
+from hjvin.core.errors import ConfigError
+from hjvin.data.cache import load_splits
+from hjvin.data.splits import SPLITS, GridData
+from hjvin.data.vin_format import export_vin
 
 STATS = (  # (row label, GridData.stats() key, format)
     ("domains", "domains", "d"),
@@ -98,12 +97,8 @@ def run(cfg: DictConfig) -> dict[str, GridData]:
     return data
 
 
-@hydra.main(config_path="../conf", config_name="config", version_base="1.3")
+@hydra.main(config_path=str(CONF), config_name="config", version_base="1.3")
 @one_line_errors
 def main(cfg: DictConfig) -> None:
     run(cfg)
 
-
-if __name__ == "__main__":
-    check_argv(sys.argv[1:])
-    main()

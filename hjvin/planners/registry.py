@@ -6,7 +6,7 @@ A config file holds one node named after the planner::
     gppn:
       display: GPPN            # its name in logs, tables and figures
       role: scratch            # scratch: trained from its init | transfer: built from `source`
-      net: {_target_: hjvin.gppn.GPPN, k: ${model.k}, ...}
+      net: {_target_: hjvin.planners.gppn.GPPN, k: ${model.k}, ...}
       # transfer only: source (a scratch planner) and transfer (a Lightning callback that
       # receives source_checkpoint=... and prepares the net before training)
       optim: {}                # overrides of the global optim.* for this planner
@@ -26,7 +26,7 @@ import hydra
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
-from hjvin.errors import ConfigError
+from hjvin.core.errors import ConfigError
 
 ROLES = ("scratch", "transfer")
 

@@ -1,0 +1,83 @@
+"""The metric schema: what a result row holds, the evaluation splits and the reference rows.
+Plain Python, so that the tables and figures read it without importing torch."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping
+from dataclasses import dataclass
+
+from hjvin.core.errors import ConfigError
+
+EVAL_SPLITS = ("test", "detour")  # the thesis' Case I (Table 4.1) and Case II (Table 4.2)
+EXPERT = "expert"  # the sanity row: the Dijkstra expert must score success 1
+ORACLE = "oracle"  # under slip: the exact robust oracle on the true map (hjvin/metrics/oracle.py)
+LIMIT = "max_reach"  # under slip: the exact max-reach limit (hjvin/metrics/limit.py), no policy table
+# rows from the true map: display names
+REFERENCES = {EXPERT: "Expert", ORACLE: "Robust oracle", LIMIT: "Max-reach limit"}
+
+
+@dataclass(frozen=True)
+class Metric:
+    name: str  # key in result rows and metrics.json
+    display: str  # column header in tables and plots
+    rate: bool  # a fraction in [0, 1], shown in percent
+
+
+METRICS = (
+    Metric("accuracy", "Testing accuracy", True),
+    Metric("optimal_accuracy", "Optimal-action accuracy", True),
+    Metric("success_rate", "Success rate", True),
+    Metric("violation_rate", "Safety violation rate", True),
+    Metric("timeout_rate", "Timeout rate", True),
+    Metric("path_ratio", "Path ratio", False),  # successful paths' cost / the expert's
+    # the GPPN paper's (Lee et al. 2018) %Opt and %Suc: over every free cell that reaches the
+    # goal, not the split's starts and labels (:func:`every_cell`; without slip only)
+    Metric("optimal_all", "%Opt (every free cell)", True),
+    Metric("success_all", "%Suc (every free cell)", True),
+    # the safety filter (hjvin/planners/shield.py): the share of decisions along the rollouts where it
+    # changed the planner's move, and where it allowed no move (the fallback kept the argmax)
+    Metric("intervention_rate", "Filter interventions", True),
+    Metric("fallback_rate", "Filter fallbacks", True),
+    # a safety value against the true map (:func:`hjvin.planners.shield.margin_errors`): an HJ-VIN row's
+    # own margin l, a filtered row's filter value
+    Metric("margin_false_safe", "Margin false-safe", True),
+    Metric("margin_false_unsafe", "Margin false-unsafe", True),
+    Metric("margin_false_safe_goal", "Margin false-safe (goal)", True),
+    Metric("margin_false_unsafe_goal", "Margin false-unsafe (goal)", True),
+    Metric("n_trajectories", "Rollouts", False),
+)
+METRIC = {m.name: m for m in METRICS}
+HEADLINE = ("accuracy", "success_rate", "violation_rate")  # the thesis' three columns
+# What a result row ran at, beside its model and split: the evaluated maps' grid size and the
+# K the planners planned with (the expert's row: the planners' common K, so that it belongs to
+# that evaluation). A row is identified by all four.
+SETTING = ("grid_size", "k")
+ROW_KEY = ("model", "split", *SETTING, "slip")  # a run evaluates under eval.slip and eval.slips
+# Carried in result rows (and metrics.json) beside the schema, not averaged by the tables: the
+# slip the rollouts ran under, the Monte Carlo rollouts per start (1 at slip 0, where a rollout
+# is deterministic), and each rate's standard error over starts
+# (docs/method.md#slip-and-the-robust-oracle).
+# The oracle's row adds the fraction of starts inside the robust safe set.
+STANDARD_ERRORS = ("success_se", "violation_se", "timeout_se")
+EXTRAS = ("slip", "slip_samples", *STANDARD_ERRORS, "robust_start_fraction")
+SLIP_SAMPLES = 32  # eval.slip_samples' default
+SHIELD_SUFFIX = "+shield"  # a planner under eval.shield: its result rows' model key is name + this
+
+
+def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) -> tuple[str, ...]:
+    """A list of evaluation splits from config key ``key``, checked (one-line ConfigError)."""
+    splits = tuple(value or ())
+    if (not splits and not empty_ok) or any(s not in EVAL_SPLITS for s in splits):
+        kind = "list" if empty_ok else "non-empty list"
+        raise ConfigError(f"{key}={list(splits)}: must be a {kind} of {', '.join(EVAL_SPLITS)}")
+    return splits
+
+
+def json_row(row: Mapping) -> dict:
+    """A result row with exactly the schema's keys, then those of ``EXTRAS`` it has; NaN (not
+    JSON) and a metric the row lacks become null."""
+    out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING}}
+    for name in (*METRIC, *(e for e in EXTRAS if e in row)):
+        value = row.get(name)  # a metric not measured (%Opt, %Suc under slip) is null
+        out[name] = None if isinstance(value, float) and value != value else value
+    return out
