@@ -19,6 +19,7 @@ paths:
 export:           # python -m hjvin.data export.split=test export.path=FILE.npz
   split: test
   path: null
+  with_train: false # also write the training split (arr_0..3), as the public files hold both halves
 
 hydra:
   run:

@@ -217,3 +217,53 @@ def test_missing_file_and_bad_part(tmp_path):
     write_vin(tmp_path / "hand.npz", [image] * len(rows), rows)
     with pytest.raises(ConfigError, match="part='val'"):
         import_vin(tmp_path / "hand.npz", World(), "val")
+
+
+# ---------------------------------------------------------------- export at scale
+
+
+def test_streamed_export_writes_what_savez_would_in_bounded_memory(tmp_path, monkeypatch):
+    """Chunks of one sample each: the arrays equal an independent per-sample construction
+    (np.savez_compressed of images built sample by sample), and the peak memory of the export
+    stays far below one whole X."""
+    import dataclasses
+    import tracemalloc
+
+    from hjvin.data import vin_format
+
+    train, test, _ = small_splits()
+    monkeypatch.setattr(vin_format, "CHUNK_BYTES", 1)
+    m = len(test.pair_map)
+    want_x = np.zeros((m, 2, 8, 8), np.float32)
+    for j, k in enumerate(test.pair_map):
+        want_x[j, 0] = test.obstacles[k]
+        want_x[j, 1][tuple(test.goals[k])] = 10
+    ref = tmp_path / "ref.npz"
+    np.savez_compressed(ref, arr_4=want_x)
+    export_vin(tmp_path / "x.npz", None, test)
+    with np.load(tmp_path / "x.npz") as f, np.load(ref) as r:
+        assert sorted(f.files) == [f"arr_{i}" for i in range(4, 8)]
+        np.testing.assert_array_equal(f["arr_4"], r["arr_4"])
+        np.testing.assert_array_equal(f["arr_7"][:, 0], test.pair_action)
+    assert_same_data(import_vin(tmp_path / "x.npz", World(), "test"), test)
+    # memory: 400 copies of the split's pairs (20 000 samples, 10 MB of X) in 64 KiB chunks
+    monkeypatch.setattr(vin_format, "CHUNK_BYTES", 64 << 10)
+    big = dataclasses.replace(test, pair_map=np.tile(test.pair_map, 400),
+                              pair_pos=np.tile(test.pair_pos, (400, 1)),
+                              pair_action=np.tile(test.pair_action, 400))
+    tracemalloc.start()
+    export_vin(tmp_path / "big.npz", None, big)
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    x_bytes = len(big.pair_map) * 2 * 8 * 8 * 4
+    assert peak < x_bytes / 5, (peak, x_bytes)  # S1, S2, labels (480 KB) are written whole
+
+
+def test_an_import_that_cannot_fit_is_one_line(tmp_path, monkeypatch):
+    from hjvin.data import vin_format
+
+    train, test, _ = small_splits()
+    export_vin(tmp_path / "x.npz", train, test)
+    monkeypatch.setattr(vin_format, "free_memory", lambda: 1000)
+    with pytest.raises(ConfigError, match=r"arr_4 \(\d+ x 2 x 8 x 8 float32\) needs .* GiB"):
+        import_vin(tmp_path / "x.npz", World(), "test")

@@ -2,7 +2,8 @@
 statistics, and with ``export.path=FILE.npz`` write one split in the public VIN's format.
 
 Which splits: ``+data.splits=[train,test]`` (default: all four). Which one to export:
-``export.split=test|val|detour|train`` (written beside train, as the public files hold both).
+``export.split=test|val|detour|train``: that split alone (arr_4..7; train is arr_0..3), or with
+``export.with_train=true`` beside the training split, as the public files hold both halves.
 """
 
 from __future__ import annotations
@@ -15,12 +16,12 @@ import hydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
-from hjvin.config import CONF, check_choice, data_params, one_line_errors
+from hjvin.config import CONF, check_bool, check_choice, data_params, one_line_errors
 from hjvin.core.atomic import writable_dir
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
 from hjvin.data.splits import SPLITS, GridData
-from hjvin.data.vin_format import export_vin
+from hjvin.data.vin_format import export_bytes, export_vin
 
 STATS = (  # (row label, GridData.stats() key, format)
     ("domains", "domains", "d"),
@@ -48,8 +49,9 @@ def check_splits(cfg: DictConfig) -> tuple[str, ...]:
     return tuple(s for s in SPLITS if s in names)
 
 
-def export_error(path: str | Path, err: OSError) -> ConfigError:
-    return ConfigError(f"export.path={str(path)!r}: cannot write the file ({err.strerror or err})")
+def export_error(path: str | Path, err: OSError, more: str = "") -> ConfigError:
+    return ConfigError(f"export.path={str(path)!r}: cannot write the file "
+                       f"({err.strerror or err}{more})")
 
 
 def check_export_path(path: str | Path) -> None:
@@ -82,18 +84,26 @@ def run(cfg: DictConfig) -> dict[str, GridData]:
     wanted = set(shown)
     if export_path is not None:
         export_split = check_choice(cfg, "export.split", SPLITS)
+        with_train = check_bool(cfg, "export.with_train")
         check_export_path(export_path)
-        wanted |= {"train", export_split}
+        halves = {"train"} if export_split == "train" else {export_split} | (
+            {"train"} if with_train else set())
+        wanted = (wanted if OmegaConf.select(cfg, "data.splits") is not None else set()) | halves
+        shown = tuple(s for s in SPLITS if s in wanted)
     data = load_splits(params, tuple(s for s in SPLITS if s in wanted), cfg.data.dir)
     print(stats_table({s: data[s] for s in shown}))
     if export_path is not None:
+        train = data["train"] if "train" in halves else None
+        other = data[export_split] if export_split != "train" else None
         try:
-            export_vin(export_path, data["train"], data[export_split])
+            export_vin(export_path, train, other)
         except OSError as err:  # whatever the check could not foresee, e.g. a full disk
-            raise export_error(export_path, err) from err
-        print(f"exported train ({len(data['train'].pair_map)} samples, arr_0..3) and "
-              f"{export_split} ({len(data[export_split].pair_map)} samples, arr_4..7) "
-              f"to {export_path}")
+            size = export_bytes(train, other) / 2**30
+            raise export_error(export_path, err, f"; the export is {size:.1f} GiB "
+                               "uncompressed") from err
+        parts = [f"{name} ({len(d.pair_map)} samples, {arrays})" for name, d, arrays in
+                 (("train", train, "arr_0..3"), (export_split, other, "arr_4..7")) if d is not None]
+        print(f"exported {' and '.join(parts)} to {export_path}")
     return data
 
 

@@ -4,12 +4,20 @@ public PyTorch VIN's make_training_data.py, one 2 x H x W image per (state, acti
 Layout: ``arr_0..arr_3`` = train X, S1, S2, labels; ``arr_4..arr_7`` = the same for test.
 X is ``M x 2 x H x W`` float (channel 0 obstacles 1 / free 0, channel 1 10 at the goal, 0
 elsewhere); S1 = row, S2 = col and labels = action index (N S E W NE NW SE SW), each
-``M x 1`` as the public script writes them (``M`` is accepted too).
+``M x 1`` as the public script writes them (``M`` is accepted too). A file may hold one half
+only: an evaluation split alone is arr_4..arr_7, the training split alone arr_0..arr_3.
+
+The export streams each array into the archive in chunks of about :data:`CHUNK_BYTES`, so its
+memory stays bounded at any size (the format repeats a whole image per sample: 64x64 detours are
+34 GiB uncompressed); an import that would not fit in memory is refused in one line.
 """
 
 from __future__ import annotations
 
 import logging
+import os
+import zipfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -29,23 +37,74 @@ from hjvin.worlds.gridworld import DELTAS, N_ACTIONS, World, network_input
 log = logging.getLogger(__name__)
 
 PARTS = {"train": 0, "test": 4}  # index of the part's X array
+CHUNK_BYTES = 64 << 20  # the export writes X this many bytes at a time
 
 
 def vin_arrays(data: GridData) -> list[np.ndarray]:
     """X ``M x 2 x H x W`` float32, S1, S2, labels ``M x 1`` int64: one row per labelled pair,
-    in the split's pair order (grouped by trajectory, in path order)."""
-    x = network_input(data.obstacles, data.goals)[data.pair_map]  # the format's per-sample copies
+    in the split's pair order (grouped by trajectory, in path order). All in memory: for small
+    splits and tests; :func:`export_vin` streams the same arrays."""
+    return [np.concatenate(list(chunks)) for _, _, chunks in _part(data)]
+
+
+def _part(data: GridData) -> list[tuple[tuple[int, ...], np.dtype, Iterator[np.ndarray]]]:
+    """The four arrays of one half as (shape, dtype, chunks): X is cut into pieces of about
+    :data:`CHUNK_BYTES` from one image per map (the format's per-sample copies are made one
+    chunk at a time)."""
+    images = network_input(data.obstacles, data.goals)
+    m = len(data.pair_map)
+    step = max(1, CHUNK_BYTES // max(1, images[0].nbytes))
     pos = data.pair_pos.astype(np.int64)
-    return [x, pos[:, :1], pos[:, 1:], data.pair_action.astype(np.int64)[:, None]]
+
+    def x_chunks():
+        for i in range(0, m, step):
+            yield images[data.pair_map[i:i + step]]
+
+    def whole(a):
+        yield a
+
+    return [((m, *images.shape[1:]), np.dtype(np.float32), x_chunks()),
+            ((m, 1), np.dtype(np.int64), whole(pos[:, :1])),
+            ((m, 1), np.dtype(np.int64), whole(pos[:, 1:])),
+            ((m, 1), np.dtype(np.int64), whole(data.pair_action.astype(np.int64)[:, None]))]
 
 
-def export_vin(path: str | Path, train: GridData, other: GridData) -> None:
-    """Write ``train`` as arr_0..arr_3 and ``other`` (the evaluation split) as arr_4..arr_7,
-    through a temporary file renamed into place."""
+def export_bytes(*splits: GridData | None) -> int:
+    """The uncompressed size of an export of these splits, in bytes."""
+    total = 0
+    for data in splits:
+        if data is not None:
+            total += len(data.pair_map) * (2 * data.obstacles[0].size * 4 + 3 * 8)
+    return total
+
+
+def export_vin(path: str | Path, train: GridData | None, other: GridData | None) -> None:
+    """Write ``train`` as arr_0..arr_3 and ``other`` (the evaluation split) as arr_4..arr_7
+    (either may be None: a file of one half), compressed as ``np.savez_compressed`` does,
+    streamed chunk by chunk through a temporary file renamed into place."""
+    if train is None and other is None:
+        raise ValueError("export_vin: nothing to export")
     path = Path(path)
-    arrays = {f"arr_{i}": a for i, a in enumerate(vin_arrays(train) + vin_arrays(other))}
-    with atomic_path(path) as tmp, open(tmp, "wb") as f:
-        np.savez_compressed(f, **arrays)
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED,
+                                                   allowZip64=True) as archive:
+        for data, at in ((train, PARTS["train"]), (other, PARTS["test"])):
+            if data is None:
+                continue
+            for i, (shape, dtype, chunks) in enumerate(_part(data)):
+                with archive.open(f"arr_{at + i}.npy", "w", force_zip64=True) as f:
+                    np.lib.format.write_array_header_1_0(
+                        f, {"descr": np.lib.format.dtype_to_descr(dtype), "fortran_order": False,
+                            "shape": shape})
+                    for chunk in chunks:
+                        f.write(np.ascontiguousarray(chunk, dtype=dtype).tobytes())
+
+
+def free_memory() -> int:
+    """Bytes of memory available now (the whole physical memory where that is not known)."""
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return 1 << 62
 
 
 def import_vin(path: str | Path, world: World, part: str = "test") -> GridData:
@@ -135,6 +194,7 @@ def _read(path: Path, at: int) -> list[np.ndarray]:
                     f"{path}: not a VIN-format file: missing {', '.join(missing)} "
                     f"(it has {', '.join(f.files) or 'no arrays'})"
                 )
+            _check_fits(path, f.zip, names[0])
             return [f[n] for n in names]
     except (ConfigError, FileNotFoundError):
         raise
@@ -143,6 +203,21 @@ def _read(path: Path, at: int) -> list[np.ndarray]:
     except Exception as err:  # unreadable: not a zip, damaged, pickled objects
         msg = str(err).splitlines()[0] if str(err) else type(err).__name__
         raise ConfigError(f"{path}: not a VIN-format file: {msg}") from None
+
+
+def _check_fits(path: Path, archive: zipfile.ZipFile, name: str) -> None:
+    """Refuse in one line an X array that would not fit in the memory available now."""
+    with archive.open(f"{name}.npy") as f:
+        read = {(1, 0): np.lib.format.read_array_header_1_0,
+                (2, 0): np.lib.format.read_array_header_2_0}.get(np.lib.format.read_magic(f))
+        if read is None:  # a header version numpy reads but we do not: let np.load judge
+            return
+        shape, _, dtype = read(f)
+    need = int(np.prod(shape, dtype=np.int64)) * dtype.itemsize
+    if need > free_memory():
+        raise ConfigError(f"{path}: its {name} ({' x '.join(map(str, shape))} {dtype}) needs "
+                          f"{need / 2**30:.1f} GiB of memory; {free_memory() / 2**30:.1f} GiB "
+                          "are free")
 
 
 def _problem(x, s1, s2, labels) -> str | None:
