@@ -55,16 +55,121 @@ def run_name(name: Any) -> str:
 
 
 def check_argv(argv: list[str]) -> None:
-    """Refuse, with one line and exit 2, a command-line ``name=`` that :func:`run_name` refuses,
-    before Hydra resolves ``hydra.run.dir`` (and prints its own traceback) or makes a folder."""
-    for word in argv:
-        key, sep, value = word.partition("=")
-        if sep and key.lstrip("+~") == "name":
-            try:
+    """Refuse, with one line and exit 2, before Hydra makes a folder or prints a traceback: a
+    ``name=`` that :func:`run_name` refuses, and an override of a key the config lacks or a
+    ``+key`` it does not read (:func:`check_overrides`)."""
+    try:
+        for word in argv:
+            key, sep, value = word.partition("=")
+            if sep and key.lstrip("+~") == "name":
                 run_name(value)
-            except ConfigError as err:
-                print(f"error: {err}", file=sys.stderr)
-                sys.exit(2)
+        check_overrides(argv)
+    except ConfigError as err:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2)
+
+
+# keys no config file sets that the code reads when given (``+data.splits=[test]``)
+OPTIONAL_KEYS = ("data.splits", "data.world")
+
+
+def _first_values(argv: list[str]) -> list | None:
+    """The command line's overrides, a sweep's first value in place of the sweep, or None when
+    the line holds Hydra's own flags (``--help``, ``--cfg``, ``-cn``: Hydra answers those)."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    if any(a.startswith("-") and a not in ("-m", "--multirun") for a in argv):
+        return None
+    words = [a for a in argv if not a.startswith("-")]
+    parser, parsed = OverridesParser.create(), []
+    for word in words:
+        try:
+            parsed += parser.parse_overrides([word])
+        except OverrideParseException:
+            raise ConfigError(f"{word}: not an override Hydra can read (KEY=VALUE; quote a "
+                              "value with spaces or ;$()[]{}, e.g. name='a b')") from None
+    out = []
+    for o in parsed:
+        if o.key_or_group.startswith("hydra.") or o.key_or_group == "hydra":
+            continue
+        value = (next(iter(o.sweep_string_iterator()), "") if o.is_sweep_override()
+                 else o.get_value_element_as_str())
+        prefix = {"ADD": "+", "FORCE_ADD": "++", "DEL": "~"}.get(o.type.name, "")
+        out.append((o, f"{prefix}{o.key_or_group}" + ("" if o.type.name == "DEL" else f"={value}")))
+    return out
+
+
+def _did_you_mean(word: str, options) -> str:
+    import difflib
+
+    close = difflib.get_close_matches(word, [str(o) for o in options], n=1, cutoff=0.6)
+    return f" (did you mean {close[0]}?)" if close else ""
+
+
+def check_overrides(argv: list[str]) -> None:
+    """Compose the config as Hydra will, and refuse in one line (a ConfigError) an override of a
+    key that does not exist (Hydra's own message is a paragraph and exit 1), a config group
+    option that does not exist, and a ``+key=value`` for a key no config file holds and the code
+    does not read (:data:`OPTIONAL_KEYS`): Hydra would add it and the run would ignore it. Each
+    says "did you mean" for a near miss."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.errors import ConfigCompositionException, MissingConfigException
+
+    items = _first_values(argv)
+    if not items:
+        return
+    groups = {d.name for d in CONF.iterdir() if d.is_dir()}
+    GlobalHydra.instance().clear()
+    with initialize_config_dir(str(CONF), version_base="1.3"):
+        try:
+            cfg = compose("config", overrides=[line for _, line in items])
+        except MissingConfigException as err:
+            group = next((g for g in groups if f"'{g}/" in str(err)), None)
+            bad = next((line for o, line in items if o.key_or_group.split("@")[0] == group), "")
+            options = sorted(p.stem for p in (CONF / group).glob("*.yaml")) if group else []
+            value = bad.partition("=")[2]
+            raise ConfigError(f"{bad}: no such {group} (one of {', '.join(options)})"
+                              f"{_did_you_mean(value, options)}" if group else
+                              str(err).splitlines()[0]) from None
+        except ConfigCompositionException as err:
+            text = str(err)
+            key = text.split("'")[1] if text.startswith("Could not override '") else None
+            if key is None:
+                raise ConfigError(text.splitlines()[0]) from None
+            line = next((line for o, line in items if o.key_or_group == key), key)
+            if key in groups:
+                raise ConfigError(f"{line}: {key} is a config group no default names; add it "
+                                  f"with +{line.lstrip('+')}") from None
+            rest = [ln for o, ln in items if o.key_or_group != key]
+            raise ConfigError(f"{line}: the config has no key {key}"
+                              f"{_near_key(rest, key)}") from None
+        for o, line in items:
+            key = o.key_or_group
+            if o.type.name != "ADD" or key in groups or key.split("@")[0] in groups \
+                    or key in OPTIONAL_KEYS:
+                continue
+            rest = [ln for other, ln in items if other is not o]
+            raise ConfigError(f"{line}: no config file has {key}, so the run would ignore it"
+                              f"{_near_key(rest, key, cfg)}")
+
+
+def _near_key(overrides: list[str], key: str, cfg: DictConfig | None = None) -> str:
+    """" (did you mean model.k?)" for the nearest sibling of ``key`` in the config composed
+    with ``overrides`` (the others of the command line), or ""."""
+    from hydra import compose
+
+    parent, _, leaf = key.rpartition(".")
+    try:
+        base = compose("config", overrides=overrides)
+    except Exception:
+        base = cfg
+    node = OmegaConf.select(base, parent) if parent and base is not None else base
+    if not isinstance(node, DictConfig):
+        return ""
+    hint = _did_you_mean(leaf, [k for k in node.keys() if k != leaf])
+    return hint.replace("mean ", f"mean {parent}.") if parent and hint else hint
 
 
 for _name, _fn in (("k_for_grid", k_for_grid), ("k_for_maze", k_for_maze),
