@@ -14,9 +14,9 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from hjvin.core.errors import ConfigError
-from hjvin.data.splits import TIE_BREAKS, WORLDS, DataParams
+from hjvin.data.splits import TIE_BREAKS, DataParams
 from hjvin.metrics.schema import check_splits
-from hjvin.worlds.mazes import free_cells, maze_maps_bound
+from hjvin.worlds.kinds import kind_names, map_kind
 
 CONF = Path(__file__).resolve().parent.parent / "conf"  # the Hydra config tree of every entry point
 
@@ -233,12 +233,13 @@ def check_bool(cfg: DictConfig, key: str) -> bool:
 
 
 def check_world(cfg: DictConfig) -> str:
-    """``data.world``: obstacles (also when absent: conf/world/obstacles.yaml sets no key, so
-    the configs from before the key existed are unchanged) or maze."""
+    """``data.world``: a map kind of :mod:`hjvin.worlds.kinds`; obstacles when absent
+    (conf/world/obstacles.yaml sets no key, so the configs from before the key existed are
+    unchanged)."""
     value = OmegaConf.select(cfg, "data.world", default="obstacles", throw_on_missing=False)
-    if value not in WORLDS:
-        raise ConfigError(f"data.world={value!r}: must be one of {', '.join(WORLDS)} "
-                          "(world=maze picks the maze world's config)")
+    if value not in kind_names():
+        raise ConfigError(f"data.world={value!r}: must be one of {', '.join(kind_names())} "
+                          "(world=NAME picks that world's config in conf/world/)")
     return value
 
 
@@ -246,9 +247,8 @@ def data_params(cfg: DictConfig) -> DataParams:
     """Validate the ``data`` node and build the parameters that determine the splits."""
     size = check_int(cfg, "data.grid_size", 8, 64)
     world = check_world(cfg)
-    # no path on the grid is longer than its interior free cells allow (a maze's free cells
-    # are a tree of a fixed number of cells)
-    longest = free_cells(size) - 1 if world == "maze" else (size - 2) ** 2 - 1
+    kind = map_kind(world)
+    longest = kind.longest_path(size)  # no path on a map of this kind is longer
     params = DataParams(
         seed=check_int(cfg, "data.seed", 0),
         grid_size=size,
@@ -275,16 +275,15 @@ def data_params(cfg: DictConfig) -> DataParams:
         if need > longest:
             raise ConfigError(
                 f"{key}={get(cfg, key)!r}: asks for detours of at least {need:g} moves, but "
-                f"no path on a {size}x{size} {'maze' if world == 'maze' else 'grid'} has more "
-                f"than {longest}"
+                f"no path on a {size}x{size} {kind.noun} has more than {longest}"
             )
-    if world == "maze":  # small mazes are few: splits of distinct maps may not exist
-        most = maze_maps_bound(size)
+    if kind.maps_bound is not None:  # e.g. small mazes are few: distinct maps may not exist
+        most = kind.maps_bound(size)
         wanted = params.n_train + params.n_val + max(params.n_test, params.n_detour)
         if wanted > most:
             raise ConfigError(
-                f"data.grid_size={size}: at most {most:.0f} distinct {size}x{size} mazes with a "
-                f"goal exist, but data.n_train + n_val + max(n_test, n_detour) = {wanted} "
+                f"data.grid_size={size}: at most {most:.0f} distinct {size}x{size} {kind.noun}s "
+                f"with a goal exist, but data.n_train + n_val + max(n_test, n_detour) = {wanted} "
                 "distinct maps are wanted: use fewer maps or a larger grid")
     return params
 

@@ -172,7 +172,7 @@ def test_vin_export_of_a_maze_split_round_trips(maze_splits, capsys):
     params, splits, out = maze_splits
     path = out / "maze-vin.npz"
     cfg = make_cfg(*MAZE15, f"data.dir={out / 'data'}", f"export.path={path}", "export.split=test",
-                   "+data.splits=[test]")
+                   "export.with_train=true", "+data.splits=[test]")
     data_cli.run(cfg)  # `python -m hjvin.data world=maze export.path=...`, from the cache
     assert "obstacle density" in capsys.readouterr().out
     for part, want in (("train", splits["train"]), ("test", splits["test"])):

@@ -23,8 +23,8 @@ from hjvin.worlds.experts import (
     rollout_expert,
     sample_starts,
 )
-from hjvin.worlds.gridworld import World, generate_maps
-from hjvin.worlds.mazes import MAZE_VERSION, generate_mazes
+from hjvin.worlds.gridworld import World
+from hjvin.worlds.kinds import MapKind, kind_names, map_kind
 
 SPLITS = ("train", "val", "test", "detour")
 GENERATOR_VERSION = 1  # bump when generation changes: it is part of every cache key
@@ -36,8 +36,6 @@ DRAW_BATCH = (64, 20000)
 # held at once; maps are judged and labelled this many at a time
 CHUNK_CELLS = 1 << 20
 TIE_BREAKS = ("first", "random")  # data.tie_break: which optimal action the expert takes
-# data.world: random squares (the public VIN's maps) or perfect mazes (docs/method.md#mazes)
-WORLDS = ("obstacles", "maze")
 
 
 @dataclass(frozen=True)
@@ -51,7 +49,7 @@ class DataParams:
     n_test: int = 1000
     n_detour: int = 1000
     paths_per_domain: int = 7
-    world_kind: str = "obstacles"  # data.world: or "maze", docs/method.md#mazes
+    world_kind: str = "obstacles"  # data.world: a map kind of hjvin.worlds.kinds (maze, ...)
     max_obstacles: int = 50
     max_obstacle_size: int = 2
     corner_cutting: bool = True
@@ -64,12 +62,17 @@ class DataParams:
     def __post_init__(self):
         if self.tie_break not in TIE_BREAKS:
             raise ConfigError(f"data.tie_break={self.tie_break!r}: must be one of {', '.join(TIE_BREAKS)}")
-        if self.world_kind not in WORLDS:
-            raise ConfigError(f"data.world={self.world_kind!r}: must be one of {', '.join(WORLDS)}")
+        if self.world_kind not in kind_names():
+            raise ConfigError(f"data.world={self.world_kind!r}: must be one of "
+                              f"{', '.join(kind_names())}")
 
     def world(self) -> World:
         """The rules the split is generated, labelled and judged under."""
         return World(corner_cutting=self.corner_cutting)
+
+    def map_kind(self) -> MapKind:
+        """The kind of map the split draws (``data.world``)."""
+        return map_kind(self.world_kind)
 
     def split_size(self, split: str) -> int:
         if split not in SPLITS:
@@ -80,11 +83,12 @@ class DataParams:
         keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}
         if self.tie_break == "first":  # the splits from before the key existed: their keys stay
             del keyed["tie_break"]
-        if self.world_kind == "obstacles":  # likewise
+        kind = self.map_kind()
+        if not kind.keyed_by_name:  # the obstacles world: likewise
             del keyed["world_kind"]
-        else:  # a maze has no squares to draw; its generator has a version of its own
+        if not kind.obstacle_counts:  # e.g. a maze has no squares to draw
             del keyed["max_obstacles"], keyed["max_obstacle_size"]
-            keyed["maze_version"] = MAZE_VERSION
+        keyed.update(kind.key_entries())  # its generator's version, if it has one
         if split != "detour":  # the detour criterion does not change the general splits
             keyed = {k: v for k, v in keyed.items() if not k.startswith("detour_")}
         keyed.update(split=split, n=self.split_size(split), version=GENERATOR_VERSION)
@@ -174,7 +178,7 @@ def detour_cells(
 
 def draw_batch(params: DataParams, split: str, still_wanted: int) -> int:
     """Maps drawn in the next round: the maps still wanted x the draws one kept map takes on
-    average, within DRAW_BATCH (generate_maps bounds its own temporaries)."""
+    average, within DRAW_BATCH (the kinds' generators bound their own temporaries)."""
     lo, hi = DRAW_BATCH
     return int(min(max(lo, still_wanted * DRAWS_PER_KEPT[split]), hi))
 
@@ -201,13 +205,14 @@ def generate_split(
     parts: list[tuple] = []
     kept = draws = 0
     max_draws = params.max_draws_factor * n_wanted
-    maze = params.world_kind == "maze"
+    kind = params.map_kind()
     while kept < n_wanted:
         if draws >= max_draws:
             raise ConfigError(
                 f"split {split!r}: only {kept} of {n_wanted} maps qualified in {draws} draws "
                 f"(data.grid_size={params.grid_size}, "
-                + ("data.world=maze, " if maze else f"data.max_obstacles={params.max_obstacles}, ")
+                + (f"data.max_obstacles={params.max_obstacles}, " if kind.obstacle_counts
+                   else f"data.world={kind.name}, ")
                 + (
                     "data.detour.*" if detour
                     else f"data.paths_per_domain={params.paths_per_domain}"
@@ -215,12 +220,7 @@ def generate_split(
                 + "): relax the criterion or raise data.max_draws_factor"
             )
         batch = draw_batch(params, split, n_wanted - kept)
-        if maze:
-            obstacles, goals = generate_mazes(batch, params.grid_size, rng)
-        else:
-            obstacles, goals = generate_maps(
-                batch, params.grid_size, params.max_obstacles, params.max_obstacle_size, rng
-            )
+        obstacles, goals = kind.draw(batch, params.grid_size, params, rng)
         draws += batch
         digests = _digests(obstacles, goals)
         for lo in range(0, batch, per):  # maps are taken in order: judge them a chunk at a time

@@ -7,6 +7,9 @@ random unvisited neighbour room, or backtracks when there is none, so the free c
 spanning tree of the rooms. Every other cell is wall, the outer ring included. On an even size
 the maze is that of the odd size one below it, and the last row and column stay wall.
 
+Registered as the map kind ``maze`` (:mod:`hjvin.worlds.kinds`); its cache keys leave out the
+obstacle squares and carry ``maze_version``.
+
 Pure numpy, vectorised across mazes: a depth-first search on R rooms makes exactly 2R - 1 stack
 operations (R - 1 pushes, R pops) whatever the maze, so all mazes drawn together advance in lockstep,
 one vector step per operation.
@@ -17,6 +20,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from hjvin.worlds.kinds import MapKind, register
 
 # bump when the mazes drawn from a seed change: it is part of every maze cache key
 MAZE_VERSION = 1
@@ -114,3 +119,16 @@ def generate_mazes(n: int, size: int, rng: np.random.Generator) -> tuple[np.ndar
     goal_flat = np.argmax(flat & (rank == pick[:, None]), axis=1)
     goals = np.stack(np.divmod(goal_flat, size), axis=1).astype(np.int64)
     return ~free, goals
+
+
+def longest_path(size: int) -> int:
+    """No path is longer than a maze's free cells (a fixed number: a tree of them) allow."""
+    return free_cells(size) - 1
+
+
+def _draw(n: int, size: int, params, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:
+    return generate_mazes(n, size, rng)
+
+
+KIND = register(MapKind(name="maze", draw=_draw, longest_path=longest_path,
+                        maps_bound=maze_maps_bound, version=MAZE_VERSION, noun="maze"))
