@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -29,6 +30,7 @@ from hjvin.metrics.schema import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERE
 from hjvin.reporting import collect
 from hjvin.reporting.pictures import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
 from hjvin.reporting.run_record import best_checkpoint
+from hjvin.reporting.specs import spec_for, table_sweeps
 from hjvin.worlds.gridworld import DELTAS, network_input
 
 SEARCHED_MAPS = 200  # figs. 4.1/4.2 choose their instances among the first maps of a split
@@ -281,31 +283,39 @@ def _maps(sub: GridData, trajs: list[int]) -> str:
 # ---------------------------------------------------------------- sweep plots
 
 def sweep_figures(roots: Sequence[str], out: Path) -> list[Path]:
-    """sweep_<key>.png for every SWEEP_KEY with several values among ok runs that agree on
-    every other varying config key but those that follow it (in a grid sweep K and the obstacle
-    count follow the size: they label its ticks, and make no K plot). Where several such sets of
-    runs exist, the one with the most values of the key is drawn. Only rows at their run's own
-    grid size and K count (not those of eval.plan_sizes)."""
+    """sweep_<key>.png for every key an experiment sweeps (hjvin/reporting/specs.py: declared,
+    or clearly what its runs vary), from its ok runs alone: those that agree on every other
+    varying key but those that follow it (in a grid sweep K and the obstacle count follow the
+    size: they label its ticks, and make no K plot). Where several such sets of runs exist, the
+    one with the most values of the key is drawn; where several experiments sweep one key,
+    each plot is sweep_<key>_<experiment>.png. Only rows at their run's own grid size and K
+    count (not those of eval.plan_sizes)."""
     df, _ = collect.load_runs(roots)
     ok = df[(df["status"] == "ok") & df["model"].notna() & ~df["model"].isin(list(REFERENCES))
             & df["native"] & df["own_slip"]]
-    if ok.empty:
-        return []
     config_keys = [c for c in ok.columns if c not in (*collect.RUN_COLUMNS, *collect.RESULT_COLUMNS)]
-    varying = collect.varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
-    stats = collect.aggregate(ok, varying)  # mean and std over seeds per config, model and split
+    plots = []
+    for experiment, runs in ok.groupby("experiment", sort=True):
+        configs = runs.drop_duplicates("run_dir")
+        varying = collect.varying_keys(configs[config_keys].to_dict("records"))
+        spec = spec_for(str(experiment), configs["preset"], configs, varying)
+        stats = collect.aggregate(runs, varying)  # mean and std over seeds per config, model, split
+        for key, follow in table_sweeps(spec, stats, varying):
+            others = [k for k in varying if k != key and k not in follow]
+            context = [", ".join(f"{k}={collect.text(row[k])}" for k in others)
+                       for _, row in stats.iterrows()]
+            swept = stats.assign(_context=context, _x=pd.to_numeric(stats[key], errors="coerce"))
+            spread = swept.groupby("_context")["_x"].agg(["nunique", "size"])
+            best = spread.sort_values(["nunique", "size"], ascending=False).index[0]
+            rows = swept[swept["_context"] == best].sort_values("_x")
+            if rows["_x"].nunique() > 1:
+                plots.append((str(experiment), key, follow, rows, best))
     written = []
-    for key, follow in collect.sweeps(stats, varying):
-        others = [k for k in varying if k != key and k not in follow]
-        context = [", ".join(f"{k}={collect.text(row[k])}" for k in others)
-                   for _, row in stats.iterrows()]
-        stats = stats.assign(_context=context, _x=pd.to_numeric(stats[key], errors="coerce"))
-        spread = stats.groupby("_context")["_x"].agg(["nunique", "size"])
-        best = spread.sort_values(["nunique", "size"], ascending=False).index[0]
-        rows = stats[stats["_context"] == best].sort_values("_x")
-        if rows["_x"].nunique() > 1:
-            path = out / f"sweep_{key.split('.')[-1]}.png"
-            written.append(save(sweep_figure(rows, key, best, follow), path))
+    for experiment, key, follow, rows, best in plots:
+        name = f"sweep_{key.split('.')[-1]}"
+        if sum(k == key for _, k, *_ in plots) > 1:
+            name += "_" + re.sub(r"[^\w.-]+", "_", experiment)
+        written.append(save(sweep_figure(rows, key, best, follow), out / f"{name}.png"))
     return written
 
 

@@ -28,7 +28,7 @@ from hjvin.data.cache import load_splits
 from hjvin.imitation.batches import MapBatch, MapCollate
 from hjvin.imitation.transfer import FROZEN, load_source, start_stage2
 from hjvin.planners.registry import build_net
-from hjvin.reporting.collect import ADDED_DEFAULTS
+from hjvin.reporting.collect import V1_CONFIG_KEYS
 from hjvin.reporting.run_record import best_checkpoint
 
 REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)
@@ -40,7 +40,7 @@ def run_config(run: Path, overrides: list[str]):
     if not path.is_file():
         raise ConfigError(f"{run}: no .hydra/config.yaml (not a training run folder?)")
     cfg = OmegaConf.load(path)
-    for key, value in ADDED_DEFAULTS.items():  # records written before a key existed
+    for key, value in V1_CONFIG_KEYS.items():  # records written before a key existed
         if OmegaConf.select(cfg, key) is None:
             OmegaConf.update(cfg, key, value, force_add=True)
     for item in overrides:

@@ -1,14 +1,18 @@
 """Tables 4.1 and 4.2, the sweep tables, the ablation table, the table of planning at other
-grid sizes and K (eval.plan_sizes) and the slip sweep (eval.slips), from every metrics.json
-below ROOT.
+grid sizes and K (eval.plan_sizes), the safety table and the slip sweep (eval.slips), from
+every metrics.json below ROOT, for each experiment (the runs of one name) on its own.
 
+Which tables an experiment has is declared in hjvin/reporting/specs.py. A folder of one
+experiment gives <out>/<table>.md, .csv and .tex; a folder of several gives
+<out>/<experiment>/<table>.* for each, and notes.md for what belongs to none.
 Reads result files only and never imports training code, so it runs wherever pandas does.
-Usage: python -m hjvin.tables [ROOT ...] [--out DIR]
+Usage: python -m hjvin.tables [ROOT ...] [--out DIR] [--merge]
 """
 
 from __future__ import annotations
 
 import argparse
+import re
 import sys
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -26,14 +30,12 @@ from hjvin.reporting.collect import (
     Problem,
     aggregate,
     find_metrics,
+    label,
     load_runs,
-    sweeps,
     text,
     varying_keys,
 )
-
-VARIANT_KEYS = ("model.margin", "model.zero_level", "model.backup", "model.failure_padding",
-                "model.lam_schedule", "model.reward_init")
+from hjvin.reporting.specs import spec_for, table_sweeps, variants
 
 # The thesis' published numbers in percent: (accuracy, success rate, violation rate).
 THESIS = {
@@ -63,9 +65,10 @@ class Table:
     shown: pd.DataFrame
     numbers: pd.DataFrame
     notes: list[str] = field(default_factory=list)
+    grid: bool = True  # False: a page of notes only (NOTES), written as Markdown alone
 
     def markdown(self) -> str:
-        lines = [f"### {self.title}", "", markdown_grid(self.shown)]
+        lines = [f"### {self.title}", *(["", markdown_grid(self.shown)] if self.grid else [])]
         if self.notes:
             lines += ["", *(f"- {note}" for note in self.notes)]
         return "\n".join(lines) + "\n"
@@ -77,24 +80,35 @@ class Table:
         return f"% {self.title}\n{comments}" + body.replace("±", r"$\pm$")
 
 
-def _drop_duplicate_seeds(ok: pd.DataFrame) -> tuple[pd.DataFrame, list[str]]:
+# A note and the experiment it belongs to (None: no run's, e.g. an unreadable file)
+Note = tuple[str | None, str]
+NOTES = "notes"  # the page of notes that belong to no experiment's tables
+
+
+def _drop_duplicate_seeds(ok: pd.DataFrame) -> tuple[pd.DataFrame, list[Note]]:
     """Reruns of one config and seed would count twice: keep the newest, say so."""
     runs = ok.drop_duplicates("run_dir").sort_values("finished", na_position="first")
     newest = runs.drop_duplicates(["group", "seed"], keep="last")
-    notes = [f"duplicate: {r['run_dir']} (seed {r['seed']}) ignored, a newer run of the same "
-             "config and seed exists" for _, r in runs[~runs.index.isin(newest.index)].iterrows()]
+    notes = [(r["experiment"], f"duplicate: {r['run_dir']} (seed {r['seed']}) ignored, a newer "
+              "run of the same config and seed exists")
+             for _, r in runs[~runs.index.isin(newest.index)].iterrows()]
     return ok[ok["run_dir"].isin(newest["run_dir"])], notes
 
 
-def _run_notes(df: pd.DataFrame, problems: Sequence[Problem]) -> list[str]:
-    """Failed runs (folder, seed, first line of the error), then the `problems`' notes."""
-    failed = df[df["status"] != "ok"].drop_duplicates("run_dir")
+def _run_notes(df: pd.DataFrame, problems: Sequence[Problem]) -> list[Note]:
+    """Failed runs (folder, seed, first line of the error), then the `problems`' notes, each
+    with the experiment of the run it is about (a dropped row's, a failed sweep job's)."""
+    runs = df.drop_duplicates("run_dir")
+    experiment_at = dict(zip(runs["run_dir"], runs["experiment"], strict=True))
     notes = []
-    for _, run in failed.iterrows():
+    for _, run in runs[runs["status"] != "ok"].iterrows():
         lines = [] if pd.isna(run["error"]) else str(run["error"]).strip().splitlines()
         error = lines[0] if lines else "no error message"
-        notes.append(f"failed: {run['run_dir']} (seed {run['seed']}): {error}")
-    return notes + [p.note() for p in problems]
+        notes.append((run["experiment"], f"failed: {run['run_dir']} (seed {run['seed']}): {error}"))
+    for problem in problems:
+        at = experiment_at.get(problem.path, experiment_at.get(str(Path(problem.path).parent)))
+        notes.append((at, problem.note()))
+    return notes
 
 
 def _missing_seed_notes(stats: pd.DataFrame, expected: set[int]) -> list[str]:
@@ -170,29 +184,67 @@ def _table(name: str, title: str, stats: pd.DataFrame, keys: Sequence[str],
 
 
 def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str, Table]:
-    """Table name -> Table: table_4_1, table_4_2, and sweep_<key> / ablation where those vary,
-    safety where rows carry a filter's or a margin's metrics, plan_sizes, slip.
+    """Table name -> Table for each experiment of `df` (hjvin/reporting/specs.py): table_4_1,
+    table_4_2, sweep_<key> and ablation where its spec has them, safety where rows carry a
+    filter's or a margin's metrics, plan_sizes, slip. With several experiments each name is
+    "<experiment>/<table>", titled with its experiment, and the notes that belong to none of
+    them make a page of their own (NOTES).
 
-    Only ok runs are averaged; every table lists failed runs, the `problems` (unreadable or
-    rejected records, dropped rows, missing multirun jobs), ignored duplicates and the seeds each
-    of its groups lacks (expected = seeds of ok + failed runs).
+    Only ok runs are averaged, never across experiments; every table lists the failed runs, the
+    `problems` (unreadable or rejected records, dropped rows, missing multirun jobs) and ignored
+    duplicates of its experiment, and the seeds each of its groups lacks (expected = seeds of
+    the experiment's ok + failed runs). One experiment's tables list every note.
     """
-    config_keys = [c for c in df.columns if c not in (*RUN_COLUMNS, *RESULT_COLUMNS)]
     ok, duplicates = _drop_duplicate_seeds(df[df["status"] == "ok"])
-    varying = varying_keys(ok.drop_duplicates("run_dir")[config_keys].to_dict("records"))
+    experiments = sorted(set(ok["experiment"]), key=_natural)
+    notes = _run_notes(df, problems) + duplicates
+    several = len(experiments) > 1
+    tables: dict[str, Table] = {}
+    for experiment in experiments:
+        own = [n for e, n in notes if e == experiment or not several]
+        made = experiment_tables(df[df["experiment"] == experiment],
+                                 ok[ok["experiment"] == experiment], own)
+        for name, table in made.items():
+            if several:
+                table.title = f"{table.title}, experiment {experiment}"
+            tables[f"{_folder(experiment)}/{name}" if several else name] = table
+    elsewhere = [n for e, n in notes if e not in experiments]
+    if several and elsewhere:
+        tables[NOTES] = Table(NOTES, "Notes on runs outside every experiment's tables",
+                              pd.DataFrame(), pd.DataFrame(), elsewhere, grid=False)
+    return tables
+
+
+def _natural(name: str) -> list:
+    """Sort key that puts seeds8 before seeds16."""
+    return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(name))]
+
+
+def _folder(experiment: str) -> str:
+    """An experiment's name as a folder name."""
+    return re.sub(r"[^\w.-]+", "_", str(experiment)).strip("._") or "experiment"
+
+
+def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]) -> dict[str, Table]:
+    """One experiment's tables from its `runs` (ok ones in `ok`, duplicates dropped), each
+    listing `run_notes` and its groups' missing seeds."""
+    config_keys = [c for c in ok.columns if c not in (*RUN_COLUMNS, *RESULT_COLUMNS)]
+    configs = ok.drop_duplicates("run_dir")
+    varying = varying_keys(configs[config_keys].to_dict("records"))
+    experiment = str(configs["experiment"].iloc[0])
+    spec = spec_for(experiment, configs["preset"], configs, varying)
     every = aggregate(ok, [*varying, *SETTING_KEYS.values()])
     own = every[every["own_slip"]]  # rows under their run's own eval.slip
     stats = own[own["native"]]  # ... at their run's own grid size and K
-    expected = {int(s) for s in df["seed"].dropna()}
-    run_notes = _run_notes(df, problems) + duplicates
+    expected = {int(s) for s in runs["seed"].dropna()}
 
     def notes(rows: pd.DataFrame) -> list[str]:
         return run_notes + _missing_seed_notes(rows, expected)
 
     def context(rows: pd.DataFrame, drop: Sequence[str]) -> pd.DataFrame:
         """The group label without the keys a table already shows as columns."""
-        labels = [", ".join(f"{k}={text(r[k])}" for k in r["label_keys"].split("|")
-                          if k and k not in drop) for _, r in rows.iterrows()]
+        labels = [label(r, [k for k in r["label_keys"].split("|") if k and k not in drop],
+                        r["group"]) for _, r in rows.iterrows()]
         return rows.assign(context=labels)
 
     tables = {}
@@ -200,21 +252,20 @@ def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str
                                ("table_4_2", "detour", "Table 4.2: detour case (detour split)")):
         rows = stats[stats["split"] == split].assign(context=lambda s: s["label"])
         tables[name] = _table(name, title, rows, [], MAIN + EXTRA, notes(rows), THESIS[name])
-    for key, follow in sweeps(stats, varying):  # a grid sweep: one row group per grid size
+    for key, follow in table_sweeps(spec, stats, varying):  # a grid sweep: a row group per size
         rows = context(stats, [key, *follow])
         rows = rows.assign(_v=pd.to_numeric(rows[key], errors="coerce"))
         rows = rows.sort_values(["context", "_v"], kind="stable")
         name = "sweep_" + key.split(".")[-1]
         title = f"Sweep over {key}" + (f" ({', '.join(follow)} following it)" if follow else "")
         tables[name] = _table(name, title, rows, [key, *follow], MAIN, notes(rows))
-    variants = [k for k in VARIANT_KEYS if k in varying]
-    if variants:
-        rows = context(stats[~stats["model"].isin(list(REFERENCES))], variants)
-        rows = rows.sort_values(["_split", "context", "_model", *variants], kind="stable",
+    if shown := variants(spec, varying):
+        rows = context(stats[~stats["model"].isin(list(REFERENCES))], shown)
+        rows = rows.sort_values(["_split", "context", "_model", *shown], kind="stable",
                                 key=lambda column: column.astype(str))
         tables["ablation"] = _table(
             "ablation", "Ablation: which HJ-VIN ingredient buys safety (VIN rows for reference)",
-            rows, variants, MAIN, notes(rows))
+            rows, shown, MAIN, notes(rows))
     planned = own[own["group"].isin(own.loc[~own["native"], "group"])]
     if not planned.empty:
         rows = planned[~planned["model"].isin(list(REFERENCES))].assign(context=lambda s: s["label"])
@@ -361,9 +412,12 @@ def write_tables(tables: dict[str, Table], out_dir: str | Path) -> list[Path]:
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     written = []
     for name, table in tables.items():
-        for suffix, body in ((".md", table.markdown()), (".csv", table.numbers.to_csv(index=False)),
-                             (".tex", table.latex())):
+        bodies = [(".md", table.markdown())]
+        if table.grid:
+            bodies += [(".csv", table.numbers.to_csv(index=False)), (".tex", table.latex())]
+        for suffix, body in bodies:
             written.append(Path(out_dir) / f"{name}{suffix}")
+            written[-1].parent.mkdir(parents=True, exist_ok=True)
             write_text_atomic(written[-1], body)
     return written
 
@@ -374,22 +428,38 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("roots", nargs="*", default=["outputs"], metavar="ROOT",
                         help="folders searched recursively for metrics.json (default: outputs)")
     parser.add_argument("--out", help="output folder (default: <first ROOT>/tables)")
+    parser.add_argument("--merge", action="store_true",
+                        help="tabulate the runs of every experiment together, as one (groups "
+                        "labelled by name), e.g. a run and its stage-2 rerun under another name")
     args = parser.parse_args(argv)
     if not find_metrics(args.roots):
         print(f"No metrics.json found under {', '.join(args.roots)}. {HINT}")
         return 1
-    df, problems = load_runs(args.roots)
+    df, problems = load_runs(args.roots, merge=args.merge)
     if not (df["status"] == "ok").any():
         print(f"No successful run under {', '.join(args.roots)}. {HINT}")
-        for note in _run_notes(df, problems):
+        for _, note in _run_notes(df, problems):
             print(f"- {note}")
         return 1
     tables = build_tables(df, problems)
     out = Path(args.out) if args.out else Path(args.roots[0]) / "tables"
     write_tables(tables, out)
-    print("\n".join(table.markdown() for table in tables.values()))
-    print(f"Wrote {len(tables)} tables (.md, .csv, .tex) to {out}")
+    print(printed(tables))
+    count = sum(t.grid for t in tables.values())
+    print(f"Wrote {count} tables (.md, .csv, .tex) to {out}")
     return 0
+
+
+def printed(tables: dict[str, Table]) -> str:
+    """The tables as Markdown, under a heading per experiment where there are several."""
+    parts, heading = [], None
+    for name, table in tables.items():
+        experiment = name.rpartition("/")[0]
+        if experiment and experiment != heading:
+            parts.append(f"## Experiment {experiment}\n")
+            heading = experiment
+        parts.append(table.markdown())
+    return "\n".join(parts)
 
 
 if __name__ == "__main__":

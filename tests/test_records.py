@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 
+import pandas as pd
 import pytest
 import yaml
 from hydra._internal.core_plugins.basic_sweeper import BasicSweeper
@@ -14,6 +15,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from test_tables import built, config, results, write_run
 
 from hjvin import tables
+from hjvin.metrics.schema import PROVENANCE, RECORD_SCHEMA
 from hjvin.reporting import collect
 
 
@@ -164,14 +166,142 @@ def test_other_sweepers_are_not_expanded(tmp_path):
 
 
 def test_records_without_later_keys_read_as_their_defaults():
-    from hjvin.reporting.collect import ADDED_DEFAULTS, with_added_defaults
+    old = {"model": {"k": 20}, "planner": {"hjvin": {"net": {"margin": "calibrated"}}}}
+    record = collect.migrate({"results": []}, old)
+    assert record["schema"] == RECORD_SCHEMA and old == {  # the caller's config is not changed
+        "model": {"k": 20}, "planner": {"hjvin": {"net": {"margin": "calibrated"}}}}
+    flat = collect.flatten(record["config"])
+    assert {k: flat[k] for k in collect.V1_CONFIG_KEYS} == collect.V1_CONFIG_KEYS
+    assert {k: v for k, v in flat.items() if k.startswith("planner.")} == {
+        "planner.hjvin.net.margin": "calibrated", "planner.hjvin.net.margin_reward": "full",
+        "planner.hjvin.net.backup_slip": 0.1, "planner.hjvin.net.shield": "none",
+        "planner.hjvin.net.corner_cutting": True}  # corner_cutting: the run's data.*
+    random = collect.migrate({}, {"data": {"tie_break": "random"}})["config"]
+    assert random["data"]["tie_break"] == "random"  # a recorded value stays
+    assert "planner" not in collect.migrate({}, {"model": {"k": 20}})["config"]
+    maze = collect.migrate({}, {**old, "data": {"corner_cutting": False}})["config"]
+    assert maze["planner"]["hjvin"]["net"]["corner_cutting"] is False
+    current = {"schema": RECORD_SCHEMA, "results": [{"model": "vin", "split": "test"}]}
+    assert collect.migrate(current, old) == {**current, "config": old}  # nothing to do
 
-    old = {"model.k": 20, "planner.hjvin.net.margin": "calibrated"}
-    new = {**old, **ADDED_DEFAULTS, "planner.hjvin.net.margin_reward": "full",
-           "planner.hjvin.net.backup_slip": 0.1, "planner.hjvin.net.shield": "none",
-           "planner.hjvin.net.corner_cutting": True}  # corner_cutting: the run's data.*
-    assert with_added_defaults(old) == new  # an old record groups with a new default one
-    assert with_added_defaults({**new, "data.tie_break": "random"})["data.tie_break"] == "random"
-    assert "planner.hjvin.net.margin_reward" not in with_added_defaults({"model.k": 20})
-    maze = with_added_defaults({**old, "data.corner_cutting": False})
-    assert maze["planner.hjvin.net.corner_cutting"] is False
+
+def test_old_rows_gain_their_setting_and_what_produced_them():
+    cfg = {"name": "case1", "data": {"grid_size": 8, "seed": 0}, "model": {"k": 10},
+           "planner": {"gppn": {"net": {"k": 30}}}}
+    rows = [{"model": m, "split": "test"} for m in ("vin", "gppn", "vin+shield", "expert")]
+    record = collect.migrate({"planners": {"vin": "vin", "gppn": "GPPN"}, "results": rows}, cfg)
+    assert record["planners"] == {"vin": "VIN", "gppn": "GPPN"}  # a source under its key
+    got = [{k: r[k] for k in ("display", "grid_size", "k", "slip", "world", "experiment")}
+           for r in record["results"]]
+    assert got == [{"display": d, "grid_size": 8, "k": k, "slip": 0.0, "world": "obstacles",
+                    "experiment": "case1"} for d, k in (("VIN", 10), ("GPPN", 30),
+                                                        ("vin+shield", 10), ("Expert", 10))]
+    assert len({r["data_hash"] for r in record["results"]}) == 1
+    bare = collect.migrate({"results": rows[:1]}, cfg)  # no planners recorded: the thesis' two
+    assert bare["planners"] == {"vin": "VIN", "hjvin": "HJ-VIN", "expert": "Expert"}
+    assert bare["results"][0]["display"] == "VIN"
+
+
+@pytest.mark.parametrize("field, value, reason", [
+    ("schema", RECORD_SCHEMA + 1, f"schema {RECORD_SCHEMA + 1} is not a version up to "
+                                  f"{RECORD_SCHEMA} (a newer hjvin wrote it?)"),
+    ("results", _bad_row(display=3), "results[0].display 3 is not a string"),
+    ("planners", ["vin"], "'planners' is not an object"),
+])
+def test_a_bad_schema_or_provenance_field_rejects_the_record(tmp_path, field, value, reason):
+    bad = write_run(tmp_path, "bad", 1, config())
+    record = json.loads((bad / "metrics.json").read_text())
+    (bad / "metrics.json").write_text(json.dumps({**record, field: value}))
+    _, problems = tables.load_runs([tmp_path])
+    assert [p.note() for p in problems] == [f"rejected: {bad / 'metrics.json'}: {reason}"]
+
+
+# ------------------------------------------------------------------------------ schema versions
+
+def _run_config(seed: int) -> dict:
+    """A run's config as today's presets resolve it, with every key V1_CONFIG_KEYS names."""
+    cfg = config(**{"seed": seed, "data.seed": seed, "data.tie_break": "first",
+                    "data.corner_cutting": True, "eval.slip": 0.0, "eval.slip_samples": 32,
+                    "model.margin_reward": "full", "model.backup_slip": 0.1,
+                    "model.shield": "none"})
+    hjvin = {"k": 10, "margin_reward": "full", "backup_slip": 0.1, "shield": "none",
+             "corner_cutting": True}
+    cfg["planner"] = {"vin": {"display": "VIN", "net": {"k": 10}},
+                      "hjvin": {"display": "HJ-VIN", "net": hjvin}}
+    return cfg
+
+
+def write_new_record(folder, seed: int) -> dict:
+    """A run's metrics.json as RunRecord writes it now, its rows as evaluate_planners gives them."""
+    from omegaconf import OmegaConf
+
+    from hjvin.reporting.run_record import RunRecord
+
+    folder.mkdir(parents=True)
+    record = RunRecord(OmegaConf.create(_run_config(seed)), folder / "metrics.json")
+    record.planners = {"vin": "VIN", "hjvin": "HJ-VIN"}
+    for row in results(seed):
+        record.add({**row, "grid_size": 8, "k": 10, "slip": 0.0, "slip_samples": 1})
+    record.finish()
+    return json.loads((folder / "metrics.json").read_text())
+
+
+def as_older(record: dict, ancient: bool = False) -> dict:
+    """The same run's record as hjvin wrote it before "schema": rows without PROVENANCE;
+    `ancient`: also before rows carried their setting, records their planners and configs the
+    keys V1_CONFIG_KEYS names."""
+    old = {k: v for k, v in record.items() if k != "schema"}
+    old["results"] = [{k: v for k, v in r.items() if k not in PROVENANCE} for r in record["results"]]
+    if ancient:
+        old["planners"] = {}
+        old["results"] = [{k: v for k, v in r.items() if k not in ("grid_size", "k", "slip")}
+                          for r in old["results"]]
+        cfg = json.loads(json.dumps(record["config"]))
+        for key in collect.V1_CONFIG_KEYS:
+            section, leaf = key.split(".")
+            del cfg[section][leaf]
+        for arg in ("margin_reward", "backup_slip", "shield", "corner_cutting"):
+            del cfg["planner"]["hjvin"]["net"][arg]
+        old["config"] = cfg
+    return old
+
+
+def assert_same_tables(root, want: dict) -> None:
+    got = built(root)
+    assert set(got) == set(want)
+    for name, table in got.items():
+        pd.testing.assert_frame_equal(table.shown, want[name].shown)
+        pd.testing.assert_frame_equal(table.numbers, want[name].numbers)
+        assert table.notes == want[name].notes
+
+
+def test_a_new_record_says_what_produced_each_row(tmp_path):
+    record = write_new_record(tmp_path / "new", 0)
+    assert record["schema"] == RECORD_SCHEMA and record["experiment"] == "case1"
+    rows = {(r["model"], r["split"]): r for r in record["results"]}
+    assert {r["display"] for r in rows.values()} == {"VIN", "HJ-VIN", "Expert"}
+    vin = rows["vin", "test"]
+    assert list(vin)[:9] == ["model", "split", "grid_size", "k", "display", "world", "data_hash",
+                             "experiment", "accuracy"]
+    assert (vin["grid_size"], vin["k"], vin["world"], vin["slip"]) == (8, 10, "obstacles", 0.0)
+    assert len({r["data_hash"] for r in rows.values()}) == 1
+    other_seed = write_new_record(tmp_path / "other", 1)
+    assert other_seed["results"][0]["data_hash"] != vin["data_hash"]  # data.seed differs
+
+
+def test_an_old_record_and_a_new_one_of_the_same_run_give_the_same_tables(tmp_path):
+    for seed in (0, 1):
+        new = write_new_record(tmp_path / "new" / str(seed), seed)
+        for kind, ancient in (("old", False), ("ancient", True)):
+            (tmp_path / kind / str(seed)).mkdir(parents=True)
+            (tmp_path / kind / str(seed) / "metrics.json").write_text(
+                json.dumps(as_older(new, ancient)))
+    want = built(tmp_path / "new")
+    assert set(want) == {"table_4_1", "table_4_2"} and set(want["table_4_1"].numbers["n"]) == {2}
+    assert_same_tables(tmp_path / "old", want)
+    assert_same_tables(tmp_path / "ancient", want)
+    # and side by side they are one configuration: seed 0 new, seed 1 ancient, averaged together
+    (tmp_path / "both").mkdir()
+    for kind, seed in (("new", 0), ("ancient", 1)):
+        (tmp_path / kind / str(seed)).rename(tmp_path / "both" / f"{kind}{seed}")
+    assert_same_tables(tmp_path / "both", want)

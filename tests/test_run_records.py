@@ -14,7 +14,7 @@ import pytest
 from omegaconf import OmegaConf
 from test_train import TINY, run_in
 
-import hjvin.train
+import hjvin.imitation.lit
 from hjvin.imitation.lit import EpochSummary
 from hjvin.reporting.run_record import SweepStatus
 
@@ -63,7 +63,9 @@ def test_evaluate_on_a_vin_format_file_gives_the_splits_numbers(trained, tmp_pat
     rows = json.loads((tmp_path / "ev" / "metrics.json").read_text())["results"]
     train_rows = {(r["model"], r["split"]): r for r in record["results"]}
     for row in rows:  # the exported test split imported back: the same maps, starts and labels
-        assert row == train_rows[row["model"], "test"] | {"split": "test"}
+        assert row["data_hash"] != train_rows[row["model"], "test"]["data_hash"]  # from a file
+        assert row == train_rows[row["model"], "test"] | {"split": "test",
+                                                           "data_hash": row["data_hash"]}
 
 
 def test_a_seed_list_fails_in_one_line_with_a_valid_record(tmp_path, capsys):
@@ -114,7 +116,7 @@ class TermAt(EpochSummary):
 
 
 def test_sigterm_is_recorded_and_exits_non_zero(tmp_path, monkeypatch):
-    monkeypatch.setattr(hjvin.train, "EpochSummary", TermAt)
+    monkeypatch.setattr(hjvin.imitation.lit, "EpochSummary", TermAt)  # conf/callbacks: _target_
     with pytest.raises(SystemExit) as stopped:
         run_in(tmp_path / "run", "trainer.max_epochs=2")
     assert stopped.value.code == 143  # not 0: a scheduler must see that the job did not finish

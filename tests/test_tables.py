@@ -57,7 +57,8 @@ def write_run(root: Path, folder: str, seed: int, cfg: dict | None, rows: list[d
               ) -> Path:
     run_dir = root / folder
     run_dir.mkdir(parents=True)
-    metrics = {"status": status, "error": error, "experiment": "case1", "seed": seed,
+    name = (cfg or {}).get("name", "case1")
+    metrics = {"status": status, "error": error, "experiment": name, "seed": seed,
                "overrides": [], "git_commit": "abc", "started": "2024-01-01T00:00:00",
                "finished": finished, "results": results(seed) if rows is None else rows}
     if cfg is not None:
@@ -236,18 +237,30 @@ def test_hydra_config_yaml_fallback(tmp_path):
     assert "sweep_k" in tables.build_tables(df)
 
 
-def test_labels_name_the_experiment_and_what_varies_within_it(tmp_path):
-    # two experiments that differ in many keys: each label is the name plus what varies inside it
+def test_each_experiment_has_its_own_tables_labelled_by_what_varies_within_it(tmp_path):
+    # two experiments that differ in many keys: each has its own tables, its groups labelled by
+    # what varies inside it; --merge puts them in one, labelled by name and what varies
     for seed in (0, 1):
         write_run(tmp_path, f"paper{seed}", seed, config(**{"name": "paper", "model.k": 20}))
     for k in (10, 30):
         write_run(tmp_path, f"sweep{k}", 0, config(**{"name": "sweep_k", "model.k": k,
                                                       "model.lam": 0.9, "data.n_train": 64}))
     df, _ = tables.load_runs([tmp_path])
-    assert set(df["label"]) == {"name=paper", "name=sweep_k, model.k=10", "name=sweep_k, model.k=30"}
-    sweep = tables.build_tables(df)["sweep_k"]
+    assert set(zip(df["experiment"], df["label"], strict=True)) == {
+        ("paper", "paper"), ("sweep_k", "model.k=10"), ("sweep_k", "model.k=30")}
+    built_tables = tables.build_tables(df)
+    assert set(built_tables) == {"paper/table_4_1", "paper/table_4_2", "sweep_k/table_4_1",
+                                 "sweep_k/table_4_2", "sweep_k/sweep_k"}
+    sweep = built_tables["sweep_k/sweep_k"]
+    assert sweep.title.endswith("experiment sweep_k") and set(sweep.numbers["model.k"]) == {10, 30}
     assert "model.lam" not in sweep.markdown()  # constant within each experiment: not a label
-    assert set(tables.build_tables(df)["table_4_1"].numbers["n"]) == {1, 2}  # never merged
+    assert set(built_tables["paper/table_4_1"].numbers["n"]) == {2}  # never merged
+    assert "Group" not in built_tables["paper/table_4_1"].shown
+    merged, _ = tables.load_runs([tmp_path], merge=True)
+    assert set(merged["label"]) == {"name=paper, data.n_train=100, model.k=20",
+                                    "name=sweep_k, data.n_train=64, model.k=10",
+                                    "name=sweep_k, data.n_train=64, model.k=30"}
+    assert set(tables.build_tables(merged)["table_4_1"].numbers["n"]) == {1, 2}
 
 
 def test_tables_module_does_not_import_training_code():
@@ -531,3 +544,99 @@ def test_safety_table_has_the_worst_seed_beside_the_mean(tmp_path):
     assert shown.loc["VIN", "Interventions"] == ""  # not filtered
     four_two = built(tmp_path)["table_4_2"].shown.set_index("Model")
     assert four_two.loc["VIN", "Worst success"] == "80.00"  # Table 4.2 shows the worst seed too
+
+
+# ---------------------------------------------------------------- a folder of several experiments
+
+def mixed_folder(root: Path) -> None:
+    """Records as `make tables` meets them in outputs/: a smoke run, a quick-start run (one
+    seed each, each with its own data sizes) and a 3-seed paper sweep at 8x8 and 16x16 (K, the
+    obstacle count and the planners' K following the size), a failed smoke job and an
+    unreadable file."""
+    smoke = config(**{"name": "smoke", "data.n_train": 200, "model.k": 10})
+    quick = config(**{"name": "quickstart", "data.grid_size": 16, "data.n_train": 5000,
+                      "model.k": 20, "trainer.max_epochs": 8})
+    write_run(root, "smoke/a", 0, smoke, results(0, -0.2))
+    write_run(root, "smoke/b", 1, smoke, rows=[], status="failed", error="ValueError: boom")
+    write_run(root, "quickstart/a", 0, quick, results(0, -0.1))
+    for size, (k, obstacles) in ((8, (10, 12)), (16, (20, 50))):
+        cfg = config(**{"name": "paper", "data.grid_size": size, "data.max_obstacles": obstacles,
+                        "data.n_train": 5000, "model.k": k, "trainer.max_epochs": 30})
+        cfg["planner"] = {p: {"net": {"k": k, "l_h": 150}} for p in ("vin", "hjvin")}
+        for seed in (0, 1, 2):
+            write_run(root, f"paper/{size}/{seed}", seed, cfg, results(seed, -0.01 * size))
+    (root / "junk").mkdir()
+    (root / "junk" / "metrics.json").write_text("{")
+
+
+def test_a_mixed_folder_gives_tables_grouped_by_experiment(tmp_path, capsys):
+    mixed_folder(tmp_path / "outputs")
+    df, problems = tables.load_runs([tmp_path / "outputs"])
+    built_tables = tables.build_tables(df, problems)
+    assert {name.partition("/")[0] for name in built_tables} == {
+        "paper", "quickstart", "smoke", tables.NOTES}
+    # short labels: what varies within the paper sweep, nothing from the other experiments
+    assert set(df.loc[df["experiment"] == "paper", "label"]) == {
+        "data.grid_size=8, data.max_obstacles=12, model.k=10",
+        "data.grid_size=16, data.max_obstacles=50, model.k=20"}
+    cells = [*df["label"], *(c for t in built_tables.values() if "Group" in t.shown
+                             for c in t.shown["Group"])]
+    assert max(len(c) for c in cells) <= 120
+    # a sweep only within one experiment: the paper runs' grid sizes, never smoke's or quickstart's
+    sweeps_ = [name for name in built_tables if "/sweep_" in name]
+    assert sweeps_ == ["paper/sweep_grid_size"]
+    sweep = built_tables["paper/sweep_grid_size"].numbers
+    assert set(sweep["data.grid_size"]) == {8, 16} and set(sweep["n"]) == {3}
+    for experiment in ("smoke", "quickstart"):
+        table = built_tables[f"{experiment}/table_4_1"]
+        assert "Group" not in table.shown and set(table.numbers["n"]) == {1}
+    # notes go with their experiment; a file of no experiment's on a page of its own
+    smoke_notes = built_tables["smoke/table_4_1"].notes
+    assert any(n.startswith("failed:") for n in smoke_notes)
+    assert not any(n.startswith("failed:") for n in built_tables["paper/table_4_1"].notes)
+    assert {n for t in built_tables.values() for n in t.notes if "missing seeds" in n} == {
+        "missing seeds 1 in smoke"}  # its failed job's; no experiment expects another's seeds
+    assert [n.split(":")[0] for n in built_tables[tables.NOTES].notes] == ["unreadable"]
+    # the command: a folder per experiment, a heading per experiment
+    assert tables.main([str(tmp_path / "outputs"), "--out", str(tmp_path / "t")]) == 0
+    printed = capsys.readouterr().out
+    assert printed.count("## Experiment ") == 3 and "## Experiment paper" in printed
+    for experiment in ("paper", "quickstart", "smoke"):
+        assert (tmp_path / "t" / experiment / "table_4_1.csv").is_file()
+    assert (tmp_path / "t" / "paper" / "sweep_grid_size.md").is_file()
+    assert (tmp_path / "t" / "notes.md").is_file() and not (tmp_path / "t" / "notes.csv").exists()
+    assert not (tmp_path / "t" / "table_4_1.md").exists()
+
+
+def test_a_declared_sweep_is_tabulated_beside_other_keys_and_an_undeclared_one_is_not(tmp_path):
+    # +experiment=sweep_k under another name, with a second key varying: still a K sweep; the
+    # same runs under a name no spec declares are not clearly a sweep: Tables 4.1/4.2 alone
+    for name, preset in (("mine", "sweep_k"), ("adhoc", "case1")):
+        for k, maps in ((10, 100), (20, 100), (20, 64)):
+            run = write_run(tmp_path / name, f"{k}_{maps}", 0,
+                            config(**{"name": name, "model.k": k, "data.n_train": maps}))
+            record = json.loads((run / "metrics.json").read_text())
+            record["overrides"] = [f"+experiment={preset}", f"model.k={k}"]
+            (run / "metrics.json").write_text(json.dumps(record))
+    built_tables = built(tmp_path)
+    assert "mine/sweep_k" in built_tables
+    assert not any(n.startswith("adhoc/sweep") for n in built_tables)
+    assert set(built_tables["mine/sweep_k"].shown["Group"]) == {"data.n_train=100",
+                                                                "data.n_train=64"}
+
+
+def test_a_long_label_leaves_out_the_keys_the_others_fix_then_is_cut():
+    from hjvin.reporting.collect import LABEL_WIDTH, label, label_keys
+
+    # K, the obstacle count and a long reward follow the size: left out where all is too long
+    configs = [{"data.grid_size": g, "model.k": k, "data.max_obstacles": o,
+                "model.cell_reward": json.dumps([-10.0 * g, 1.0, -0.5] * 4), "model.lam": lam}
+               for g, k, o in ((8, 10, 12), (16, 20, 50)) for lam in (0.9, 0.99)]
+    assert label_keys(configs) == ["data.grid_size", "data.max_obstacles", "model.k", "model.lam"]
+    assert label_keys(configs[:2]) == ["model.lam"]  # one size: only lam varies
+
+    values = {f"model.some_long_option_{i}": f"value_{i}" * 3 for i in range(12)}
+    cut = label(values, list(values), "0123456789ab")
+    assert len(cut) <= LABEL_WIDTH and cut.endswith("11 more (group 0123456789ab)")
+    assert label({"model.k": 10}, ["model.k"], "g") == "model.k=10"
+    assert label({}, [], "g", "paper") == "paper"

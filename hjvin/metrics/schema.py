@@ -53,6 +53,14 @@ HEADLINE = ("accuracy", "success_rate", "violation_rate")  # the thesis' three c
 # that evaluation). A row is identified by all four.
 SETTING = ("grid_size", "k")
 ROW_KEY = ("model", "split", *SETTING, "slip")  # a run evaluates under eval.slip and eval.slips
+# What produced a row, beside its model (the planner's key), split, grid size and K: the
+# planner's display name, the world its maps came from (data.world), a hash of the data
+# parameters they were generated from and the experiment (the run's ``name``). The record's
+# writer fills them from the run's config (hjvin/reporting/provenance.py); docs/configuration.md.
+PROVENANCE = ("display", "world", "data_hash", "experiment")
+# metrics.json's version, its "schema" (2: the version itself and the rows' PROVENANCE). A
+# record without one is older, and is brought up to date on reading (collect.migrate).
+RECORD_SCHEMA = 2
 # Carried in result rows (and metrics.json) beside the schema, not averaged by the tables: the
 # slip the rollouts ran under, the Monte Carlo rollouts per start (1 at slip 0, where a rollout
 # is deterministic), and each rate's standard error over starts
@@ -74,9 +82,10 @@ def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) 
 
 
 def json_row(row: Mapping) -> dict:
-    """A result row with exactly the schema's keys, then those of ``EXTRAS`` it has; NaN (not
-    JSON) and a metric the row lacks become null."""
-    out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING}}
+    """A result row with exactly the schema's keys (model, split, setting, PROVENANCE, metrics),
+    then those of ``EXTRAS`` it has; NaN (not JSON) and a field the row lacks become null."""
+    out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING},
+           **{p: row.get(p) for p in PROVENANCE}}
     for name in (*METRIC, *(e for e in EXTRAS if e in row)):
         value = row.get(name)  # a metric not measured (%Opt, %Suc under slip) is null
         out[name] = None if isinstance(value, float) and value != value else value

@@ -1,9 +1,10 @@
-"""Reading run records: every ``metrics.json`` below some folders, as one DataFrame, and the
-mean and std over seeds per configuration. Shared by the tables and the figures; reads result
-files only and never imports training code."""
+"""Reading run records: every ``metrics.json`` below some folders, brought up to the current
+schema (:func:`migrate`), as one DataFrame, and the mean and std over seeds per configuration.
+Shared by the tables and the figures; reads result files only and never imports training code."""
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import itertools
 import json
@@ -17,8 +18,24 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
-from hjvin.metrics.schema import EVAL_SPLITS, HEADLINE, REFERENCES, SETTING
+from hjvin.metrics.schema import (
+    EVAL_SPLITS,
+    EXPERT,
+    HEADLINE,
+    PROVENANCE,
+    RECORD_SCHEMA,
+    REFERENCES,
+    SETTING,
+)
 from hjvin.metrics.schema import METRICS as SCHEMA
+from hjvin.reporting.provenance import (
+    describe,
+    display_of,
+    experiment_of,
+    node,
+    preset_of,
+    world_of,
+)
 
 # Config keys that describe where or how a job ran, not what was trained: runs differing only
 # in these (and the seed) are repeats of one experiment. Prefixes match whole dot-components.
@@ -28,32 +45,23 @@ IGNORED_PREFIXES = (
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "stage2.vin_checkpoint",
     "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
 )
-# Keys added to the config after records were written, with the value those records ran at:
-# a record without one is read as having it, so old and new runs of one experiment group
-# together (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded).
-ADDED_DEFAULTS = {"data.tie_break": "first", "data.world": "obstacles", "eval.slip": 0.0,
-                  "eval.slip_samples": 32, "model.margin_reward": "full", "model.backup_slip": 0.1,
-                  "model.shield": "none"}
-ADDED_NET_DEFAULTS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
-                      "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
-NET_FROM_DATA = {"corner_cutting": "data.corner_cutting"}  # net arguments read from data.*
-# Display names of records written before metrics.json named its planners.
-LEGACY_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", **REFERENCES}
 # averaged over seeds: the schema's metrics, and the oracle's fraction of robustly safe starts
 METRICS = (*(m.name for m in SCHEMA if m.name != "n_trajectories"), "robust_start_fraction")
-# The sweeps tabulated and plotted, in this order: a key whose values follow an earlier one's
-# (model.k in a grid sweep, through its resolver) is shown beside it, not swept on its own.
+# The keys an experiment may sweep (hjvin/reporting/specs.py), in this order: a key whose values
+# follow an earlier one's (model.k in a grid sweep, through its resolver) is shown beside it, not
+# swept on its own.
 SWEEP_KEYS = ("data.grid_size", "model.k", "model.lam")
 FOLLOWS = {"data.grid_size": ("data.max_obstacles", "model.k")}  # conf/: ${..._for_grid:...}
-# Where a result row's grid size and K live in the config (rows written before they carried
-# their own are read as these; a row that differs was evaluated elsewhere: eval.plan_sizes).
+# Where a run's own grid size and K live in its config (a row at another setting was evaluated
+# elsewhere: eval.plan_sizes; a version-1 row without them is read as these).
 SETTING_KEYS = {"grid_size": "data.grid_size", "k": "model.k"}
-RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "seed", "finished", "group", "label",
-               "label_keys")
+RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "preset", "seed", "finished", "group",
+               "label", "label_keys")
 # `native`: the row ran at its run's own data.grid_size and model.k; `own_slip`: under its run's
 # own eval.slip (not one of eval.slips)
 RESULT_COLUMNS = ("model", "display", "rank", "split", *SETTING, "slip", "native", "own_slip",
-                  *METRICS, "n_trajectories")
+                  "world", "data_hash", *METRICS, "n_trajectories")
+LABEL_WIDTH = 100  # a group label longer than this is cut, and ends with its group's id
 STATUSES = ("ok", "failed")  # what RunRecord.finish writes
 
 
@@ -177,6 +185,10 @@ def _check_types(metrics: dict, seed) -> None:
     def bad(what: str, value, want: str) -> Rejected:
         return Rejected(f"{what} {reprlib.repr(value)} is not {want}")
 
+    schema = metrics.get("schema")
+    if schema is not None and not (isinstance(schema, int) and not isinstance(schema, bool)
+                                   and 1 <= schema <= RECORD_SCHEMA):
+        raise bad("schema", schema, f"a version up to {RECORD_SCHEMA} (a newer hjvin wrote it?)")
     status = metrics.get("status", "failed")
     if status not in STATUSES:
         raise bad("status", status, " or ".join(STATUSES))
@@ -185,6 +197,8 @@ def _check_types(metrics: dict, seed) -> None:
     for key in ("error", "finished", "experiment"):
         if metrics.get(key) is not None and not isinstance(metrics[key], str):
             raise bad(f"'{key}'", metrics[key], "a string")
+    if not isinstance(metrics.get("planners") or {}, dict):
+        raise Rejected("'planners' is not an object")
     results = metrics.get("results") or []
     if not isinstance(results, list) or not all(isinstance(r, dict) for r in results):
         raise Rejected("'results' is not a list of objects")
@@ -192,6 +206,9 @@ def _check_types(metrics: dict, seed) -> None:
         for key in ("model", "split"):
             if not isinstance(row.get(key), str):
                 raise bad(f"results[{i}].{key}", row.get(key), "a string")
+        for key in PROVENANCE:
+            if row.get(key) is not None and not isinstance(row[key], str):
+                raise bad(f"results[{i}].{key}", row[key], "a string")
         for key in SETTING:
             value = row.get(key)
             if value is not None and not (isinstance(value, int) and not isinstance(value, bool)):
@@ -221,24 +238,29 @@ def _row_problem(row: dict) -> str | None:
     return None
 
 
-def _with_setting(row: dict, flat: dict) -> dict:
-    """A (type-checked) result row with its grid size, K and slip (from the config where the row
-    has none), `native`: whether the size and K are the run's own (the K of the row's planner,
-    ``planner.<model>.net.k``, where the config has one, else ``model.k``), and `own_slip`:
-    whether the slip is."""
-    row, native = dict(row), True
-    for field, key in SETTING_KEYS.items():
-        own = flat.get(key)
-        if field == "k":  # a planner's own K where its net sets one (gppn.net.k=30, model.k=90)
-            own = flat.get(f"planner.{row.get('model')}.net.k", own)
-        own = own if isinstance(own, int) and not isinstance(own, bool) else None
-        if row.get(field) is None:
-            row[field] = own
-        native = native and (own is None or row[field] == own)
-    own_slip = flat.get("eval.slip")
-    own_slip = float(own_slip) if _is_number(own_slip) else 0.0
-    row["slip"] = own_slip if row.get("slip") is None else float(row["slip"])
-    return {**row, "native": native, "own_slip": row["slip"] == own_slip}
+def _whole(value) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def own_setting(config: dict, model: str | None) -> dict:
+    """The grid size, K and slip a run evaluates at by its config: ``data.grid_size``, the K of
+    the row's planner (``planner.<model>.net.k``, else ``model.k``: gppn.net.k=30 beside
+    model.k=90) and ``eval.slip`` (0 where it has none)."""
+    k = node(config, f"planner.{model}.net.k") if model else None
+    slip = node(config, "eval.slip")
+    return {"grid_size": _whole(node(config, SETTING_KEYS["grid_size"])),
+            "k": _whole(k if k is not None else node(config, SETTING_KEYS["k"])),
+            "slip": float(slip) if _is_number(slip) else 0.0}
+
+
+def _with_marks(row: dict, config: dict) -> dict:
+    """A (current) result row with `native`: whether it ran at its run's own grid size and K (a
+    row without a K, the reference rows beside planners of different K, at any), and
+    `own_slip`: whether under its run's own slip (not one of eval.slips)."""
+    own = own_setting(config, row["model"])
+    native = all(row.get(f) is None or own[f] is None or row[f] == own[f] for f in SETTING)
+    slip = own["slip"] if row.get("slip") is None else float(row["slip"])
+    return {**row, "slip": slip, "native": native, "own_slip": slip == own["slip"]}
 
 
 def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
@@ -261,22 +283,85 @@ def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
     return kept, dropped
 
 
-def with_added_defaults(flat: dict) -> dict:
-    """``flat`` with the keys of ADDED_DEFAULTS it lacks (older records)."""
-    out = {**{k: v for k, v in ADDED_DEFAULTS.items() if k not in flat}, **flat}
-    for name, args in ADDED_NET_DEFAULTS.items():
-        if any(k.startswith(f"planner.{name}.net.") for k in flat):
-            out.update({f"planner.{name}.net.{a}": v for a, v in args.items()
-                        if f"planner.{name}.net.{a}" not in flat})
-            out.update({f"planner.{name}.net.{a}": flat.get(key, True)
-                        for a, key in NET_FROM_DATA.items()
-                        if f"planner.{name}.net.{a}" not in flat})
-    return out
+# ---------------------------------------------------------------- older records
+
+# Records without a "schema" (version 1) came before their rows said what produced them, and
+# before these config keys existed; they hold the value such runs ran at
+# (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded, V1_NET_FROM_DATA
+# those a net takes from the run's data.* keys).
+V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_samples": 32,
+                  "model.margin_reward": "full", "model.backup_slip": 0.1, "model.shield": "none"}
+V1_NET_KEYS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
+               "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
+V1_NET_FROM_DATA = {"corner_cutting": "data.corner_cutting"}
+# display names of records from before metrics.json named its planners (and of a stage-2 run's
+# source, recorded under its key before ac8dee7)
+V1_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", **REFERENCES}
+
+
+def _set_absent(config: dict, key: str, value) -> None:
+    """Set dot-key ``key`` of a nested config to ``value`` where it has none."""
+    *parents, leaf = key.split(".")
+    for part in parents:
+        config = config.setdefault(part, {})
+        if not isinstance(config, dict):
+            return
+    config.setdefault(leaf, value)
+
+
+def _v1_config(config: dict) -> None:
+    """Add the keys of V1_CONFIG_KEYS and V1_NET_KEYS that a version-1 config lacks, in place."""
+    for key, value in V1_CONFIG_KEYS.items():
+        _set_absent(config, key, value)
+    for name, args in V1_NET_KEYS.items():
+        net = node(config, f"planner.{name}.net")
+        if isinstance(net, dict) and net:
+            for arg, value in args.items():
+                net.setdefault(arg, value)
+            for arg, key in V1_NET_FROM_DATA.items():
+                net.setdefault(arg, node(config, key) if node(config, key) is not None else True)
+
+
+def _v1_row(row: dict, config: dict, planners: dict, experiment: str) -> dict:
+    """A version-1 result row with its setting (where the row has none, its run's own) and
+    what produced it."""
+    row = dict(row)
+    for field, own in own_setting(config, row["model"]).items():
+        if row.get(field) is None:
+            row[field] = own
+    shown = {**V1_DISPLAY, **planners}
+    made = describe(row, config, planners, experiment) | {"display": display_of(row["model"], shown)}
+    return {**row, **{k: v for k, v in made.items() if row.get(k) is None}}
+
+
+def migrate(record: dict, config: dict) -> dict:
+    """A parsed, type-checked metrics.json as the current schema (RECORD_SCHEMA) has it, with
+    ``config`` (its run's, from the record or its .hydra/config.yaml) as its "config": the one
+    place that knows older records.
+
+    A record without a "schema" (version 1) gains the config keys added since, with the value
+    its run ran at (V1_CONFIG_KEYS, V1_NET_KEYS); display names for its planners (V1_DISPLAY:
+    none recorded, or a source recorded under its key); and in every row the grid size, K and
+    slip of its run where the row has none, and what produced it (PROVENANCE, as the writer
+    fills it). A current record is returned as it is."""
+    record = {**record, "config": copy.deepcopy(config)}
+    if record.get("schema", 1) >= RECORD_SCHEMA:
+        return record
+    config = record["config"]
+    _v1_config(config)
+    planners = {name: shown if shown and shown != name else V1_DISPLAY.get(name, name)
+                for name, shown in (record.get("planners") or {}).items()}
+    planners = planners or {"vin": "VIN", "hjvin": "HJ-VIN", EXPERT: "Expert"}
+    experiment = experiment_of(config, record.get("experiment"))
+    results = [_v1_row(r, config, planners, experiment) for r in record.get("results") or []]
+    return {**record, "schema": RECORD_SCHEMA, "experiment": experiment, "planners": planners,
+            "results": results}
 
 
 def _read_run(path: Path) -> dict:
-    """One metrics.json -> {run fields..., "flat": flattened config, "results": [...], "dropped":
-    why each dropped result row was dropped}. Raises Rejected for fields of the wrong type."""
+    """One metrics.json, migrated -> {run fields..., "flat": flattened config, "results": [...],
+    "dropped": why each dropped result row was dropped}. Raises Rejected for fields of the wrong
+    type."""
     try:
         metrics = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
@@ -288,18 +373,20 @@ def _read_run(path: Path) -> dict:
         raise ValueError("no 'config' in metrics.json and no .hydra/config.yaml beside it")
     seed = metrics.get("seed", config.get("seed"))
     _check_types(metrics, seed)
-    flat = with_added_defaults(flatten(config))
+    record = migrate(metrics, config)
+    config = record["config"]
+    # data.world absent means the default world, in every version: compared as that
+    flat = {**flatten(config), "data.world": world_of(config)}
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
-    results, dropped = _check_rows([_with_setting(r, flat) for r in metrics.get("results") or []])
-    planners = metrics.get("planners") or {}
-    if not isinstance(planners, dict):
-        raise Rejected("'planners' is not an object")
+    results, dropped = _check_rows([_with_marks(r, config) for r in record["results"]])
+    planners = record.get("planners") or {}
     return {
         "planners": {str(k): str(v) for k, v in planners.items()},
-        "run_dir": str(path.parent), "status": metrics.get("status", "failed"),
-        "error": metrics.get("error"), "seed": seed,
-        "experiment": metrics.get("experiment", config.get("name")),
-        "finished": metrics.get("finished"), "flat": flat, "results": results, "dropped": dropped,
+        "run_dir": str(path.parent), "status": record.get("status", "failed"),
+        "error": record.get("error"), "seed": seed,
+        "experiment": experiment_of(config, record.get("experiment")),
+        "preset": preset_of(record.get("overrides")),
+        "finished": record.get("finished"), "flat": flat, "results": results, "dropped": dropped,
         "group": hashlib.sha1(json.dumps(kept, sort_keys=True).encode()).hexdigest()[:12],
     }
 
@@ -368,15 +455,66 @@ def sweep_problems(roots: Iterable[str | Path], state: dict[Path, str]) -> list[
     return problems
 
 
-def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]:
+def determined(key: str, by: Sequence[str], configs: Sequence[dict]) -> bool:
+    """True if ``key``'s value is a function of the values of ``by`` across ``configs``."""
+    seen: dict[tuple, str] = {}
+    for c in configs:
+        values = tuple(text(c.get(k)) for k in by)
+        if seen.setdefault(values, text(c.get(key))) != text(c.get(key)):
+            return False
+    return True
+
+
+def label_keys(configs: Sequence[dict]) -> list[str]:
+    """The keys that name the configurations among ``configs`` (one experiment's ok runs): the
+    keys that vary (:func:`varying_keys`). Where a label would be longer than LABEL_WIDTH, the
+    keys whose value the others fix are left out, the sweep keys last (model.k beside the
+    data.grid_size it follows, a planner's trained K), until it fits or none is left to leave
+    out."""
+    keys = varying_keys(configs)
+    keep_first = sorted(keys, key=lambda k: (
+        k != "name", k not in SWEEP_KEYS, SWEEP_KEYS.index(k) if k in SWEEP_KEYS else 0, k))
+
+    def longest(keys: Sequence[str]) -> int:
+        return max((len(", ".join(f"{k}={text(c.get(k))}" for k in keys)) for c in configs),
+                   default=0)
+
+    while longest(keys) > LABEL_WIDTH:
+        fixed = [k for k in reversed(keep_first) if k in keys
+                 and determined(k, [o for o in keys if o != k], configs)]
+        if not fixed:
+            break
+        keys.remove(fixed[0])
+    return keys
+
+
+def label(values: dict, keys: Sequence[str], group: str, empty: str = "") -> str:
+    """A group's label: ``key=value`` for each of ``keys``, cut to about LABEL_WIDTH characters
+    (then ending with the group's id, so that two cut labels never read the same)."""
+    pairs = [f"{k}={text(values.get(k))}" for k in keys]
+    whole = ", ".join(pairs)
+    if len(whole) <= LABEL_WIDTH:
+        return whole or empty
+    shown, more = [], len(pairs)
+    for pair in pairs:
+        if len(", ".join([*shown, pair])) > LABEL_WIDTH - 30:
+            break
+        shown.append(pair)
+        more -= 1
+    return ", ".join([*shown, f"... {more} more (group {group})"])
+
+
+def load_runs(roots: Iterable[str | Path], merge: bool = False) -> tuple[pd.DataFrame, list[Problem]]:
     """All results below `roots`: one row per result row (a run without results gets one row
     with empty model/split, so failed seeds still count), plus the Problems: files that could
-    not be read or were rejected, dropped result rows and missing jobs of multiruns.
+    not be read or were rejected, dropped result rows and missing jobs of multiruns. Every
+    record is read as the current schema (:func:`migrate`).
 
-    Columns: the flattened config keys, RUN_COLUMNS and RESULT_COLUMNS. `group` identifies a
-    configuration up to IGNORED_PREFIXES; `label` names it by the keys that vary among the ok
-    runs of its experiment name (plus ``name=`` when several names are read), and
-    `label_keys` lists those keys, joined by "|".
+    Columns: the flattened config keys, RUN_COLUMNS and RESULT_COLUMNS. `experiment` is the
+    run's (its config's ``name``; ``merge``: one experiment of every run, named by all their
+    names). `group` identifies a configuration up to IGNORED_PREFIXES; `label` names it by the
+    keys that vary among the ok runs of its experiment (:func:`label_keys`, :func:`label`; the
+    experiment's name where none does), and `label_keys` lists those keys, joined by "|".
     """
     runs, problems, state = [], [], {}
     for path in find_metrics(roots):
@@ -390,36 +528,33 @@ def load_runs(roots: Iterable[str | Path]) -> tuple[pd.DataFrame, list[Problem]]
         problems += [Problem(str(path), why, "dropped") for why in runs[-1]["dropped"]]
         state[path.parent.resolve()] = "ok" if runs[-1]["status"] == "ok" else "run failed"
     problems += sweep_problems(roots, state)
-
-    def name_of(run: dict) -> str:
-        return text(run["flat"].get("name"))
+    if merge and runs:
+        everyone = ", ".join(sorted({r["experiment"] for r in runs}))
+        runs = [{**r, "experiment": everyone} for r in runs]
 
     ok_runs = [r for r in runs if r["status"] == "ok"]
-    names = sorted({name_of(r) for r in ok_runs})
-    within = {n: varying_keys([r["flat"] for r in ok_runs if name_of(r) == n]) for n in names}
+    within = {e: label_keys([r["flat"] for r in ok_runs if r["experiment"] == e])
+              for e in {r["experiment"] for r in ok_runs}}
     rows = []
     for run in runs:
-        keys = (["name"] if len(names) > 1 else []) + [
-            k for k in within.get(name_of(run), []) if k != "name"]
-        label = ", ".join(f"{k}={text(run['flat'].get(k))}" for k in keys)
+        keys = within.get(run["experiment"], [])
         base = {**run["flat"], **{k: run.get(k) for k in RUN_COLUMNS}}
-        base["label"] = label or str(run["experiment"])
+        base["label"] = label(run["flat"], keys, run["group"], str(run["experiment"]))
         base["label_keys"] = "|".join(keys)
-        order = [m for m in run["planners"] or LEGACY_DISPLAY if m not in REFERENCES]
-        order += list(REFERENCES)
+        order = [m for m in run["planners"] if m not in REFERENCES] + list(REFERENCES)
         for result in run["results"] or [{}]:
             model = result.get("model")
             row = {**base, **{k: result.get(k) for k in RESULT_COLUMNS}}
-            shown = run["planners"].get(model)
-            if not shown or shown == model:  # before ac8dee7 a stage-2 run's source showed its key
-                shown = LEGACY_DISPLAY.get(model, model)
-            row["display"] = shown
+            row["display"] = result.get("display") or display_of(model, run["planners"])
             row["rank"] = order.index(model) if model in order else len(order) - 0.5
             rows.append(row)
     df = pd.DataFrame(rows)
     for column in (*RUN_COLUMNS, *RESULT_COLUMNS):
         if column not in df:
             df[column] = None
+    for column in {k for run in runs for k in run["flat"]} - {*RUN_COLUMNS, *RESULT_COLUMNS}:
+        # as recorded: a key that only some experiments' runs have stays an int, not a float
+        df[column] = pd.Series([row.get(column) for row in rows], index=df.index, dtype=object)
     for column in METRICS:
         df[column] = pd.to_numeric(df[column], errors="coerce")
     for column in SETTING:

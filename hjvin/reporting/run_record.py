@@ -15,8 +15,9 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin.core.atomic import write_json_atomic
 from hjvin.core.errors import ConfigError
-from hjvin.metrics.schema import EXPERT, REFERENCES, ROW_KEY, json_row
+from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, ROW_KEY, json_row
 from hjvin.reporting.collect import flatten, has_prefix
+from hjvin.reporting.provenance import describe, display_of
 
 
 def git_commit() -> str:
@@ -125,6 +126,7 @@ class RunRecord:
         self.path = path
         seed = cfg.get("seed")
         self.payload = {
+            "schema": RECORD_SCHEMA,
             "status": "failed",
             "error": None,
             "experiment": str(cfg.get("name", "default")),
@@ -168,9 +170,12 @@ class RunRecord:
         self.payload["planners"] = {**names, EXPERT: "Expert"}
 
     def add(self, row: dict) -> None:
-        """One result row of :func:`hjvin.metrics.protocol.evaluate_planners`, replacing an older one
-        of the same model, split, grid size, K and slip."""
-        row = json_row(row)
+        """One result row of :func:`hjvin.metrics.protocol.evaluate_planners`, with what produced
+        it (the planner's display name as :attr:`planners` has it, the world, the data hash and
+        the experiment, from the config), replacing an older one of the same model, split, grid
+        size, K and slip."""
+        config = self.payload["config"] or {}
+        row = json_row({**row, **describe(row, config, self.planners, self.payload["experiment"])})
         key = tuple(row.get(k) for k in ROW_KEY)
         self.payload["results"] = [
             r for r in self.payload["results"] if tuple(r.get(k) for k in ROW_KEY) != key
@@ -178,7 +183,7 @@ class RunRecord:
 
     def display_rows(self) -> list[dict]:
         """The result rows with each planner's display name, for the end-of-run summary."""
-        return [{**r, "display": self.planners.get(r["model"], REFERENCES.get(r["model"], r["model"]))}
+        return [{**r, "display": r.get("display") or display_of(r["model"], self.planners)}
                 for r in self.payload["results"]]
 
     def finish(self, error: BaseException | None = None, status: str | None = None,

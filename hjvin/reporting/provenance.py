@@ -1,0 +1,98 @@
+"""What produced a result row, read from its run's config: the planner's display name, the
+world, the data-parameter hash and the experiment (``PROVENANCE`` of the metric schema).
+
+The record's writer (run_record.py) fills a new row with :func:`describe`; the migration of an
+older record (collect.py) fills its rows with the same function, so that an old record and a
+new one of the same run carry the same fields. Plain dicts only: no Hydra, no torch."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import re
+from collections.abc import Iterable, Mapping
+
+from hjvin.metrics.schema import REFERENCES
+
+DEFAULT_WORLD = "obstacles"  # conf/world/obstacles.yaml sets no key: data.world absent is this
+# keys of the ``data`` node that change where the maps are kept or how they are batched, not
+# which maps are drawn
+NOT_DATA = ("dir", "batch_size", "max_draws_factor")
+
+
+def node(config: Mapping, key: str):
+    """``config``'s value at dot-key ``key``, None where a part is missing."""
+    value = config
+    for part in key.split("."):
+        if not isinstance(value, Mapping):
+            return None
+        value = value.get(part)
+    return value
+
+
+def world_of(config: Mapping) -> str:
+    """The world a run's maps come from: ``data.world``, the default world where it is absent."""
+    world = node(config, "data.world")
+    return world if isinstance(world, str) else DEFAULT_WORLD
+
+
+def experiment_of(config: Mapping, recorded: str | None = None) -> str:
+    """The experiment a run belongs to: its config's ``name`` (each preset of conf/experiment/
+    sets one), else the record's ``experiment``, else Hydra's default name."""
+    name = node(config, "name")
+    if isinstance(name, str) and name:
+        return name
+    return recorded if isinstance(recorded, str) and recorded else "default"
+
+
+PRESET = re.compile(r"^\+{0,2}experiment=(\w+)$")  # +experiment=NAME on the command line
+
+
+def preset_of(overrides: Iterable[str] | None) -> str | None:
+    """The conf/experiment preset a run's command line picked (``+experiment=NAME``), or None."""
+    found = [m.group(1) for o in overrides or () if (m := PRESET.match(str(o)))]
+    return found[-1] if found else None
+
+
+def plan_entry(config: Mapping, grid_size) -> dict | None:
+    """The ``eval.plan_sizes`` entry whose maps a row at ``grid_size`` was evaluated on, None for
+    the run's own maps (an entry at the run's own size plans on them with another K)."""
+    if grid_size is None or grid_size == node(config, "data.grid_size"):
+        return None
+    entries = node(config, "eval.plan_sizes")
+    entries = entries if isinstance(entries, list) else []
+    found = [e for e in entries if isinstance(e, Mapping) and e.get("grid_size") == grid_size]
+    return dict(found[0]) if found else {"grid_size": grid_size}
+
+
+def data_hash(config: Mapping, grid_size=None) -> str | None:
+    """12 hex digits of SHA-256 over what the maps of a row at ``grid_size`` were drawn from:
+    the run's ``data`` node without NOT_DATA, its world, the ``eval.plan_sizes`` entry of a
+    row at another size (which caps its maps) and the ``eval.npz`` file evaluated instead of a
+    split. Equal data parameters give equal hashes; None without a ``data`` node."""
+    data = node(config, "data")
+    if not isinstance(data, Mapping):
+        return None
+    keyed = {k: v for k, v in data.items() if k not in NOT_DATA}
+    keyed["world"] = world_of(config)
+    if (entry := plan_entry(config, grid_size)) is not None:
+        keyed["plan_size"] = entry
+    if isinstance(npz := node(config, "eval.npz"), str):
+        keyed["npz"] = {"file": npz, "part": node(config, "eval.npz_part")}
+    text = json.dumps(keyed, sort_keys=True, default=str)
+    return hashlib.sha256(text.encode()).hexdigest()[:12]
+
+
+def display_of(model: str, planners: Mapping[str, str]) -> str:
+    """A row's display name: the run's name for its planner (``planners``), the reference rows'
+    own (expert, oracle, limit), else the planner's key."""
+    return planners.get(model) or REFERENCES.get(model, model)
+
+
+def describe(row: Mapping, config: Mapping, planners: Mapping[str, str],
+             experiment: str | None = None) -> dict:
+    """The PROVENANCE fields of one result row of a run with this ``config`` and ``planners``
+    (its display names)."""
+    return {"display": display_of(row["model"], planners), "world": world_of(config),
+            "data_hash": data_hash(config, row.get("grid_size")),
+            "experiment": experiment_of(config, experiment)}
