@@ -5,7 +5,9 @@ defaults:
   - world: obstacles        # obstacles (random squares) or maze (perfect mazes): conf/world/
   - model: default
   - planner: [vin, hjvin]   # the planners a run trains, in conf/planner/ (e.g. planner=[vin,hjvin,gppn])
-  - trainer: default
+  - trainer: default        # the Lightning Trainer (trainer.max_epochs=..., trainer=ddp)
+  - logger: tensorboard     # tensorboard (<run>/tb/) or csv (<run>/csv/): conf/logger/
+  - callbacks: default      # checkpoints and the epoch log line; callbacks=[default,early_stopping]
   - optim: adam
   - launcher: basic
   - _self_

@@ -22,15 +22,8 @@ from omegaconf import DictConfig, OmegaConf, open_dict
 from hjvin import config as C
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.lit import load_module
-from hjvin.metrics.protocol import (
-    check_shield,
-    check_slip,
-    check_slips,
-    evaluate_planners,
-    headline,
-    planning_k,
-    shield_displays,
-)
+from hjvin.imitation.scoring import eval_options, evaluate_into
+from hjvin.metrics.protocol import headline, planning_k
 from hjvin.metrics.schema import EXPERT
 from hjvin.reporting.run_record import RunRecord, best_checkpoint, overrides, run_dir
 
@@ -147,19 +140,13 @@ def main(cfg: DictConfig) -> None:
     k = asked_k(cfg, modules)
     record = RunRecord(ran_config(cfg, modules, k, checkpoints), run_dir() / "metrics.json")
     try:
-        horizon = C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
-        slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
         nets = {m.hparams.name: m.net for m in modules}
         record.planners = {m.hparams.name: m.display for m in modules}
-        shield = check_shield(cfg.eval, list(nets))
+        options = eval_options(cfg, list(nets))
         data = datasets(cfg)
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
             record.payload["config"]["data"]["grid_size"] = int(data["test"].obstacles.shape[-1])
-        rows = evaluate_planners(nets, data, horizon, k, **slip, slips=check_slips(cfg.eval),
-                                 **shield)
-        record.planners = shield_displays(record.planners, rows)
-        for row in rows:
-            record.add(row)
+        evaluate_into(record, options, nets, data, k)
         print(headline(record.display_rows()))
         record.finish()
         print(f"wrote {record.path}")

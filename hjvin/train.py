@@ -17,22 +17,22 @@ import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from lightning.pytorch.callbacks import ModelCheckpoint
-from lightning.pytorch.loggers import TensorBoardLogger
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.imitation.batches import GridDataModule
-from hjvin.imitation.lit import EpochSummary, PlannerModule, load_module
-from hjvin.metrics.protocol import (
-    check_shield,
-    check_slip,
-    check_slips,
-    evaluate_planners,
-    headline,
-    shield_displays,
+from hjvin.imitation.fitting import (
+    check_callbacks,
+    check_logger,
+    check_trainer,
+    logger_folder,
+    stage_trainer,
+    writes_tensorboard,
 )
+from hjvin.imitation.lit import PlannerModule, load_module
+from hjvin.imitation.scoring import eval_options, evaluate_into
+from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import HEADLINE
 from hjvin.planners.networks import HJ_BACKUPS
 from hjvin.planners.registry import PlannerSpec, planner_specs
@@ -80,16 +80,12 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_choice(cfg, "optim.scheduler", ("cosine", "none"))
     C.check_float(cfg, "optim.lr", 0.0, 10.0, lo_open=True)
     C.check_float(cfg, "stage2.lr", 0.0, 10.0, lo_open=True)
-    C.check_int(cfg, "trainer.max_epochs", 1)
+    check_trainer(cfg)  # the trainer, logger and callbacks nodes check their own keys
+    check_logger(cfg)
+    check_callbacks(cfg)
     C.check_int(cfg, "stage2.max_epochs", 1)
-    C.check_int(cfg, "trainer.num_threads", 0)
-    C.check_batches(cfg, "trainer.limit_train_batches")
-    C.check_batches(cfg, "trainer.limit_val_batches")
-    C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
-    check_slip(cfg.eval, cfg.seed)
-    check_slips(cfg.eval)
+    eval_options(cfg, [s.name for s in planner_specs(cfg)])
     C.eval_splits(cfg)
-    check_shield(cfg.eval, [s.name for s in planner_specs(cfg)])
     C.monitor_splits(cfg)
     C.plan_sizes(cfg)
     ckpt = cfg.stage2.vin_checkpoint
@@ -99,37 +95,6 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     for spec in specs:  # a bad planner argument fails here, before any data is made
         spec.build()
     return specs
-
-
-def stage_trainer(cfg: DictConfig, out: Path, spec: PlannerSpec, max_epochs: int, callbacks: list):
-    folder = out / spec.name / "checkpoints"
-    checkpoints = ModelCheckpoint(dirpath=folder, filename="best", monitor="val/acc", mode="max")
-    # last.ckpt after every epoch, what a resume starts from (Lightning's save_last writes it only
-    # when val/acc improves, so a resume would repeat every epoch since the best one)
-    latest = ModelCheckpoint(dirpath=folder, filename="last", save_top_k=1,
-                             enable_version_counter=False)
-    t = cfg.trainer
-    trainer = L.Trainer(
-        max_epochs=max_epochs, accelerator=t.accelerator, devices=t.devices, strategy=t.strategy,
-        deterministic=t.deterministic, log_every_n_steps=t.log_every_n_steps,
-        enable_progress_bar=progress_bar(cfg), limit_train_batches=t.limit_train_batches,
-        limit_val_batches=t.limit_val_batches, gradient_clip_val=t.gradient_clip_val,
-        logger=TensorBoardLogger(save_dir=str(out), name="tb", version=spec.name),
-        callbacks=[checkpoints, latest, EpochSummary(spec.display), *callbacks],
-        default_root_dir=str(out / spec.name), enable_model_summary=False, num_sanity_val_steps=0,
-    )
-    return trainer, checkpoints
-
-
-def progress_bar(cfg: DictConfig) -> bool:
-    """``trainer.enable_progress_bar``: true, false, or auto (a bar only on a terminal; logs
-    and sweeps get the per-epoch log lines instead of walls of carriage returns)."""
-    value = cfg.trainer.enable_progress_bar
-    if value == "auto":
-        return sys.stderr.isatty()
-    if not isinstance(value, bool):
-        raise C.ConfigError(f"trainer.enable_progress_bar={value!r}: must be true, false or auto")
-    return value
 
 
 class Interrupted(Exception):
@@ -196,7 +161,7 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
-    trainer, best_ckpt = stage_trainer(cfg, out, spec, max_epochs, callbacks)
+    trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs, callbacks)
     last = out / spec.name / "checkpoints" / "last.ckpt"
     if last.exists():
         readable_checkpoint(last, spec.name)
@@ -213,12 +178,13 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         progress.epoch = trainer.current_epoch + 1  # 1-based: the epoch it was in
     if trainer.interrupted:
         raise Interrupted("SIGINT")
-    best = Path(best_ckpt.best_model_path or last)
+    best = Path(best_ckpt.best_model_path or last) if best_ckpt is not None else last
     if not best.is_file():  # e.g. no training batch ran: nothing to resume or evaluate
         raise C.ConfigError(f"{spec.name}: training wrote no checkpoint ({best})")
     if callbacks:
         write_json_atomic(out / spec.name / "transfer.json", getattr(callbacks[0], "report", {}))
-    score = float(best_ckpt.best_model_score) if best_ckpt.best_model_score is not None else None
+    score = getattr(best_ckpt, "best_model_score", None)
+    score = float(score) if score is not None else None
     write_json_atomic(done, done_record(out, best, score))
     return best
 
@@ -233,8 +199,8 @@ def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
     return at_size.data
 
 
-def log_hparams(cfg: DictConfig, out: Path, record: RunRecord) -> None:
-    """Hyperparameters with final metrics, for TensorBoard's HParams tab."""
+def log_hparams(cfg: DictConfig, folder: Path, record: RunRecord) -> None:
+    """Hyperparameters with final metrics, for TensorBoard's HParams tab (``folder``/hparams)."""
     from torch.utils.tensorboard import SummaryWriter
 
     flat = {}
@@ -246,7 +212,7 @@ def log_hparams(cfg: DictConfig, out: Path, record: RunRecord) -> None:
     metrics = {f"hp/{r['model']}/{r['split']}{setting_tag(r, own)}/{m}": r[m]
                for r in record.payload["results"] for m in HEADLINE
                if r.get(m) is not None}  # the max-reach limit has no accuracy
-    with SummaryWriter(str(out / "tb" / "hparams")) as writer:
+    with SummaryWriter(str(folder / "hparams")) as writer:
         writer.add_hparams(flat, metrics, run_name=".")
 
 
@@ -292,22 +258,19 @@ def run(cfg: DictConfig) -> float:
         modules = {n: load_module(checkpoints[n]) for n in order}
         nets = {n: m.net for n, m in modules.items()}
         record.planners = {n: displays.get(n, m.display) for n, m in modules.items()}  # a source
-        horizon = cfg.eval.horizon_factor  # checked by validate
-        slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
-        shield = check_shield(cfg.eval, list(nets))
-        rows = evaluate_planners(nets, {s: dm.data[s] for s in cfg.eval.splits}, horizon, **slip,
-                                 slips=check_slips(cfg.eval), **shield)
-        for plan in (p for p in C.plan_sizes(cfg) if not p.own):  # the same weights, other maps
-            rows += evaluate_planners(nets, plan_data(plan, dm, cfg.eval.splits), horizon, plan.k,
-                                      **slip, **shield)
-        record.planners = shield_displays(record.planners, rows)
-        for row in rows:
-            record.add(row)
+        other_sizes = ((p.k, plan_data(p, dm, cfg.eval.splits)) for p in C.plan_sizes(cfg)
+                       if not p.own)  # each size's maps made when its turn comes
+        evaluate_into(record, eval_options(cfg, list(nets)), nets,
+                      {s: dm.data[s] for s in cfg.eval.splits}, other_sizes=other_sizes)
         record.finish()
-        log_hparams(cfg, out, record)
+        logs = logger_folder(cfg, out)
+        if writes_tensorboard(cfg):
+            log_hparams(cfg, logs, record)
         if not multirun:  # a sweep's jobs log, the tables summarise
-            print(f"\n{headline(record.display_rows())}\n\nresults: {record.path}\n"
-                  f"TensorBoard: .venv/bin/tensorboard --logdir {out / 'tb'}")
+            print(f"\n{headline(record.display_rows())}\n\nresults: {record.path}")
+            if logs is not None:
+                print(f"TensorBoard: .venv/bin/tensorboard --logdir {logs}"
+                      if writes_tensorboard(cfg) else f"logs: {logs}")
     except (Interrupted, KeyboardInterrupt) as err:
         name = err.signal_name if isinstance(err, Interrupted) else "SIGINT"
         where = progress.where()

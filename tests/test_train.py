@@ -13,7 +13,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
 import hjvin.config  # noqa: F401  (resolvers)
-import hjvin.train
+import hjvin.imitation.lit
 from hjvin.imitation.lit import EpochSummary
 from hjvin.train import run
 
@@ -66,7 +66,7 @@ class InterruptAt(EpochSummary):
 @pytest.mark.parametrize("planner,epoch", [("VIN", 2), ("HJ-VIN", 2)])
 def test_interrupted_and_resumed_equals_uninterrupted(tmp_path, monkeypatch, planner, epoch):
     straight = run_in(tmp_path / "straight", "trainer.max_epochs=3")
-    monkeypatch.setattr(hjvin.train, "EpochSummary", InterruptAt)
+    monkeypatch.setattr(hjvin.imitation.lit, "EpochSummary", InterruptAt)  # conf/callbacks: _target_
     monkeypatch.setattr(InterruptAt, "at", (planner, epoch))
     out = tmp_path / "cut"
     with pytest.raises(SystemExit) as stopped:

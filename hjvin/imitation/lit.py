@@ -106,7 +106,8 @@ class PlannerModule(L.LightningModule):
             diagnostics |= {f"margin/{k.removeprefix('margin_')}": v for k, v in errors.items()}
         for key, value in diagnostics.items():
             self.log(key, value, sync_dist=True)
-        if self.eval_cfg.get("image_maps", 0) and self.logger is not None:
+        if self.eval_cfg.get("image_maps", 0) and hasattr(getattr(self.logger, "experiment", None),
+                                                          "add_figure"):  # TensorBoard's (not CSV)
             from hjvin.reporting.pictures import planner_figure  # matplotlib only when images are wanted
 
             fig = planner_figure(self.net, data["val"], range(self.eval_cfg["image_maps"]),
@@ -132,11 +133,16 @@ class PlannerModule(L.LightningModule):
 
 
 class EpochSummary(L.Callback):
-    """One log line per epoch (progress without a progress bar, e.g. in sweeps and CI logs)."""
+    """One log line per epoch (progress without a progress bar, e.g. in sweeps and CI logs),
+    headed by ``display``: by default the trained planner's display name."""
 
-    def __init__(self, display: str):
+    def __init__(self, display: str | None = None):
         self.display = display
         self.started = 0.0
+
+    def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
+        if self.display is None:
+            self.display = getattr(pl_module, "display", type(pl_module).__name__)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self.started = time.perf_counter()

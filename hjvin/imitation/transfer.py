@@ -132,7 +132,7 @@ class RewardTransfer(L.Callback):
                                    trainer.datamodule.data["train"], self.transfer_vi,
                                    self.calibration_maps, **self.calibration)
         log.info("stage 2 transfer from %s: %s", self.source_checkpoint, self.report)
-        if trainer.logger is not None and "calibration" in self.report:
-            for key, value in self.report["calibration"].items():
-                if value is not None:
-                    trainer.logger.experiment.add_scalar(f"calibration/{key}", value, 0)
+        if trainer.logger is not None and "calibration" in self.report:  # any logger (tb, csv)
+            trainer.logger.log_metrics({f"calibration/{key}": value for key, value
+                                        in self.report["calibration"].items() if value is not None},
+                                       step=0)

@@ -1,0 +1,65 @@
+"""The one evaluation of trained planners: ``python -m hjvin.train`` after training and
+``python -m hjvin.evaluate`` on saved checkpoints both read the ``eval.*`` options here (checked
+once), evaluate with :func:`hjvin.metrics.protocol.evaluate_planners`, and put the rows into the
+run's record with the display names of the filtered planners. A new ``eval.*`` option is read in
+:func:`eval_options` and passed on in :func:`evaluate_into`, once for both entry points."""
+
+from __future__ import annotations
+
+from collections.abc import Iterable, Mapping, Sequence
+from dataclasses import dataclass
+
+import torch
+from omegaconf import DictConfig
+
+from hjvin import config as C
+from hjvin.data.splits import GridData
+from hjvin.metrics.protocol import check_shield, check_slip, check_slips, evaluate_planners, shield_displays
+from hjvin.reporting.run_record import RunRecord
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """How trained planners are evaluated: the rollout horizon (``eval.horizon_factor``), the slip
+    (``eval.slip``, ``eval.slip_samples``, draws seeded by the run's ``seed``), the slip sweep
+    (``eval.slips``) and the safety filter (``eval.shield``, ``eval.shield_from``)."""
+
+    horizon_factor: float
+    slip: float
+    slip_samples: int
+    seed: int
+    slips: tuple[float, ...]
+    shield: str | None
+    shield_from: str | None
+
+    def arguments(self) -> dict:
+        """The keyword arguments of :func:`evaluate_planners` every evaluation shares."""
+        return {"slip": self.slip, "slip_samples": self.slip_samples, "seed": self.seed,
+                "shield": self.shield, "shield_from": self.shield_from}
+
+
+def eval_options(cfg: DictConfig, planners: Sequence[str] = ()) -> EvalOptions:
+    """The ``eval.*`` options of an evaluation, checked (one-line ConfigError naming the key and
+    value); ``planners``: the names ``eval.shield_from`` may name (empty: not checked here)."""
+    horizon = C.check_float(cfg, "eval.horizon_factor", 0.0, 1e3, lo_open=True)
+    slip = check_slip(cfg.eval, cfg.seed)  # eval.slip, eval.slip_samples and the seed
+    slips = check_slips(cfg.eval)
+    shield = check_shield(cfg.eval, list(planners))
+    return EvalOptions(horizon, **slip, slips=slips, **shield)
+
+
+def evaluate_into(record: RunRecord, options: EvalOptions, nets: Mapping[str, torch.nn.Module],
+                  datasets: Mapping[str, GridData], k: int | None = None,
+                  other_sizes: Iterable[tuple[int, Mapping[str, GridData]]] = ()) -> list[dict]:
+    """Evaluate ``nets`` on ``datasets`` (planning with ``k``; None: each net's own K) under
+    ``options``, the slip sweep included, then on each ``(K, datasets)`` of ``other_sizes``
+    (``eval.plan_sizes``: at ``eval.slip`` only); add the rows to ``record``, whose planners gain
+    the display names of their filtered rows (``VIN + filter``). Returns the rows."""
+    rows = evaluate_planners(nets, datasets, options.horizon_factor, k, slips=options.slips,
+                             **options.arguments())
+    for size_k, data in other_sizes:  # the same weights, other maps
+        rows += evaluate_planners(nets, data, options.horizon_factor, size_k, **options.arguments())
+    record.planners = shield_displays(record.planners, rows)
+    for row in rows:
+        record.add(row)
+    return rows
