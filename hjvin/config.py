@@ -69,8 +69,11 @@ def check_argv(argv: list[str]) -> None:
         sys.exit(2)
 
 
-# keys no config file sets that the code reads when given (``+data.splits=[test]``)
+# keys no config file sets that the code reads when given (``+data.splits=[test]``), and
+# prefixes under which any added key is an argument checked by its own node (a Trainer argument:
+# hjvin/imitation/fitting.py checks it against the Trainer's signature)
 OPTIONAL_KEYS = ("data.splits", "data.world")
+OPTIONAL_PREFIXES = ("trainer.", "logger.", "callbacks.")
 
 
 def _first_values(argv: list[str]) -> list | None:
@@ -148,7 +151,7 @@ def check_overrides(argv: list[str]) -> None:
         for o, line in items:
             key = o.key_or_group
             if o.type.name != "ADD" or key in groups or key.split("@")[0] in groups \
-                    or key in OPTIONAL_KEYS:
+                    or key in OPTIONAL_KEYS or key.startswith(OPTIONAL_PREFIXES):
                 continue
             rest = [ln for other, ln in items if other is not o]
             raise ConfigError(f"{line}: no config file has {key}, so the run would ignore it"

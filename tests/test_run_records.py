@@ -138,3 +138,25 @@ def test_a_sweep_with_a_job_not_ok_exits_non_zero(tmp_path):
     (sweep / "1" / "metrics.json").write_text(json.dumps({"status": "ok"}))
     (sweep / "2" / "metrics.json").write_text(json.dumps({"status": "ok"}))
     SweepStatus().on_multirun_end(config)  # all ok: returns
+
+
+def test_a_folder_locked_before_the_trainer_node_named_its_class_still_resumes(tmp_path):
+    """run_config.json of a run started before trainer._target_, the logger and the callbacks
+    were config keys: a rerun with today's config (the same training) is a rerun, not a new
+    config; one that really changes a training key is still refused."""
+    from hydra import compose, initialize_config_dir
+
+    import hjvin.config as C
+    from hjvin.core.errors import ConfigError
+    from hjvin.reporting.run_record import RUN_CONFIG, check_run_folder, training_config
+
+    with initialize_config_dir(str(C.CONF), version_base="1.3"):
+        cfg = compose("config", overrides=["+experiment=smoke"])
+        changed = compose("config", overrides=["+experiment=smoke", "optim.lr=0.1"])
+    old = {k: v for k, v in training_config(cfg).items()
+           if k not in ("trainer._target_", "trainer.enable_model_summary",
+                        "trainer.num_sanity_val_steps")}
+    (tmp_path / RUN_CONFIG).write_text(json.dumps(old))
+    assert check_run_folder(cfg, tmp_path) is True
+    with pytest.raises(ConfigError, match="optim.lr"):
+        check_run_folder(changed, tmp_path)

@@ -44,6 +44,7 @@ IGNORED_PREFIXES = (
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "stage2.vin_checkpoint",
     "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
+    "logger", "callbacks",  # where a run logged and which checkpoints it kept
 )
 # averaged over seeds: the schema's metrics, and the oracle's fraction of robustly safe starts
 METRICS = (*(m.name for m in SCHEMA if m.name != "n_trajectories"), "robust_start_fraction")
@@ -290,7 +291,9 @@ def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
 # (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded, V1_NET_FROM_DATA
 # those a net takes from the run's data.* keys).
 V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_samples": 32,
-                  "model.margin_reward": "full", "model.backup_slip": 0.1, "model.shield": "none"}
+                  "model.margin_reward": "full", "model.backup_slip": 0.1, "model.shield": "none",
+                  "trainer._target_": "lightning.pytorch.Trainer",
+                  "trainer.enable_model_summary": False, "trainer.num_sanity_val_steps": 0}
 V1_NET_KEYS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
                "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
 V1_NET_FROM_DATA = {"corner_cutting": "data.corner_cutting"}

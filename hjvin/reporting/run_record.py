@@ -79,7 +79,12 @@ def overrides() -> list[str]:
 # evaluation is redone on every rerun). Every other key must match for a run folder to resume.
 NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "data.dir",
                      "data.n_test", "data.n_detour", "data.detour", "trainer.num_threads",
-                     "trainer.enable_progress_bar", "trainer.log_every_n_steps")
+                     "trainer.enable_progress_bar", "trainer.log_every_n_steps", "logger",
+                     "callbacks")
+# training keys a folder locked before they were config keys ran at (JSON text, as locked): the
+# Trainer was built in code with these until the trainer node named its class
+LOCKED_BEFORE = {"trainer._target_": '"lightning.pytorch.Trainer"',
+                 "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0"}
 RUN_CONFIG = "run_config.json"
 
 
@@ -107,6 +112,8 @@ def check_run_folder(cfg: DictConfig, out: Path) -> bool:
         assert isinstance(before, dict)
     except (OSError, ValueError, AssertionError):
         raise ConfigError(f"{lock}: unreadable; {fresh}") from None
+    before = {**LOCKED_BEFORE, **{k: v for k, v in before.items()
+                                  if not has_prefix(k, NOT_TRAINING_KEYS)}}
     differ = sorted((k for k in before.keys() | now_cfg.keys() if before.get(k) != now_cfg.get(k)),
                     key=lambda k: (k.startswith("planner."), k))  # what the user typed first
     if differ:
