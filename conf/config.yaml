@@ -45,7 +45,7 @@ eval:
   plan_sizes: []        # after training, also evaluate eval.splits at other sizes / K: [{grid_size: 28, k: 36, max_maps: 200}, ...]
                         # (k: default the size's K; max_maps: caps data.n_test / n_detour there; rows record grid_size and k)
   horizon_factor: 2.0   # rollout horizon = factor x expert path length (public VIN: 2)
-  slip: 0.0             # probability in [0, 1] that an executed move slips 45 degrees to either side (half each); 0: deterministic
+  slip: 0.0             # the world's slip (not model.backup_slip, the slip a planner assumes): probability in [0, 1] that an executed move slips 45 degrees to either side (half each); 0: deterministic
   slip_samples: 32      # Monte Carlo rollouts per start when slip > 0 (seeded by seed and split); rows add *_se over starts
   slips: []             # the slip sweep: also evaluate eval.splits under these slips (rows record slip; +experiment=slip)
   shield: null          # also evaluate every planner under an HJ-VIN's safety filter: margin | safety | robust

@@ -16,6 +16,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import TIE_BREAKS, DataParams
 from hjvin.metrics.schema import check_splits
+from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import kind_names, map_kind
 
 CONF = Path(__file__).resolve().parent.parent / "conf"  # the Hydra config tree of every entry point
@@ -34,6 +35,21 @@ def k_for_maze(grid_size: int) -> int:
     needs more than 30 moves from 35 % of the starts (99th percentile 69, longest 89), so the
     GPPN authors' K = 2 x size (their mazes have loops) leaves half the labels out of reach."""
     return 6 * int(grid_size)
+
+
+def q_channels(world: str, corner_cutting: bool) -> int:
+    """``model.l_q`` from the world (``data.world``, ``data.corner_cutting``): Q's channels are the
+    moves a map of that kind can make (:meth:`hjvin.worlds.kinds.MapKind.moves`), channel a move
+    a, plus the public VIN's 2 free channels where all of the world's moves are usable (10 for
+    the 8 moves); a maze without corner cutting has its 4 straight moves and no free channel, so
+    the shift init is exact value iteration on it (docs/method.md#mazes). An unknown world gets
+    the 8 moves' 10 here; the config check names it."""
+    rules = World(corner_cutting=bool(corner_cutting))
+    moves = map_kind(world).moves(rules) if world in kind_names() else tuple(range(rules.n_actions))
+    if moves != tuple(range(len(moves))):
+        raise ConfigError(f"data.world={world!r}: its usable moves {moves} must come first in the "
+                          "action order, where the VI module's channels put them")
+    return len(moves) + 2 if len(moves) == rules.n_actions else len(moves)
 
 
 def obstacles_for_grid(grid_size: int, at_16: int = 50) -> int:
@@ -176,6 +192,7 @@ def _near_key(overrides: list[str], key: str, cfg: DictConfig | None = None) -> 
 
 
 for _name, _fn in (("k_for_grid", k_for_grid), ("k_for_maze", k_for_maze),
+                   ("q_channels", q_channels),
                    ("obstacles_for_grid", obstacles_for_grid), ("run_name", run_name)):
     if not OmegaConf.has_resolver(_name):
         OmegaConf.register_new_resolver(_name, _fn)

@@ -17,10 +17,8 @@ data:
 model:
   k: ${k_for_maze:${data.grid_size}}
   # A maze has no diagonal move (no corner cutting), so the VI module's Q has the 4 straight moves
-  # (the shift init fills channels in the order N S E W NE ...), and a wall costs more than any
-  # detour: with these the shift init is exact value iteration on the maze, 100 % accurate on
-  # 15x15 test mazes before training; with 8 channels and -10 it was 45 %, and VIN stalled at 62 %.
-  l_q: 4
+  # (model.l_q follows the world: 4 here), and a wall costs more than any detour: with these the
+  # shift init is exact value iteration on the maze (docs/method.md#mazes).
   cell_reward: [-1000.0, 1.0, -0.5]
   # HJ-VIN's discounted backup adds (1 - lam) l a step, about 9 on free cells at these reward
   # scales against a step reward of about -1: at lam = 0.99 stage 2 started at 52 % validation

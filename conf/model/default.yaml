@@ -2,7 +2,10 @@
 # by every planner; docs/method.md explains each choice.
 k: ${k_for_grid:${data.grid_size}}  # value-iteration steps K: 10 / 20 / 36 for 8 / 16 / 28
 l_h: 150                 # channels of the hidden conv h
-l_q: 10                  # channels of Q (l_q)
+# channels of Q (l_q), from the world: one per move its maps can make (channel a is move a, as
+# the shift init fills them), plus 2 free channels where all 8 moves are usable: 10 on obstacle
+# and rooms maps, 4 in a maze without corner cutting (hjvin/config.py q_channels)
+l_q: ${q_channels:${oc.select:data.world,obstacles},${data.corner_cutting}}
 w_init: shift            # init of q, w: shift (VI module starts as exact value iteration) | zeros (public PyTorch VIN) | default
 reward_init: obstacle    # init of h, r: obstacle (R starts as the per-cell reward cell_reward) | default (random)
 cell_reward: [-10.0, 1.0, -0.5]  # reward_init=obstacle: R on obstacles, per unit of the goal channel (10 at the goal), on free cells
@@ -19,7 +22,10 @@ calibration:
   floor: true            # clamp l >= -obstacle_level * level (false: l stays linear in R)
   reward_quantile: 0.05  # free cells from this quantile of their R up, obstacles up to 1 - it
 backup: safety           # safety: eq. 3.7 | reach_avoid: eq. 3.8 (goal margin g from channel 1) | robust: eq. 3.7 against the slip | expected: under it
-backup_slip: 0.1         # the slip probability backup=expected plans with
+# the slip a planner assumes (not the world's slip, eval.slip, which its rollouts move under):
+# backup=expected plans with this probability; backup=robust and the robust filter play against
+# its outcomes (a and the two moves 45 degrees either side for any 0 < p < 1)
+backup_slip: 0.1
 failure_padding: true    # pad V below min l: leaving the grid is a failure
 failure_gap: 1.0         # ... by this much below min(min l, 0)
 lam: 0.99                # lambda of eqs. 3.7 / 3.8 (fixed schedule; end value when annealed)

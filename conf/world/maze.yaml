@@ -8,5 +8,6 @@
 world: maze
 # No corner cutting, as the GPPN benchmark moves: with it, a diagonal move could squeeze between
 # two wall cells through a corner of a corridor. Without it no diagonal move is ever possible in
-# a maze (every 2x2 block holds an (even, even) wall cell), so the 8 moves act as 4.
+# a maze (every 2x2 block holds an (even, even) wall cell), so the 8 moves act as 4 and Q has
+# their 4 channels (model.l_q follows the world's usable moves, hjvin/worlds/mazes.py).
 corner_cutting: false

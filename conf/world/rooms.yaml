@@ -9,5 +9,6 @@ world: rooms
 # No corner cutting. A doorway is one cell between two wall cells (its jambs). With corner
 # cutting a diagonal move could enter or leave a doorway past a jamb's corner, so paths would
 # clip the door frames and a doorway would hardly be a bottleneck. Without it a doorway is
-# crossed straight. Diagonal moves stay open inside the rooms, so the 8 moves remain 8.
+# crossed straight. Diagonal moves stay open inside the rooms, so the 8 moves remain 8 (and
+# model.l_q its 10 channels, as on obstacle maps).
 corner_cutting: false

@@ -2,9 +2,9 @@
 that maximises the probability of reaching the goal without a violation within the horizon.
 
 Finite-horizon dynamic programming per map, with k the moves left (g: the goal's indicator;
-for action a, the moves d it executes with probability w_d under slip p, O_p(a) of
-:func:`hjvin.metrics.oracle.slip_outcomes`; v_d, s_d: :meth:`World.step`'s violation flag and the cell
-it lands on):
+for action a, the moves d it executes with probability w_d under slip p, O_p(a), from the
+world's :meth:`World.outcome_table`; v_d, s_d: :meth:`World.step`'s violation flag and the cell it
+lands on):
 
     P_0 = g,  P_{k+1}(s) = g(s) + (1 - g(s)) max_a sum_d w_d (1 - v_d) P_k(s_d)
 
@@ -23,7 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from hjvin.data.splits import GridData
-from hjvin.metrics.oracle import at_horizons, check_p, outcome_weights, slip_outcomes, step_table
+from hjvin.metrics.oracle import at_horizons, step_table
 from hjvin.metrics.rollout import horizon_of
 from hjvin.worlds.gridworld import World
 
@@ -35,10 +35,10 @@ def max_reach_steps(obstacles: np.ndarray, goals: np.ndarray, world: World, p: f
                     k_max: int, keep_policy: bool = False):
     """Yield ``(k, P_k, U_k, a*_k)`` for k = 0 .. ``k_max`` on a few maps (each ``N x (H W)``;
     a*_0 is None, and every a*_k is None unless ``keep_policy``): the module's recursion."""
-    p = check_p(p)
+    table = world.outcome_table(p)
     n, h, w = obstacles.shape
     dest, viol = step_table(obstacles, world)  # N x A x HW
-    outs, weights = slip_outcomes(world, p), outcome_weights(p)  # A x D, D
+    outs, weights = table.moves, table.probs  # A x D, D
     goal = np.zeros((n, h * w))
     goal[np.arange(n), goals[:, 0].astype(np.int64) * w + goals[:, 1]] = 1.0
     legal = ~viol

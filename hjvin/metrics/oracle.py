@@ -1,9 +1,10 @@
 """The exact robust oracle under slip (docs/method.md#slip-and-the-robust-oracle): tabular
 computations on the true map, not networks. Pure numpy, vectorised across maps.
 
-**Slip.** With probability p the executed move is one of the two moves 45 degrees either side
-of the chosen move a (p / 2 each, :attr:`World.slip_neighbours` a+ and a-), else a itself. The
-moves that happen with positive probability, the disturbance's support, are
+**Slip.** The world's slip model (:meth:`World.outcome_table`, read here and nowhere re-coded):
+with probability p the executed move is one of the two moves 45 degrees either side of the chosen
+move a (p / 2 each, :attr:`World.slip_neighbours` a+ and a-), else a itself. The moves that
+happen with positive probability, the disturbance's support, are
 
     O_p(a) = {a}            if p = 0
              {a, a+, a-}    if 0 < p < 1
@@ -42,7 +43,8 @@ stochastic shortest path value on S_p,
 
     J(goal) = 0,   J(s) = min_{a in A_{S_p}(s)} Q(s, a),   Q(s, a) = sum_{d in O_p(a)} w_d (c(d) + J(s_d))
 
-(w: 1 - p for a, p / 2 for each of a+ and a-; c: 1 straight, sqrt 2 diagonal), by policy
+(w: the outcomes' probabilities, 1 - p for a, p / 2 for each of a+ and a-; c: 1 straight,
+sqrt 2 diagonal), by policy
 iteration, each policy's J solved exactly (a linear system per map), from the breadth-first
 policy of S_p (a safe action with an outcome one round nearer the goal: proper); the final
 actions are those of least Q(s, a), ties within ``TIE_TOL`` to the first in the order
@@ -72,21 +74,11 @@ SOLVE_FLOATS = 1 << 23  # float64 entries of the linear systems solved at once (
 PI_MAX_ROUNDS = 1000  # policy iteration settles in a handful of rounds; a guard
 
 
-def check_p(p: float) -> float:
-    if isinstance(p, bool) or not isinstance(p, int | float) or not 0 <= p <= 1:
-        raise ValueError(f"slip p={p!r}: must be a number in [0, 1]")
-    return float(p)
-
-
 def slip_outcomes(world: World, p: float) -> np.ndarray:
     """``A x K`` actions: the moves executed with positive probability when each action is
-    chosen, O_p(a) (K = 1 at p = 0, 3 for 0 < p < 1, 2 at p = 1)."""
-    p = check_p(p)
-    chosen = np.arange(len(world.deltas))[:, None]
-    if p == 0:
-        return chosen
-    side = world.slip_neighbours
-    return side if p == 1 else np.concatenate([chosen, side], axis=1)
+    chosen, O_p(a) (K = 1 at p = 0, 3 for 0 < p < 1, 2 at p = 1): the support of
+    :meth:`World.outcome_table`."""
+    return world.outcome_table(p).support()
 
 
 def map_chunks(obstacles: np.ndarray):
@@ -165,12 +157,6 @@ def _expected_q(cost: np.ndarray, safe: np.ndarray, outs: np.ndarray, weights: n
     return q
 
 
-def outcome_weights(p: float) -> np.ndarray:
-    """The probabilities of the columns of :func:`slip_outcomes`."""
-    return np.array([1.0]) if p == 0 else (np.array([0.5, 0.5]) if p == 1 else
-                                           np.array([1.0 - p, p / 2, p / 2]))
-
-
 def _policy_costs(policy, inside, at_goal, outs, weights, world) -> np.ndarray:
     """The exact expected path cost of a proper ``policy`` that stays in ``inside``, ``N x H x
     W`` (inf outside): per map, the linear system J = c + P J on the cells of S_p off the
@@ -211,7 +197,8 @@ def _cost_part(obstacles: np.ndarray, goals: np.ndarray, world: World, p: float)
     (proper, so every evaluation is finite; each improvement stays proper), with the Q table
     of the final J and S_p."""
     inside, safe, at_goal, policy = _safe_part(obstacles, goals, world, p)
-    outs, weights = slip_outcomes(world, p), outcome_weights(check_p(p))
+    table = world.outcome_table(p)
+    outs, weights = table.moves, table.probs
     unknown = inside & ~at_goal
     for _ in range(PI_MAX_ROUNDS):
         cost = _policy_costs(policy, inside, at_goal, outs, weights, world)
@@ -286,17 +273,17 @@ def slip_outcome_probabilities(policy: np.ndarray, data: GridData, horizon_facto
         P_0 = g,  P_{k+1}(s) = g(s) + (1 - g(s)) sum_d w_d (1 - v_d) P_k(s_d)        (success)
         U_0 = 0,  U_{k+1}(s) = (1 - g(s)) sum_d w_d (v_d + (1 - v_d) U_k(s_d))       (violation)
 
-    a start with horizon h reads P_h and U_h; timeout is the rest."""
-    p = check_p(p)
-    side = data.world.slip_neighbours
+    a start with horizon h reads P_h and U_h; timeout is the rest. The moves and their
+    probabilities are the world's (:meth:`World.outcome_table`)."""
+    table = data.world.outcome_table(p)
 
     def recursion(part: slice, obs: np.ndarray, goals: np.ndarray, k_max: int):
         n, h, w = obs.shape
         dest, viol = step_table(obs, data.world)
         chosen = policy[part].reshape(n, 1, h * w).astype(np.int64)
-        slots = [(chosen, 1.0 - p), (side[chosen, 0], p / 2), (side[chosen, 1], p / 2)]
+        slots = [(table.moves[chosen, k], wt) for k, wt in enumerate(table.probs)]
         moves = [(np.take_along_axis(dest, a, 1)[:, 0], np.take_along_axis(viol, a, 1)[:, 0], wt)
-                 for a, wt in slots if wt > 0]
+                 for a, wt in slots]
         goal = np.zeros((n, h * w))
         goal[np.arange(n), goals[:, 0] * w + goals[:, 1]] = 1.0
         rows = np.arange(n)[:, None]

@@ -274,7 +274,8 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                       shield_from: str | None = None) -> list[dict]:
     """Result rows ``{"model", "split", "grid_size", "k", *metrics}``: the expert, then each net,
     on each split. ``k``: plan with this K instead of each net's own (see :func:`planning_with`).
-    ``slip``, ``slip_samples``: slipping rollouts (see :func:`evaluate_policy`), each policy's
+    ``slip``, ``slip_samples``: slipping rollouts under the world's slip (``eval.slip``, not the
+    slip a planner assumes, ``model.backup_slip``; see :func:`evaluate_policy`), each policy's
     drawn from :func:`slip_rng` of ``seed`` and the split; ``slips``: the same policy tables
     rolled out again under each of these (``eval.slips``, :func:`check_slips`), planned once.
     Under slip (> 0) an oracle row comes

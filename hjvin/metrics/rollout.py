@@ -4,10 +4,12 @@ One forward pass per map gives the greedy action of every cell; rollouts of all 
 maps then run together as array look-ups, with no network call per step. The metrics computed
 from them live in :mod:`hjvin.metrics.protocol`.
 
-Slipping dynamics (``eval.slip``, docs/method.md#slip-and-the-robust-oracle): with probability
-``slip`` the executed move is one of the two moves 45 degrees either side of the chosen one
-(``slip / 2`` each), judged by the same rules as a chosen move. The policy table is the same; only
-the executed move changes, and each start is rolled out ``samples`` times, all at once.
+Slipping dynamics (``eval.slip``, the world's slip; docs/method.md#slipping-dynamics): the
+executed move is drawn from the world's outcomes of the chosen one
+(:meth:`hjvin.worlds.gridworld.World.outcome_table`: with probability ``slip`` one of the two
+moves 45 degrees either side, ``slip / 2`` each) and judged by the same rules as a chosen move.
+The policy table is the same; only the executed move changes, and each start is rolled out
+``samples`` times, all at once.
 """
 
 from __future__ import annotations
@@ -40,14 +42,6 @@ class Rollouts:
     fallback: np.ndarray | None = None
 
 
-def slipped(world: World, actions: np.ndarray, u: np.ndarray, slip: float) -> np.ndarray:
-    """The moves executed for chosen ``actions`` given uniform draws ``u`` in [0, 1): the
-    counter-clockwise neighbour where ``u < slip / 2``, the clockwise one where
-    ``slip / 2 <= u < slip``, the chosen move otherwise (:attr:`World.slip_neighbours`)."""
-    side = world.slip_neighbours[actions]
-    return np.where(u < slip / 2, side[:, 0], np.where(u < slip, side[:, 1], actions))
-
-
 def rollout(
     obstacles: np.ndarray,
     goals: np.ndarray,
@@ -67,7 +61,8 @@ def rollout(
     A rollout succeeds on reaching the goal, fails on a violation (the rollout ends there), and
     times out after ``horizon`` (``T``) moves otherwise.
 
-    ``slip`` > 0: the executed move slips (:func:`slipped`), drawn from ``rng``: one
+    ``slip`` > 0 (the world's slip): the executed move is sampled from ``world``'s outcomes of
+    the chosen one (:meth:`hjvin.worlds.gridworld.Outcomes.sample`) with draws from ``rng``: one
     ``rng.random(T)`` per time step for every rollout, alive or not, so that rollout j's t-th
     draw is the same whichever policy runs (common random numbers across planners). At 0 no
     number is drawn and the moves are the chosen ones.
@@ -78,6 +73,7 @@ def rollout(
     """
     if slip > 0 and rng is None:
         raise ValueError("rollout: slip > 0 needs an rng")
+    executed = world.outcome_table(slip) if slip > 0 else None
     t = len(traj_map)
     pos = traj_start.astype(np.int64).copy()
     outcome = np.full(t, TIMEOUT)
@@ -96,8 +92,8 @@ def rollout(
             mark = marks[traj_map[i], pos[i, 0], pos[i, 1]]
             changed[i] += mark & 1
             fallback[i] += (mark >> 1) & 1
-        if slip > 0:
-            a = slipped(world, a, rng.random(t)[i], slip)
+        if executed is not None:
+            a = executed.sample(a, rng.random(t)[i])
         new, violated = world.step(obstacles, traj_map[i], pos[i], a)
         outcome[i[violated]] = VIOLATION
         moved = i[~violated]
@@ -172,14 +168,14 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
     (the filtered argmax ``N x H x W``, the rollout marks ``N x H x W`` uint8, bit 0 where the
     filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
     ``N x H x W``)."""
-    from hjvin.planners.shield import ROBUST, safe_moves, shield_logits
+    from hjvin.planners.shield import shield_logits
 
     cut = data.world.corner_cutting
 
     def filtered(x):
         raw = _raw_logits(net, x)
         value = guard.filter_value(x, kind, cut)
-        masked, none = shield_logits(raw, safe_moves(value, cut, robust=kind == ROBUST))
+        masked, none = shield_logits(raw, guard.filter_moves(value, kind, cut))
         chosen = masked.argmax(1)
         mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
         return chosen, mark, value[:, 0]

@@ -8,9 +8,23 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hjvin.planners.shield import NO_SHIELD, ROBUST, SHIELDS, safe_moves, safety_value, shield_logits
+from hjvin.planners.shield import (
+    ASSUMED_SLIP,
+    NO_SHIELD,
+    ROBUST,
+    SHIELDS,
+    safe_moves,
+    safety_value,
+    shield_logits,
+)
 from hjvin.planners.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
-from hjvin.worlds.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
+from hjvin.worlds.gridworld import World
+
+# The moves, their order and their outcomes, which every planner of the VIN family shares with
+# the worlds (corner cutting changes none of them): the action count A of the policy head and
+# the channel layout of Q (channel a < min(l_q, A) is move a, docs/method.md#initialisation)
+WORLD = World()
+N_ACTIONS = WORLD.n_actions
 
 
 class ValueIteration(nn.Module):
@@ -18,6 +32,10 @@ class ValueIteration(nn.Module):
 
     ``conv(R, q)`` does not change across iterations, so it is computed once. The first update
     sees V = 0 (conv(V, w) = 0), as in the public VIN, so K updates of V precede the last Q.
+
+    Channel a of Q is the world's move a, in action order (N S E W NE NW SE SW), for the first
+    min(l_q, A) channels; ``model.l_q`` follows the moves a world can make
+    (:func:`hjvin.config.q_channels`: 10 where all 8 are usable, 4 in a maze).
     """
 
     def __init__(self, l_q: int = 10, w_init: str = "zeros"):
@@ -28,9 +46,9 @@ class ValueIteration(nn.Module):
             nn.init.kaiming_uniform_(self.w, a=5**0.5)
         elif w_init == "shift":
             # start as exact value iteration on the learned reward: channel a of Q is
-            # R(s) + V(s + delta_a) for the 8 moves (extra channels keep q's random init)
+            # R(s) + V(s + delta_a) for the world's moves (extra channels keep q's random init)
             with torch.no_grad():
-                for a, (dr, dc) in enumerate(DELTAS[:l_q]):
+                for a, (dr, dc) in enumerate(WORLD.deltas[:l_q]):
                     self.w[a, 0, 1 + dr, 1 + dc] = 1.0
                     self.q.weight[a].zero_()
                     self.q.weight[a, 0, 1, 1] = 1.0
@@ -112,21 +130,23 @@ SLIP_BACKUPS = ("robust", "expected")  # the backups that model the slip: plain 
 class HJValueIteration(ValueIteration):
     """The HJ-VI module (thesis fig. 3.2): VIN's Q, with V from the discounted HJ backup.
 
+    ``slip``: the slip a planner assumes (``model.backup_slip``), whose outcomes the slip
+    backups read from the world's model (:meth:`hjvin.worlds.gridworld.World.outcome_table`).
+
     ``backup="robust"``: the safety backup (eq. 3.7) as a game against the slip (Fisac et al.
     2019, V = min(l, max_u min_d V(next))): with the shift-structured Q (channel a reads the cell
-    move a leads to), move a's Q is the worst of the Qs of its slip outcomes, a itself and the
-    two moves 45 degrees either side (:data:`hjvin.worlds.gridworld.SLIP_NEIGHBOURS`). Channels past
-    the 8 moves are kept as they are. The policy head reads the plain Q of the last iteration,
-    R + V(s + delta_a) with V the robust value: the worst-case Q of N, NE and NW is often one
-    and the same cell, so a head reading it could not tell those moves apart (docs/method.md#
-    the-robust-backup).
+    move a leads to), move a's Q is the worst of the Qs of its slip outcomes O(a), a itself and
+    the two moves 45 degrees either side for 0 < slip < 1. Channels past the 8 moves are kept as
+    they are. The policy head reads the plain Q of the last iteration, R + V(s + delta_a) with V
+    the robust value: the worst-case Q of N, NE and NW is often one and the same cell, so a head
+    reading it could not tell those moves apart (docs/method.md#the-robust-backup).
 
     ``backup="expected"``: the same, with the expectation under slip ``slip`` in place of the
     worst case, Q_a <- (1 - slip) Q_a + slip / 2 (Q_a+ + Q_a-): risk-neutral, where the robust
     backup is almost-sure."""
 
     def __init__(self, l_q: int = 10, w_init: str = "zeros", backup: str = "safety",
-                 failure_padding: bool = True, lam: float = 0.99, slip: float = 0.1):
+                 failure_padding: bool = True, lam: float = 0.99, slip: float = ASSUMED_SLIP):
         super().__init__(l_q, w_init)
         if backup not in HJ_BACKUPS:
             raise ValueError(f"model.backup={backup!r}: must be {', '.join(HJ_BACKUPS)}")
@@ -136,8 +156,10 @@ class HJValueIteration(ValueIteration):
             raise ValueError(f"model.backup_slip={slip!r}: must be a number in [0, 1]")
         self.kind = backup
         self.slip = float(slip)
-        outcomes = torch.as_tensor([[a, *SLIP_NEIGHBOURS[a]] for a in range(N_ACTIONS)])
-        self.register_buffer("outcomes", outcomes, persistent=False)  # A x 3
+        table = WORLD.outcome_table(self.slip)
+        # O(a), A x K: the moves each action may execute under the assumed slip
+        self.register_buffer("outcomes", torch.as_tensor(table.support()), persistent=False)
+        self.expectation = table.groups()  # [(probability, outcome columns)]
         self.failure_padding = failure_padding
         self.register_buffer("lam", torch.tensor(float(lam)))
 
@@ -156,13 +178,21 @@ class HJValueIteration(ValueIteration):
     def combine(self, q: torch.Tensor) -> torch.Tensor:
         if self.kind not in SLIP_BACKUPS:
             return q
-        outcomes = q[:, :N_ACTIONS][:, self.outcomes]  # B x A x 3 x HW: a, a+, a-
+        outcomes = q[:, :N_ACTIONS][:, self.outcomes]  # B x A x K x HW: a, a+, a-
         if self.kind == "robust":
             moves = outcomes.amin(2)  # the worst slip outcome
         else:
-            p = self.slip
-            moves = (1 - p) * outcomes[:, :, 0] + p / 2 * (outcomes[:, :, 1] + outcomes[:, :, 2])
+            moves = self.expected(outcomes)
         return torch.cat([moves, q[:, N_ACTIONS:]], 1)
+
+    def expected(self, outcomes: torch.Tensor) -> torch.Tensor:
+        """The expectation over each move's outcomes (``B x A x K x HW`` -> ``B x A x HW``), the
+        outcomes of equal probability added first: (1 - p) Q_a + p / 2 (Q_a+ + Q_a-)."""
+        total = None
+        for w, columns in self.expectation:
+            term = w * outcomes[:, :, columns].sum(2)
+            total = term if total is None else total + term
+        return total
 
     def off_grid(self, margins: dict) -> torch.Tensor | None:
         if not self.failure_padding:
@@ -266,7 +296,8 @@ class HJVIN(Planner):
     docs/method.md#the-margin. ``backup="reach_avoid"`` adds the goal margin
     g = kappa * (2 * goal - 1) from the goal channel (eq. 3.8); ``backup="robust"`` is the
     safety backup against the slip, ``"expected"`` under it with probability ``backup_slip``
-    (:class:`HJValueIteration`).
+    (:class:`HJValueIteration`). ``backup_slip`` is the slip the planner assumes, apart from
+    the world's (``eval.slip``): the slip backups and the robust filter play against it.
 
     ``lam_schedule="anneal"``: lam_t = 1 - (1 - lam_start) * 0.5 ** (t / lam_halving_steps),
     capped at ``lam`` (the gap to 1 halves every ``lam_halving_steps`` training steps).
@@ -280,7 +311,8 @@ class HJVIN(Planner):
                  backup: str = "safety", failure_padding: bool = True, failure_gap: float = 1.0,
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
                  lam_halving_steps: int = 2000, margin_reward: str = "full",
-                 backup_slip: float = 0.1, shield: str = NO_SHIELD, corner_cutting: bool = True):
+                 backup_slip: float = ASSUMED_SLIP, shield: str = NO_SHIELD,
+                 corner_cutting: bool = True):
         if shield not in (NO_SHIELD, *SHIELDS):
             raise ValueError(f"model.shield={shield!r}: must be {NO_SHIELD}, {', '.join(SHIELDS)}")
         if margin not in ("calibrated", "thesis"):
@@ -374,8 +406,9 @@ class HJVIN(Planner):
                      corner_cutting: bool | None = None) -> torch.Tensor:
         """The safety value S (``B x 1 x H x W``, >= 0 safe) a filter of ``kind`` reads: the
         margin l of the map without its goal, or its discriminating kernel V_s (``safety``; against
-        the slip: ``robust``) under the world's corner rule (default: the planner's own).
-        Not differentiated: the filter decides which moves exist, the logits stay learned."""
+        the slip the planner assumes: ``robust``) under the world's corner rule (default: the
+        planner's own). Not differentiated: the filter decides which moves exist, the logits
+        stay learned."""
         cut = self.corner_cutting if corner_cutting is None else corner_cutting
         if kind not in SHIELDS:
             raise ValueError(f"shield={kind!r}: must be {', '.join(SHIELDS)}")
@@ -384,7 +417,14 @@ class HJVIN(Planner):
             if kind == "margin":
                 return l_margin
             goal = images[:, 1] > 0  # the rollout ends there: no move need follow
-            return safety_value(l_margin, cut, robust=kind == ROBUST, terminal=goal)
+            return safety_value(l_margin, cut, robust=kind == ROBUST, terminal=goal,
+                                slip=self.vi.slip)
+
+    def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool) -> torch.Tensor:
+        """``B x A x H x W`` bool: the moves a filter of ``kind`` on safety value ``value`` allows
+        under the corner rule ``corner_cutting`` (``robust``: those whose every outcome under
+        the slip the planner assumes it allows)."""
+        return safe_moves(value, corner_cutting, robust=kind == ROBUST, slip=self.vi.slip)
 
     def allowed_moves(self, images: torch.Tensor, kind: str | None = None,
                       corner_cutting: bool | None = None) -> torch.Tensor:
@@ -392,7 +432,7 @@ class HJVIN(Planner):
         allows at every cell, judged by the corner rule ``corner_cutting`` (default: its own)."""
         cut = self.corner_cutting if corner_cutting is None else corner_cutting
         kind = kind or self.shield
-        return safe_moves(self.filter_value(images, kind, cut), cut, robust=kind == ROBUST)
+        return self.filter_moves(self.filter_value(images, kind, cut), kind, cut)
 
     def forward(self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor,
                 cols: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:

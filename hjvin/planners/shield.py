@@ -11,9 +11,11 @@ own learned reward, never from the true map:
   iterated to its fixed point (eq. 3.7 at lam = 1, with the world's moves), so that a cell
   from which every move leaves the safe set is unsafe too;
 - ``robust``: the same kernel against the slip (the robust backup's game, Fisac et al. 2019:
-  V_s = min(l, max_a min_{d in O(a)} V_s(s + d)), O(a) = {a, a+, a-} the move and the two at
-  45 degrees either side that a slip executes instead), and a move is allowed only when every
-  one of its slip outcomes is: whatever the slip does, the agent stays where S >= 0.
+  V_s = min(l, max_a min_{d in O(a)} V_s(s + d)), O(a) the moves action a may execute under the
+  slip the planner assumes, read from the world's model (:meth:`World.outcome_table`): for
+  0 < p < 1 the move and the two at 45 degrees either side that a slip executes instead), and
+  a move is allowed only when every one of its slip outcomes is: whatever the slip does, the
+  agent stays where S >= 0.
 
 A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
 squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
@@ -31,13 +33,20 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hjvin.worlds.gridworld import DELTAS, N_ACTIONS, SLIP_NEIGHBOURS
+from hjvin.worlds.gridworld import World
 
 SHIELDS = ("margin", "safety", "robust")  # the safety value a filter reads
 ROBUST = "robust"
-# O(a): each move and the two moves a slip executes instead of it, A x 3
-OUTCOMES = np.array([[a, *SLIP_NEIGHBOURS[a]] for a in range(N_ACTIONS)], dtype=np.int64)
 NO_SHIELD = "none"
+# the slip a planner assumes unless told (model.backup_slip's default): its backups and robust
+# filter play against it, apart from the world's slip (eval.slip) the rollouts move under
+ASSUMED_SLIP = 0.1
+
+
+def slip_support(slip: float, device: torch.device) -> torch.Tensor:
+    """O(a), ``A x K``: the moves each action may execute under slip ``slip``, from the world's
+    model (:meth:`World.outcome_table`; a, a+, a- for 0 < slip < 1)."""
+    return torch.as_tensor(World().outcome_table(slip).support(), device=device)
 
 
 def blocked_moves(unsafe: torch.Tensor, corner_cutting: bool = True) -> torch.Tensor:
@@ -47,7 +56,7 @@ def blocked_moves(unsafe: torch.Tensor, corner_cutting: bool = True) -> torch.Te
     b, h, w = unsafe.shape
     pad = F.pad(unsafe.to(torch.uint8), (1, 1, 1, 1), value=1).bool()  # off the grid: unsafe
     out = []
-    for dr, dc in DELTAS.tolist():
+    for dr, dc in World().deltas.tolist():
         bad = pad[:, 1 + dr : 1 + dr + h, 1 + dc : 1 + dc + w]
         if not corner_cutting and dr and dc:
             bad = (bad | pad[:, 1 + dr : 1 + dr + h, 1 : 1 + w]
@@ -68,7 +77,7 @@ def _move_values(v: torch.Tensor, corner_cutting: bool) -> torch.Tensor:
     side cells for a diagonal without corner cutting), -inf off the grid."""
     neg = float("-inf")
     out = []
-    for dr, dc in DELTAS.tolist():
+    for dr, dc in World().deltas.tolist():
         move = _shifted(v, dr, dc, neg)
         if not corner_cutting and dr and dc:
             move = torch.minimum(move, torch.minimum(_shifted(v, dr, 0, neg),
@@ -80,20 +89,22 @@ def _move_values(v: torch.Tensor, corner_cutting: bool) -> torch.Tensor:
 @torch.no_grad()
 def safety_value(l: torch.Tensor, corner_cutting: bool = True,
                  max_iterations: int | None = None, robust: bool = False,
-                 terminal: torch.Tensor | None = None) -> torch.Tensor:
+                 terminal: torch.Tensor | None = None,
+                 slip: float = ASSUMED_SLIP) -> torch.Tensor:
     """The discriminating kernel V_s of {l >= 0} (``l``: ``B x 1 x H x W``): the fixed point of
     V_s = min(l, max_a V_s(s + a)) (eq. 3.7 with lam = 1; a move's value is that of the cell it
     lands on, the worst of it and its two side cells without corner cutting; off the grid is
     -inf). V_s >= 0 exactly where some infinite run of moves stays on cells with l >= 0.
-    ``robust``: a move's value is the worst over its slip outcomes O(a) (:data:`OUTCOMES`), so
-    V_s >= 0 where some policy stays on l >= 0 whatever the slips. Values only fall and each is
-    some cell's l, so the iteration stops after at most H * W sweeps (``max_iterations``).
+    ``robust``: a move's value is the worst over its outcomes O(a) under slip ``slip``
+    (:func:`slip_support`), so V_s >= 0 where some policy stays on l >= 0 whatever the slips.
+    Values only fall and each is some cell's l, so the iteration stops after at most H * W
+    sweeps (``max_iterations``).
     ``terminal`` (``B x H x W`` bool, the goal): a rollout ends there, so no move need follow:
     V_s = l on those cells."""
     v = l[:, 0].float()
     top = v
     cap = max_iterations or v.shape[-1] * v.shape[-2]
-    outcomes = torch.as_tensor(OUTCOMES, device=v.device)
+    outcomes = slip_support(slip, v.device)
     for _ in range(cap):
         moves = _move_values(v, corner_cutting)
         if robust:
@@ -108,12 +119,13 @@ def safety_value(l: torch.Tensor, corner_cutting: bool = True,
 
 
 def safe_moves(value: torch.Tensor, corner_cutting: bool = True,
-               robust: bool = False) -> torch.Tensor:
+               robust: bool = False, slip: float = ASSUMED_SLIP) -> torch.Tensor:
     """``B x A x H x W`` bool: the moves a filter on safety value ``value`` (``B x 1 x H x W``,
-    >= 0 safe) allows; ``robust``: only those whose every slip outcome it allows."""
+    >= 0 safe) allows; ``robust``: only those whose every outcome under slip ``slip`` it
+    allows."""
     allowed = ~blocked_moves(value[:, 0] < 0, corner_cutting)
     if robust:
-        allowed = allowed[:, torch.as_tensor(OUTCOMES, device=allowed.device)].all(2)
+        allowed = allowed[:, slip_support(slip, allowed.device)].all(2)
     return allowed
 
 

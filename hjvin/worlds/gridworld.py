@@ -1,5 +1,7 @@
 """Grid worlds (thesis ch. 2 and 4): random obstacle maps and the :class:`World` that holds their
-rules (the moves, their costs, corner cutting and the safety-checked step).
+rules and dynamics: the moves, their costs, corner cutting, the safety-checked step, and the
+stochastic outcomes of an action (:class:`Outcomes`), of which the slip is one instance
+(docs/method.md#8-slip-and-the-robust-oracle).
 
 Pure numpy, vectorised across domains: every function takes a stack of N maps.
 """
@@ -28,6 +30,72 @@ def _slip_neighbours(deltas: np.ndarray) -> np.ndarray:
 
 
 SLIP_NEIGHBOURS = _slip_neighbours(DELTAS)
+STRAIGHT_MOVES = tuple(int(a) for a in np.flatnonzero(np.abs(DELTAS).sum(1) == 1))  # N S E W
+
+
+def slip_probability(p) -> float:
+    """``p`` as a slip probability: a number in [0, 1] (a ValueError naming it otherwise)."""
+    if isinstance(p, bool) or not isinstance(p, int | float) or not 0 <= p <= 1:
+        raise ValueError(f"slip p={p!r}: must be a number in [0, 1]")
+    return float(p)
+
+
+@dataclass(frozen=True, eq=False)
+class Outcomes:
+    """The stochastic outcomes of every action, in array form (docs/method.md#slipping-dynamics):
+    choosing action a executes move ``moves[a, k]`` with probability ``probs[k]``. Only the moves
+    of positive probability are listed (the support O(a)), the chosen move first where it can
+    happen; every action has the same probabilities, in the same columns.
+
+    ``draw``: the order in which a uniform draw u in [0, 1) meets the columns, so that sampled
+    moves (:meth:`sample`) follow the same table: the first column of ``draw`` takes u below its
+    probability, the next the interval after it, and the last the rest.
+    """
+
+    moves: np.ndarray  # A x K actions
+    probs: np.ndarray  # K, summing to 1
+    draw: tuple[int, ...]  # a permutation of the K columns
+
+    def of(self, action: int) -> list[tuple[int, float]]:
+        """``[(move, probability)]``: what choosing ``action`` executes."""
+        return [(int(m), float(w)) for m, w in zip(self.moves[action], self.probs, strict=True)]
+
+    def support(self) -> np.ndarray:
+        """``A x K``: the moves each action may execute, O(a) (what a worst case plays against)."""
+        return self.moves
+
+    def sample(self, actions: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """The moves executed for chosen ``actions`` (``T``) given uniform draws ``u`` (``T``) in
+        [0, 1): the column of ``draw`` whose interval of [0, 1) holds u (inverse CDF)."""
+        order = np.asarray(self.draw)
+        edges = np.cumsum(self.probs[order])[:-1]  # where each column's interval ends
+        pick = (u[:, None] >= edges).sum(1)
+        return self.moves[actions, order[pick]]
+
+    def groups(self) -> list[tuple[float, list[int]]]:
+        """The columns by probability, ``[(w, columns)]`` in order of first appearance: an
+        expectation adds up each group's values, then weighs the sums (for the slip:
+        (1 - p) Q_a + p / 2 (Q_a+ + Q_a-))."""
+        out: dict[float, list[int]] = {}
+        for k, w in enumerate(self.probs.tolist()):
+            out.setdefault(w, []).append(k)
+        return list(out.items())
+
+
+def slip_model(p: float) -> Outcomes:
+    """The slip (docs/method.md#slipping-dynamics): with probability p the executed move is one of
+    the two moves 45 degrees either side of the chosen one, p / 2 each (:data:`SLIP_NEIGHBOURS`,
+    counter-clockwise first), else the chosen move. Columns: a, a+, a- with 1 - p, p / 2, p / 2,
+    those of probability 0 left out (one outcome at p = 0, the two slips at p = 1). A draw u
+    picks a+ below p / 2, a- below p, a itself from p on."""
+    p = slip_probability(p)
+    chosen = np.arange(len(DELTAS))[:, None]
+    if p == 0:
+        return Outcomes(chosen, np.array([1.0]), (0,))
+    if p == 1:
+        return Outcomes(SLIP_NEIGHBOURS, np.array([0.5, 0.5]), (0, 1))
+    return Outcomes(np.concatenate([chosen, SLIP_NEIGHBOURS], axis=1),
+                    np.array([1.0 - p, p / 2, p / 2]), (1, 2, 0))
 
 
 # obstacle-mask cells (maps x obstacles x side) built at once: the draws are made for all maps
@@ -83,13 +151,22 @@ def shift(a: np.ndarray, d_row: int, d_col: int, fill) -> np.ndarray:
 
 @dataclass(frozen=True)
 class World:
-    """The rules of a grid world, in one place: every expert, rollout, plot and metric asks it.
+    """The rules and dynamics of a grid world, in one place: every expert, rollout, oracle,
+    backup, filter, plot and metric asks it.
 
     The moves are the thesis' 8 (``DELTAS``, costs 1 and sqrt 2). ``corner_cutting``: may a
     diagonal move squeeze between two blocked cells (the public VIN allows it, our default too)?
+    What an action executes is :meth:`outcomes` under a slip probability p: the world's slip
+    (``eval.slip``) for rollouts and the exact oracles, the slip a planner assumes
+    (``model.backup_slip``) for the robust and expected HJ backups and the robust filter.
     """
 
     corner_cutting: bool = True
+
+    @property
+    def n_actions(self) -> int:
+        """A: the number of actions, a planner's logits per cell."""
+        return N_ACTIONS
 
     @property
     def deltas(self) -> np.ndarray:
@@ -107,6 +184,21 @@ class World:
         slip executes instead of it (docs/method.md#slip-and-the-robust-oracle); counter-clockwise
         first: N -> (NW, NE), NE -> (N, E), E -> (NE, SE)."""
         return SLIP_NEIGHBOURS
+
+    @property
+    def straight_moves(self) -> tuple[int, ...]:
+        """The actions that move along a row or column (N S E W), in action order."""
+        return STRAIGHT_MOVES
+
+    def outcome_table(self, slip: float = 0.0) -> Outcomes:
+        """What every action executes under slip probability ``slip``, in array form
+        (:func:`slip_model`); each executed move is judged by :meth:`step` like a chosen one."""
+        return slip_model(slip)
+
+    def outcomes(self, action: int, slip: float = 0.0) -> list[tuple[int, float]]:
+        """``[(move, probability)]``: what choosing ``action`` executes under slip ``slip``
+        (``[(action, 1.0)]`` without slip)."""
+        return self.outcome_table(slip).of(action)
 
     def move_allowed(self, obstacles: np.ndarray) -> np.ndarray:
         """Which moves are safe: ``N x A x H x W`` bool, True where action a from (r, c) lands

@@ -16,6 +16,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from hjvin.worlds.gridworld import World
+
 # draw(n, size, params, rng) -> (obstacles N x H x W bool, goals N x 2): ``params`` is the
 # split's parameters (hjvin.data's DataParams, read by attribute: this floor never imports it)
 Draw = Callable[[int, int, object, np.random.Generator], tuple[np.ndarray, np.ndarray]]
@@ -33,7 +35,9 @@ class MapKind:
     ``version``: the kind's generator version, keyed as ``<name>_version`` (bump it when the
     maps drawn from a seed change); ``keyed_by_name``: is ``data.world`` in the cache key (only
     the obstacles world, older than the key, leaves it out). ``noun``: the map in messages (an
-    s makes it plural).
+    s makes it plural). ``usable_moves(world)``: the actions a map of this kind can ever make
+    without a violation under the world's rules, in action order (``None``: all of the
+    world's moves); a planner's Q gets a channel per usable move (:meth:`moves`).
     """
 
     name: str
@@ -44,6 +48,13 @@ class MapKind:
     version: int | None = None
     keyed_by_name: bool = True
     noun: str = "grid"
+    usable_moves: Callable[[World], tuple[int, ...]] | None = None
+
+    def moves(self, world: World) -> tuple[int, ...]:
+        """The actions usable on this kind of map under ``world``'s rules, in action order."""
+        if self.usable_moves is None:
+            return tuple(range(world.n_actions))
+        return tuple(self.usable_moves(world))
 
     def key_entries(self) -> dict[str, int]:
         """What the kind adds to a split's cache key."""

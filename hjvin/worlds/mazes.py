@@ -21,6 +21,7 @@ import math
 
 import numpy as np
 
+from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import MapKind, register
 
 # bump when the mazes drawn from a seed change: it is part of every maze cache key
@@ -130,5 +131,12 @@ def _draw(n: int, size: int, params, rng: np.random.Generator) -> tuple[np.ndarr
     return generate_mazes(n, size, rng)
 
 
+def usable_moves(world: World) -> tuple[int, ...]:
+    """The moves a maze can make: every 2x2 block of a maze holds an (even, even) wall cell, so
+    without corner cutting no diagonal move is ever legal and only the 4 straight moves remain."""
+    return tuple(range(world.n_actions)) if world.corner_cutting else world.straight_moves
+
+
 KIND = register(MapKind(name="maze", draw=_draw, longest_path=longest_path,
-                        maps_bound=maze_maps_bound, version=MAZE_VERSION, noun="maze"))
+                        maps_bound=maze_maps_bound, version=MAZE_VERSION, noun="maze",
+                        usable_moves=usable_moves))
