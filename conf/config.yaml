@@ -53,6 +53,7 @@ eval:
   shield_from: null     # ... the HJ-VIN whose safety value filters (null: the first of the run)
   image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch
   checkpoint: null      # python -m hjvin.evaluate eval.checkpoint=PATH (a vin/ or hjvin/ *.ckpt)
-  run: null             # ... or eval.run=RUN_DIR: every planner of a training run, under the run's seed
+  run: null             # ... or eval.run=RUN_DIR: every planner of a training run, under the run's own config
+  allow_unfinished: false # evaluate an interrupted or failed run (or one without a record) too; the record says so
   npz: null             # ... eval.npz=FILE.npz evaluates on a VIN-format file instead of a split
   npz_part: test        # which half of the .npz: test (arr_4..7) or train (arr_0..3)

@@ -70,19 +70,46 @@ def run_name(name: Any) -> str:
     return text
 
 
-def check_argv(argv: list[str]) -> None:
+def check_argv(argv: list[str], then: Callable[[DictConfig], None] | None = None) -> None:
     """Refuse, with one line and exit 2, before Hydra makes a folder or prints a traceback: a
-    ``name=`` that :func:`run_name` refuses, and an override of a key the config lacks or a
-    ``+key`` it does not read (:func:`check_overrides`)."""
+    ``name=`` that :func:`run_name` refuses, an override of a key the config lacks or a
+    ``+key`` it does not read (:func:`check_overrides`), and what ``then``, an entry point's own
+    check of the config the command line composes (not for a sweep, ``-m``), refuses."""
     try:
         for word in argv:
             key, sep, value = word.partition("=")
             if sep and key.lstrip("+~") == "name":
                 run_name(value)
-        check_overrides(argv)
+        cfg = check_overrides(argv)
+        if then is not None and cfg is not None and not {"-m", "--multirun"} & set(argv):
+            then(cfg)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+
+
+def argv_value(argv: list[str], key: str) -> str | None:
+    """The value the command line's last override of ``key`` gives, as Hydra reads it (quotes
+    removed); None where it gives none, sweeps it (``-m``), or an interpolation fills it in
+    (``${...}``: known only inside Hydra). The entry points read their run folder with it
+    before Hydra makes one."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+    from hydra.errors import OverrideParseException
+
+    if any(a in ("-m", "--multirun") for a in argv):
+        return None
+    parser, value = OverridesParser.create(), None
+    for word in argv:
+        if word.startswith("-") or word.lstrip("+~").partition("=")[0] != key:
+            continue
+        try:
+            override = parser.parse_overrides([word])[0]
+        except OverrideParseException:
+            return None  # check_argv says what is wrong with it
+        given = None if override.is_sweep_override() else override.value()
+        value = given if isinstance(given, str | int | float) and not isinstance(given, bool) \
+            else None
+    return None if value is None or "${" in str(value) else str(value)
 
 
 # keys no config file sets that the code reads when given (``+data.splits=[test]``), and
@@ -126,19 +153,20 @@ def _did_you_mean(word: str, options) -> str:
     return f" (did you mean {close[0]}?)" if close else ""
 
 
-def check_overrides(argv: list[str]) -> None:
+def check_overrides(argv: list[str]) -> DictConfig | None:
     """Compose the config as Hydra will, and refuse in one line (a ConfigError) an override of a
     key that does not exist (Hydra's own message is a paragraph and exit 1), a config group
     option that does not exist, and a ``+key=value`` for a key no config file holds and the code
     does not read (:data:`OPTIONAL_KEYS`): Hydra would add it and the run would ignore it. Each
-    says "did you mean" for a near miss."""
+    says "did you mean" for a near miss. Returns the config composed (a sweep's first values),
+    None for a line of Hydra's own flags."""
     from hydra import compose, initialize_config_dir
     from hydra.core.global_hydra import GlobalHydra
     from hydra.errors import ConfigCompositionException, MissingConfigException
 
     items = _first_values(argv)
     if not items:
-        return
+        return None
     groups = {d.name for d in CONF.iterdir() if d.is_dir()}
     GlobalHydra.instance().clear()
     with initialize_config_dir(str(CONF), version_base="1.3"):
@@ -172,6 +200,7 @@ def check_overrides(argv: list[str]) -> None:
             rest = [ln for other, ln in items if other is not o]
             raise ConfigError(f"{line}: no config file has {key}, so the run would ignore it"
                               f"{_near_key(rest, key, cfg)}")
+    return cfg
 
 
 def _near_key(overrides: list[str], key: str, cfg: DictConfig | None = None) -> str:

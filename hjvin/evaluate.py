@@ -1,45 +1,54 @@
-"""``python -m hjvin.evaluate eval.checkpoint=PATH``: evaluate a saved planner checkpoint on the
-configured splits (``eval.splits``) or on a VIN-format ``.npz`` (``eval.npz=FILE``), and write
-the same ``metrics.json`` result rows as training (plus the expert's sanity row).
-``eval.run=RUN_DIR`` evaluates every planner of a training run together instead (its
-``<planner>/checkpoints/best.ckpt``), recorded under the run's seed unless ``seed=`` is given:
-one record per run, like the run's own, for the other worlds of ``+experiment=shift``.
+"""``python -m hjvin.evaluate eval.run=RUN_DIR``: evaluate every planner of a training run
+(``eval.checkpoint=PATH``: one of them) and write the same ``metrics.json`` result rows as
+training did (plus the expert's sanity row) into ``RUN_DIR/eval/<timestamp>/``.
 
-Train small, plan big: the maps are those the data config asks for, at any grid size
-(``data.grid_size=28``, with ``max_obstacles`` following it), and the planner plans with the
-command line's ``model.k=36`` if given, else with its checkpoint's K. Every row records both."""
+An evaluation belongs to its run: it runs under the run's own config (its data, its training
+config, its ``eval.*`` settings and seed), so that with nothing else on the command line it
+reproduces the run's table. The command line may change the evaluation settings (``eval.*``),
+the data to evaluate on (``data.*``, a ``+shift=...`` world: said in the record, as the keys
+that differ from the run's), and the K to plan with (``model.k``; train small, plan big). An
+unfinished run (interrupted, failed, or without a record) is refused unless
+``eval.allow_unfinished=true``. ``eval.npz=FILE`` evaluates on a VIN-format file instead."""
 
 from __future__ import annotations
 
-import json
+import copy
 import logging
 import sys
+from datetime import datetime
 from pathlib import Path
 
 import hydra
-from omegaconf import DictConfig, OmegaConf, open_dict
+from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
-from hjvin.imitation.batches import GridDataModule
+from hjvin.data.cache import load_splits
 from hjvin.imitation.lit import load_module
 from hjvin.imitation.scoring import eval_options, evaluate_into
 from hjvin.metrics.protocol import headline, planning_k
 from hjvin.metrics.schema import EXPERT
+from hjvin.reporting.collect import has_prefix
+from hjvin.reporting.provenance import NOT_DATA
+from hjvin.reporting.run_folder import EVALUATION, TrainedRun, read_json_object, trained_run
 from hjvin.reporting.run_record import RunRecord, best_checkpoint, overrides, run_dir
 
 log = logging.getLogger(__name__)
 
 
-def datasets(cfg: DictConfig) -> dict:
-    """The evaluation data: the configured splits, or the chosen half of a VIN-format file."""
+def datasets(cfg: DictConfig, trained: TrainedRun) -> dict:
+    """The evaluation data: the configured splits, or the chosen half of a VIN-format file. The
+    test and detour maps are drawn apart from the run's own train and val maps, read from the
+    cache where it has them (:func:`hjvin.data.cache.load_splits`)."""
     if cfg.eval.npz is not None:
         from hjvin.data.vin_format import import_vin
 
         part = C.check_choice(cfg, "eval.npz_part", ("test", "train"))
         return {"test": import_vin(cfg.eval.npz, C.data_params(cfg).world(), part)}
-    dm = GridDataModule(cfg, splits=C.eval_splits(cfg))
-    dm.setup()
-    return dm.data
+    try:
+        trained_on = C.data_params(OmegaConf.create(trained.config))
+    except C.ConfigError:  # a run of a data config this version cannot read: its own maps then
+        trained_on = None
+    return load_splits(C.data_params(cfg), C.eval_splits(cfg), cfg.data.dir, trained_on)
 
 
 def typed_overrides() -> dict[str, str]:
@@ -93,57 +102,174 @@ def ran_config(cfg: DictConfig, modules, k: int | None = None,
     return cfg
 
 
-def run_checkpoints(run: str) -> tuple[list[str], int | None]:
-    """The planner checkpoints of a training run folder, in the run's planner order, and its
-    seed (None if its metrics.json does not say); a folder without any is a ConfigError.
+def run_checkpoints(run: str | Path, record: dict | None = None) -> list[str]:
+    """The planner checkpoints of a training run folder, in the run's planner order (its
+    ``record``, its metrics.json by default); a folder without any is a ConfigError.
 
     A stage-2-only run (``stage2.vin_checkpoint=...``) evaluated its source VIN beside its own
     planners: that source is one of its planners here too, read from where the run read it."""
     folder = Path(run)
     if not folder.is_dir():
-        raise C.ConfigError(f"eval.run={run!r}: no such run folder")
-    try:
-        record = json.loads((folder / "metrics.json").read_text())
-    except (OSError, ValueError):
-        record = {}
-    record = record if isinstance(record, dict) else {}
+        raise C.ConfigError(f"eval.run={str(run)!r}: no such run folder")
+    record = read_json_object(folder / "metrics.json") if record is None else record
     found = {d.name: best for d in sorted(folder.iterdir()) if d.is_dir()
              and (best := best_checkpoint(folder, d.name)) is not None}  # as done.json says
     source = ((record.get("config") or {}).get("stage2") or {}).get("vin_checkpoint")
     external = [n for n in (record.get("planners") or {}) if n not in found and n != EXPERT]
     if found and source and len(external) == 1:
         if not Path(source).is_file():
-            raise C.ConfigError(f"eval.run={run!r}: its stage2.vin_checkpoint={source!r} "
+            raise C.ConfigError(f"eval.run={str(run)!r}: its stage2.vin_checkpoint={source!r} "
                                 f"is gone; evaluate its planners one by one with eval.checkpoint")
         found = {external[0]: Path(source), **found}
     order = [n for n in (record.get("planners") or {}) if n in found] + sorted(found)
     paths = [str(found[n]) for n in dict.fromkeys(order)]
     if not paths:
-        raise C.ConfigError(f"eval.run={run!r}: no finished planner in that folder "
+        raise C.ConfigError(f"eval.run={str(run)!r}: no finished planner in that folder "
                             "(<planner>/done.json naming its best checkpoint)")
-    seed = record.get("seed")
-    return paths, seed if isinstance(seed, int) and not isinstance(seed, bool) else None
+    return paths
+
+
+def checkpoint_run(checkpoint: str | Path) -> Path | None:
+    """The training run a checkpoint belongs to: the folder above ``<planner>/checkpoints/``."""
+    path = Path(checkpoint)
+    return path.parent.parent.parent if path.parent.name == "checkpoints" else None
+
+
+def evaluated_run(cfg: DictConfig) -> tuple[TrainedRun, list[str]]:
+    """The training run this evaluation belongs to, and the checkpoints it evaluates: every
+    planner of ``eval.run``, or the one ``eval.checkpoint``. A run that did not finish ok is
+    refused unless ``eval.allow_unfinished=true``."""
+    run, checkpoint = OmegaConf.select(cfg, "eval.run"), cfg.eval.checkpoint
+    if (checkpoint is None) == (run is None):
+        raise C.ConfigError("set one of eval.checkpoint=PATH/best.ckpt (one planner) or "
+                            "eval.run=RUN_DIR (every planner of a training run)")
+    if run is not None:
+        key, folder = "eval.run", Path(str(run))
+    else:
+        key, folder = "eval.checkpoint", checkpoint_run(checkpoint)
+        if not Path(str(checkpoint)).is_file():
+            raise C.ConfigError(f"eval.checkpoint={str(checkpoint)!r}: no such checkpoint file")
+        if folder is None:
+            raise C.ConfigError(f"eval.checkpoint={str(checkpoint)!r}: not in a training run "
+                                "folder (RUN/<planner>/checkpoints/), whose config it runs under")
+    trained = trained_run(folder, key)
+    allowed = C.check_bool(cfg, "eval.allow_unfinished")
+    if not trained.finished and not allowed:
+        said = ("has no record (still training, or killed)" if trained.status == "unfinished"
+                else f"did not finish ok (status {trained.status})")
+        raise C.ConfigError(f"{key}={str(run or checkpoint)!r}: the run {said}; evaluate what "
+                            "it has with eval.allow_unfinished=true")
+    known = trained.record or {"config": trained.config,  # no record: its config's planners
+                               "planners": dict.fromkeys(trained.config.get("planner") or {})}
+    checkpoints = [str(checkpoint)] if run is None else run_checkpoints(folder, known)
+    return trained, checkpoints
+
+
+# Keys an evaluation takes from its command line rather than from its run: which run and file
+# it evaluates, and where and how it runs. Beside these: the eval.* and data.* keys (and name)
+# the command line asks for, and model.* / planner.*, which the checkpoints decide (ran_config).
+OWN_KEYS = ("eval.run", "eval.checkpoint", "eval.npz", "eval.npz_part", "eval.allow_unfinished",
+            "hydra", "paths", "launcher", "export", "model", "planner", "trainer.num_threads")
+ASKABLE = ("eval", "data", "name")  # what the command line may change about what is evaluated
+
+
+def leaves(config: dict, prefix: str = "") -> dict:
+    """Nested dict -> {dot.key: value} of its leaves (a list or an empty dict is a leaf)."""
+    out = {}
+    for key, value in config.items():
+        if isinstance(value, dict) and value:
+            out |= leaves(value, f"{prefix}{key}.")
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
+
+
+def default_config() -> dict:
+    """The config composed with no override, resolved: what tells the keys a command line
+    changes (directly, or through a group such as ``+shift=maze``) from the defaults."""
+    from hydra import compose, initialize_config_dir
+    from hydra.core.global_hydra import GlobalHydra
+
+    if GlobalHydra.instance().is_initialized():  # inside the Hydra job
+        return OmegaConf.to_container(compose("config"), resolve=True)
+    with initialize_config_dir(str(C.CONF), version_base="1.3"):
+        return OmegaConf.to_container(compose("config"), resolve=True)
+
+
+def asked_keys(line: dict) -> set[str]:
+    """The leaf keys of the command line's config ``line`` that the command line sets: typed
+    (``data.n_test=3``, or a node above the leaf) or changed from the defaults by a group
+    (``+shift=maze``, ``+experiment=...``)."""
+    typed = set(typed_overrides())
+    defaults = leaves(default_config())
+    return {k for k, v in leaves(line).items()
+            if k in defaults and defaults[k] != v or k not in defaults
+            or any(k == t or k.startswith(t + ".") for t in typed)}
+
+
+def evaluation_config(cfg: DictConfig, trained: TrainedRun) -> DictConfig:
+    """The config an evaluation runs under: its run's own (data, training, ``eval.*``, seed,
+    name), with the command line's OWN_KEYS and the ASKABLE keys it asks for. A training key it
+    types that differs from the run's is ignored, in one warning line each."""
+    line = OmegaConf.to_container(cfg, resolve=True)
+    asked = {k for k in asked_keys(line) if has_prefix(k, ASKABLE)}
+    merged = OmegaConf.create(copy.deepcopy(line))
+    for key, value in leaves(trained.config).items():
+        if key in asked or has_prefix(key, OWN_KEYS):
+            continue
+        OmegaConf.update(merged, key, value, merge=False, force_add=True)
+    for key, value in typed_overrides().items():
+        if has_prefix(key, (*ASKABLE, *OWN_KEYS)) or key not in leaves(line):
+            continue
+        ran = OmegaConf.select(merged, key)
+        if ran != leaves(line)[key]:
+            hint = "; data.seed=N evaluates on other maps" if key == "seed" else ""
+            log.warning("%s=%s ignored: an evaluation runs under its run's training config "
+                        "(%s=%s)%s", key, value, key, ran, hint)
+    return merged
+
+
+def data_changes(trained: TrainedRun, cfg: DictConfig) -> dict:
+    """{data key: {"trained": the run's value, "evaluated": this evaluation's}} for each data
+    key that draws other maps than the run's (not where they are kept or how they are batched)."""
+    ran = leaves({"data": OmegaConf.to_container(cfg.data, resolve=True)})
+    trained_on = leaves({"data": trained.config.get("data") or {}})
+    keys = sorted(k for k in ran.keys() | trained_on.keys()
+                  if not has_prefix(k, [f"data.{n}" for n in NOT_DATA])
+                  and ran.get(k) != trained_on.get(k))
+    return {k: {"trained": trained_on.get(k), "evaluated": ran.get(k)} for k in keys}
+
+
+def provenance(trained: TrainedRun, cfg: DictConfig, checkpoints: list[str]) -> dict:
+    """The record's "evaluated" field: the run evaluated, how it stood, its checkpoints, and
+    the data keys this evaluation changed."""
+    changed = data_changes(trained, cfg)
+    if changed:
+        log.warning("evaluating on other data than the run trained on: %s", ", ".join(
+            f"{k}={v['evaluated']} (trained {v['trained']})" for k, v in changed.items()))
+    return {"run": str(trained.folder), "run_status": trained.status,
+            "unfinished": not trained.finished, "checkpoints": checkpoints,
+            "data_changed": changed}
 
 
 @hydra.main(config_path="../conf", config_name="config", version_base="1.3")
 @C.one_line_errors
 def main(cfg: DictConfig) -> None:
-    run = OmegaConf.select(cfg, "eval.run")
-    if (cfg.eval.checkpoint is None) == (run is None):
-        raise C.ConfigError("set one of eval.checkpoint=PATH/best.ckpt (one planner) or "
-                            "eval.run=RUN_DIR (every planner of a training run)")
-    checkpoints, seed = ([str(cfg.eval.checkpoint)], None) if run is None else run_checkpoints(str(run))
-    if seed is not None and "seed" not in typed_overrides():
-        with open_dict(cfg):
-            cfg.seed = seed  # the run's seed: the evaluations of a sweep's runs group as repeats
+    trained, checkpoints = evaluated_run(cfg)
+    cfg = evaluation_config(cfg, trained)
     modules = [load_module(path) for path in checkpoints]
     k = asked_k(cfg, modules)
-    record = RunRecord(ran_config(cfg, modules, k, checkpoints), run_dir() / "metrics.json")
+    record = RunRecord(ran_config(cfg, modules, k, checkpoints), run_dir() / "metrics.json",
+                       kind=EVALUATION)
+    record.payload["evaluated"] = provenance(trained, cfg, checkpoints)
+    if not trained.finished:
+        log.warning("evaluating an unfinished run (status %s): eval.allow_unfinished=true",
+                    trained.status)
     try:
         nets = {m.hparams.name: m.net for m in modules}
         record.planners = {m.hparams.name: m.display for m in modules}
         options = eval_options(cfg, list(nets))
-        data = datasets(cfg)
+        data = datasets(cfg, trained)
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
             record.payload["config"]["data"]["grid_size"] = int(data["test"].obstacles.shape[-1])
         evaluate_into(record, options, nets, data, k)
@@ -155,6 +281,23 @@ def main(cfg: DictConfig) -> None:
         raise
 
 
+def evaluation_folder(argv: list[str]) -> str | None:
+    """``hydra.run.dir=RUN/eval/<timestamp>`` for a command line that evaluates a run (or one
+    of its checkpoints) and names no folder of its own, else None: an evaluation's record lives
+    beside its run, each in a folder of its own."""
+    if any(w.lstrip("+~").partition("=")[0] == "hydra.run.dir" for w in argv):
+        return None
+    run, checkpoint = C.argv_value(argv, "eval.run"), C.argv_value(argv, "eval.checkpoint")
+    folder = Path(run) if run else checkpoint_run(checkpoint) if checkpoint else None
+    if folder is None or not folder.is_dir():
+        return None  # main says what is wrong with it
+    stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S_%f")
+    where = str(folder / "eval" / stamp).replace("\\", "\\\\").replace("'", "\\'")
+    return f"hydra.run.dir='{where}'"
+
+
 if __name__ == "__main__":
-    C.check_argv(sys.argv[1:])
+    C.check_argv(sys.argv[1:], then=evaluated_run)  # refused before Hydra makes any folder
+    if (folder := evaluation_folder(sys.argv[1:])) is not None:
+        sys.argv.append(folder)
     main()

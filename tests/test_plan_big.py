@@ -145,8 +145,9 @@ def test_evaluate_a_whole_run_on_another_world_under_its_seed(trained, tmp_path)
     node = ev["config"]["planner"]["hjvin"]
     assert node["checkpoint"].endswith("hjvin/checkpoints/best.ckpt") and node["role"] == "checkpoint"
     dense = evaluate_in(tmp_path / "dense", out.parent / "data", run[0], "+shift=dense120",
-                        "data.n_test=3", "seed=7")
-    assert dense["seed"] == 7 and dense["config"]["data"]["max_obstacles"] == 30  # 120 x (8/16)^2
+                        "data.n_test=3", "data.seed=7")
+    assert dense["seed"] == before["seed"] and dense["config"]["data"]["seed"] == 7  # other maps
+    assert dense["config"]["data"]["max_obstacles"] == 30  # 120 x (8/16)^2
     df, problems = tables.load_runs([tmp_path])
     labels = set(tables.build_tables(df, problems)["table_4_1"].shown["Group"])
     assert len(labels) == 2 and any("data.world=maze" in label for label in labels)

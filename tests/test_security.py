@@ -138,7 +138,7 @@ def test_eval_run_takes_the_checkpoints_done_json_names(tmp_path):
     from hjvin.evaluate import run_checkpoints
 
     run = fake_run(tmp_path, "vin/checkpoints/best-v1.ckpt", files=("best.ckpt", "best-v1.ckpt"))
-    paths, _ = run_checkpoints(str(run))
+    paths = run_checkpoints(str(run))
     assert paths == [str(run / "vin" / "checkpoints" / "best-v1.ckpt")]
     with pytest.raises(ConfigError, match="no such run folder"):
         run_checkpoints(str(tmp_path / "gone"))

@@ -90,10 +90,16 @@ def load_split(
 
 
 def load_splits(
-    params: DataParams, splits: tuple[str, ...], data_dir: str | Path
+    params: DataParams, splits: tuple[str, ...], data_dir: str | Path,
+    trained_on: DataParams | None = None,
 ) -> dict[str, GridData]:
     """Load or build the wanted splits. Val/test/detour maps are kept disjoint from train
-    (and from val), so those splits are built in order, each excluding the maps before it."""
+    (and from val), so those splits are built in order, each excluding the maps before it.
+
+    ``trained_on``: the data parameters of the run being evaluated. Where they draw the same
+    train and val maps as ``params`` (:meth:`DataParams.same_training_maps`: an evaluation that
+    changes only the test and detour splits), the unwanted train and val splits are the run's
+    own, read under its cache key, instead of a copy generated under a new one."""
     unknown = [s for s in splits if s not in SPLITS]
     if unknown:
         allowed = ", ".join(SPLITS)
@@ -105,7 +111,10 @@ def load_splits(
         s for i, s in enumerate(SPLITS)
         if s in splits or (s in ("train", "val") and set(splits) & set(SPLITS[i + 1 :]))
     ]
-    cached = {s: load_cached(params, s, data_dir) for s in needed}
+    earlier = trained_on if trained_on is not None and params.same_training_maps(trained_on) \
+        else params
+    source = {s: params if s in splits else earlier for s in needed}
+    cached = {s: load_cached(source[s], s, data_dir) for s in needed}
     if any(data is None for data in cached.values()):
         # something must be generated: check that it can be saved before spending the time
         # (a complete cache may still be read from a read-only folder)
@@ -116,7 +125,7 @@ def load_splits(
     for split in needed:
         out[split] = cached[split]
         if out[split] is None:
-            out[split] = build_split(params, split, data_dir, exclude)
+            out[split] = build_split(source[split], split, data_dir, exclude)
         if split in ("train", "val"):
             exclude |= set(out[split].map_hashes())
     return {s: out[s] for s in splits}

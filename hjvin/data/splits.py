@@ -7,7 +7,7 @@ are index tables into the maps, never per-sample image copies.
 from __future__ import annotations
 
 import hashlib
-from dataclasses import asdict, dataclass, fields
+from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
@@ -36,6 +36,10 @@ DRAW_BATCH = (64, 20000)
 # held at once; maps are judged and labelled this many at a time
 CHUNK_CELLS = 1 << 20
 TIE_BREAKS = ("first", "random")  # data.tie_break: which optimal action the expert takes
+# DataParams fields that only the test and detour splits read: an evaluation may change them
+# and still draw its maps apart from the run's own train and val maps
+EVALUATION_ONLY = ("n_test", "n_detour", "detour_max_start_distance", "detour_min_ratio",
+                   "detour_min_extra_steps")
 
 
 @dataclass(frozen=True)
@@ -78,6 +82,12 @@ class DataParams:
         if split not in SPLITS:
             raise ConfigError(f"split={split!r}: must be one of {', '.join(SPLITS)}")
         return getattr(self, f"n_{split}")
+
+    def same_training_maps(self, other: DataParams) -> bool:
+        """True when ``other`` draws the same train and val maps: it differs at most in the
+        evaluation splits' sizes and the detour criterion (EVALUATION_ONLY), which the earlier
+        splits' draws never read. Their cache keys still differ (every key holds every size)."""
+        return replace(self, **{f: getattr(other, f) for f in EVALUATION_ONLY}) == other
 
     def cache_key(self, split: str) -> str:
         keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}

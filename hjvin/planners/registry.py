@@ -45,10 +45,25 @@ class PlannerSpec:
         return build_net(self.net, f"planner.{self.name}.net")
 
 
+# where the planners' classes lived before the package had its layers (e80c0c9): checkpoints
+# saved then name them so, and still load
+MOVED = {"hjvin.modules.": "hjvin.planners.networks.", "hjvin.gppn.": "hjvin.planners.gppn."}
+
+
+def current_target(target):
+    """A net's ``_target_`` as the package names it now (MOVED)."""
+    for old, new in MOVED.items():
+        if isinstance(target, str) and target.startswith(old):
+            return new + target.removeprefix(old)
+    return target
+
+
 def build_net(node: Mapping, key: str = "net") -> nn.Module:
     """Instantiate a net node (``_target_`` + arguments); a bad value is a one-line ConfigError."""
+    node = {**node, "_target_": current_target(node.get("_target_"))} if "_target_" in node \
+        else dict(node)
     try:
-        net = hydra.utils.instantiate(dict(node), _convert_="all")
+        net = hydra.utils.instantiate(node, _convert_="all")
     except Exception as err:  # instantiate wraps the constructor's ValueError in its own error
         cause = err.__cause__ or err
         raise ConfigError(f"{key}: {' '.join(str(cause).split())}") from None

@@ -42,7 +42,8 @@ from hjvin.reporting.provenance import (
 IGNORED_PREFIXES = (
     "seed", "data.seed", "data.dir", "hydra", "paths", "launcher", "trainer.devices",
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
-    "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "stage2.vin_checkpoint",
+    "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "eval.allow_unfinished",
+    "stage2.vin_checkpoint",
     "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
     "logger", "callbacks",  # where a run logged and which checkpoints it kept
 )
@@ -395,12 +396,24 @@ def _read_run(path: Path) -> dict:
 
 
 def find_metrics(roots: Iterable[str | Path]) -> list[Path]:
-    """Every metrics.json below the roots (each file once, even where roots overlap)."""
-    found = {p.resolve(): p for root in roots for p in Path(root).rglob("metrics.json")}
+    """Every metrics.json below the roots (each file once, even where roots overlap), but the
+    evaluations kept inside their training runs below a root (:func:`inside_its_run`)."""
+    found = {p.resolve(): p for root in roots for p in Path(root).rglob("metrics.json")
+             if not inside_its_run(p.parent, Path(root))}
     return sorted(found.values())
 
 
 def _natural(path: Path) -> list:
+def inside_its_run(folder: Path, root: Path) -> bool:
+    """True for a folder below ``root`` that lies in a run's ``eval/`` folder (where
+    ``python -m hjvin.evaluate eval.run=RUN`` writes): the tables of a sweep show its runs'
+    own records, and a run's evaluations only when a root is its ``eval/`` folder or below."""
+    parts = folder.relative_to(root).parts
+    return any(part == "eval" and ((root.joinpath(*parts[:i]) / "run_config.json").exists()
+                                   or (root.joinpath(*parts[:i]) / "metrics.json").exists())
+               for i, part in enumerate(parts))
+
+
     """Sort key that puts job folder 2 before 10."""
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(path))]
 
@@ -439,6 +452,8 @@ def sweep_problems(roots: Iterable[str | Path], state: dict[Path, str]) -> list[
         for file in sorted(sweep.rglob(".hydra/overrides.yaml"), key=_natural):
             job = file.parent.parent
             try:
+            if inside_its_run(job, sweep):  # an evaluation of a job, not a job
+                continue
                 overrides = [str(o) for o in OmegaConf.to_container(OmegaConf.load(file))]
             except Exception:  # a job's broken overrides.yaml must not stop the tables
                 overrides = ["unreadable .hydra/overrides.yaml"]

@@ -129,12 +129,13 @@ class RunRecord:
     In a resumed folder the first start is kept (``started``) and each restart is listed
     (``resumes``)."""
 
-    def __init__(self, cfg: DictConfig, path: Path):
+    def __init__(self, cfg: DictConfig, path: Path, kind: str = "training"):
         self.path = path
         seed = cfg.get("seed")
         self.payload = {
             "schema": RECORD_SCHEMA,
             "status": "failed",
+            "kind": kind,  # a folder holds one kind of run: "training" or "evaluation"
             "error": None,
             "experiment": str(cfg.get("name", "default")),
             "seed": seed if isinstance(seed, int) and not isinstance(seed, bool) else str(seed),

@@ -1,0 +1,109 @@
+"""What a run folder holds: one kind of run (a training run, or one evaluation), and, for a
+training run, the config it ran under as an evaluation reads it back (docs/configuration.md,
+"Evaluating a run")."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+from omegaconf import OmegaConf
+
+from hjvin.core.errors import ConfigError
+from hjvin.metrics.schema import RECORD_SCHEMA
+from hjvin.reporting.collect import migrate, read_config
+from hjvin.reporting.run_record import RUN_CONFIG, training_config
+
+TRAINING, EVALUATION = "training", "evaluation"  # the record's "kind"
+KINDS = (TRAINING, EVALUATION)
+RECORD = "metrics.json"
+
+
+def read_json_object(path: Path) -> dict:
+    """The JSON object in ``path``; {} where there is none, or it is not an object."""
+    try:
+        value = json.loads(Path(path).read_text())
+    except (OSError, ValueError):
+        return {}
+    return value if isinstance(value, dict) else {}
+
+
+def holds_training(folder: Path) -> bool:
+    """True where a training run has left its marks: its locked config or a planner's files."""
+    return ((folder / RUN_CONFIG).exists() or any(folder.glob("*/done.json"))
+            or any(folder.glob("*/checkpoints/*.ckpt")))
+
+
+def folder_kind(folder: str | Path) -> str | None:
+    """The kind of run a folder holds: "training", "evaluation", or None for a folder that
+    holds no run yet. The record says it ("kind"); records from before it did are told apart by
+    what an evaluation's config names (``eval.run`` or ``eval.checkpoint``) and a training run's
+    files."""
+    folder = Path(folder)
+    record = read_json_object(folder / RECORD)
+    if record.get("kind") in KINDS:
+        return record["kind"]
+    if holds_training(folder):
+        return TRAINING
+    if record:
+        evaluated = ((record.get("config") or {}).get("eval") or {})
+        return EVALUATION if evaluated.get("run") or evaluated.get("checkpoint") else TRAINING
+    return None
+
+
+@dataclass(frozen=True)
+class TrainedRun:
+    """A training run folder as an evaluation reads it: ``config``, its resolved config at the
+    current schema (what it trained on, how, and how it evaluated), and ``status``, its record's
+    ("ok", "failed", "interrupted") or "unfinished" where it has none (killed, or still going)."""
+
+    folder: Path
+    config: dict
+    status: str
+    record: dict
+
+    @property
+    def finished(self) -> bool:
+        return self.status == "ok"
+
+
+def trained_run(folder: str | Path, key: str) -> TrainedRun:
+    """Read the training run in ``folder`` (named by config key ``key``, for the one-line
+    errors). Its config is its record's, the one its results were produced under; without a
+    record, its ``.hydra/config.yaml``, which must then agree with the training keys the folder
+    locked (``run_config.json``): a rerun Hydra started may have rewritten it."""
+    folder = Path(folder)
+    where = f"{key}={str(folder)!r}"
+    if not folder.is_dir():
+        raise ConfigError(f"{where}: no such run folder")
+    if folder_kind(folder) == EVALUATION:
+        raise ConfigError(f"{where}: holds an evaluation, not a training run")
+    record = read_json_object(folder / RECORD)
+    try:
+        config = read_config(folder, record)
+    except ValueError as err:
+        raise ConfigError(f"{where}: {err}") from None
+    if not isinstance(config, dict) or not config:
+        raise ConfigError(f"{where}: not a training run folder (no {RECORD} or .hydra/config.yaml "
+                          "to say what it trained)")
+    if not isinstance(record.get("config"), dict):
+        check_locked(folder, config, where)
+    config = migrate(record or {"schema": RECORD_SCHEMA}, config)["config"]  # older records
+    return TrainedRun(folder, config, str(record.get("status") or "unfinished"), record)
+
+
+def check_locked(folder: Path, config: dict, where: str) -> None:
+    """A run's ``.hydra/config.yaml`` read in place of its record must give the training keys
+    its ``run_config.json`` locked; a ConfigError names the first that differ."""
+    locked = read_json_object(folder / RUN_CONFIG)
+    if not locked:
+        return
+    try:
+        now = training_config(OmegaConf.create(config))
+    except Exception:  # an interpolation that does not resolve outside a Hydra job
+        raise ConfigError(f"{where}: its .hydra/config.yaml does not resolve") from None
+    differ = sorted(k for k in locked.keys() & now.keys() if locked[k] != now[k])
+    if differ:
+        raise ConfigError(f"{where}: its .hydra/config.yaml disagrees with its {RUN_CONFIG} on "
+                          f"{', '.join(differ[:3])}; the run's own config is unknown")
