@@ -37,7 +37,7 @@ hydra:
 
 stage2:
   max_epochs: ${trainer.max_epochs}
-  lr: ${optim.lr}
+  lr: 1.0e-4            # a fresh Adam at the stage-1 lr throws the transferred HJ-VIN far from its VIN (docs/method.md#two-stage-training)
   vin_checkpoint: null  # reuse a stage-1 VIN checkpoint instead of training one
 eval:
   splits: [test]        # which of test, detour to evaluate on after training

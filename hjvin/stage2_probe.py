@@ -119,7 +119,8 @@ def main(argv: list[str] | None = None) -> None:
     collate = MapCollate(train)
     transfer = {k: v for k, v in OmegaConf.to_container(cfg.planner.hjvin.transfer,
                                                          resolve=True).items() if k != "_target_"}
-    print(f"{args.run}: {cfg.data.world} {cfg.data.grid_size}x{cfg.data.grid_size}, "
+    world = OmegaConf.select(cfg, "data.world", default="obstacles")  # obstacles sets no key
+    print(f"{args.run}: {world} {cfg.data.grid_size}x{cfg.data.grid_size}, "
           f"K {cfg.model.k}, lam {cfg.model.lam}; validation accuracy on {len(val_batch)} states")
     for lr in args.lr:
         for name in ("HJ-VIN", "VIN (control)")[: 1 + args.control]:

@@ -220,13 +220,10 @@ def test_a_bad_schema_or_provenance_field_rejects_the_record(tmp_path, field, va
 
 def _run_config(seed: int) -> dict:
     """A run's config as today's presets resolve it, with every key V1_CONFIG_KEYS names."""
-    cfg = config(**{"seed": seed, "data.seed": seed, "data.tie_break": "first",
-                    "data.corner_cutting": True, "eval.slip": 0.0, "eval.slip_samples": 32,
-                    "model.margin_reward": "full", "model.backup_slip": 0.1,
-                    "model.shield": "none"})
-    hjvin = {"k": 10, "margin_reward": "full", "backup_slip": 0.1, "shield": "none",
-             "corner_cutting": True}
-    cfg["planner"] = {"vin": {"display": "VIN", "net": {"k": 10}},
+    cfg = config(**{"seed": seed, "data.seed": seed, "data.corner_cutting": True,
+                    **collect.V1_CONFIG_KEYS})
+    hjvin = {"k": 10, **collect.V1_NET_KEYS["hjvin"], "corner_cutting": True}
+    cfg["planner"] = {"vin": {"display": "VIN", "net": {"k": 10, **collect.V1_NET_KEYS["vin"]}},
                       "hjvin": {"display": "HJ-VIN", "net": hjvin}}
     return cfg
 

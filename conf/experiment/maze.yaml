@@ -15,6 +15,7 @@ name: maze
 data:
   grid_size: 15   # a single run; the sweep sets 15 and 28
 model:
+  fc_init: random   # a wall costs -1000 here: an identity head's logits would start ~1000 apart and the loss blow up
   k: ${k_for_maze:${data.grid_size}}
   # A maze has no diagonal move (no corner cutting), so the VI module's Q has the 4 straight moves
   # (model.l_q follows the world: 4 here), and a wall costs more than any detour: with these the
@@ -24,12 +25,6 @@ model:
   # scales against a step reward of about -1: at lam = 0.99 stage 2 started at 52 % validation
   # accuracy on two seeds of three and never recovered; at 0.9999, 99.9 % (docs/method.md#mazes)
   lam: 0.9999
-stage2:
-  # Stage 2 restarts Adam, whose first steps move every weight by about the learning rate: on
-  # the K = 168 loop of a 28x28 maze one step at 0.005 took even the trained VIN itself from
-  # 99.2 % to 25 % validation accuracy, and HJ-VIN never recovered; at 1e-4 HJ-VIN stays at 99 %
-  # (docs/method.md#mazes)
-  lr: 1.0e-4
 hydra:
   sweeper:
     params:

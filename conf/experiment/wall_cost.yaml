@@ -8,7 +8,6 @@ defaults:
   - paper
 name: wall_cost
 model:
+  fc_init: random   # an obstacle costs -1000 here: an identity head's logits would start ~1000 apart and the loss blow up
   cell_reward: [-1000.0, 1.0, -0.5]
   lam: 0.9999
-stage2:
-  lr: 1.0e-4

@@ -7,7 +7,8 @@ l_h: 150                 # channels of the hidden conv h
 # and rooms maps, 4 in a maze without corner cutting (hjvin/config.py q_channels)
 l_q: ${q_channels:${oc.select:data.world,obstacles},${data.corner_cutting}}
 w_init: shift            # init of q, w: shift (VI module starts as exact value iteration) | zeros (public PyTorch VIN) | default
-fc_init: random        # init of the policy head fc: random (the public VIN's) | identity (move a's logit is Q channel a: with shift, exact VI)
+fc_init: identity      # init of the policy head fc: identity (move a's logit is Q channel a: with w_init=shift the
+                        # untrained VIN is value iteration's greedy policy; docs/method.md#initialisation) | random (the public VIN's)
 reward_init: obstacle    # init of h, r: obstacle (R starts as the per-cell reward cell_reward) | default (random)
 cell_reward: [-10.0, 1.0, -0.5]  # reward_init=obstacle: R on obstacles, per unit of the goal channel (10 at the goal), on free cells
 # --- HJ-VIN only ---

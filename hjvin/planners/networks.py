@@ -212,7 +212,7 @@ class Planner(nn.Module):
     def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10,
                  reward_init: str = "obstacle",
                  cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
-                 fc_init: str = "random"):
+                 fc_init: str = "identity"):
         super().__init__()
         if k < 1:
             raise ValueError(f"model.k={k}: must be >= 1")
@@ -300,7 +300,7 @@ class VIN(Planner):
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "shift",
                  reward_init: str = "obstacle",
                  cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
-                 fc_init: str = "random"):
+                 fc_init: str = "identity"):
         super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q, reward_init, cell_reward,
                          fc_init)
 

@@ -293,11 +293,14 @@ def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
 # those a net takes from the run's data.* keys).
 V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_samples": 32,
                   "model.margin_reward": "full", "model.backup_slip": 0.1, "model.shield": "none",
-                  "trainer._target_": "lightning.pytorch.Trainer",
+                  "model.fc_init": "random", "trainer._target_": "lightning.pytorch.Trainer",
                   "trainer.enable_model_summary": False, "trainer.num_sanity_val_steps": 0}
-V1_NET_KEYS = {"hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
+V1_NET_KEYS = {"vin": {"fc_init": "random"},
+               "hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
                "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
-V1_NET_FROM_DATA = {"corner_cutting": "data.corner_cutting"}
+# (the HJ-VINs' filter judges moves by the world's rule; VIN's net has no such argument)
+V1_NET_FROM_DATA = {name: {"corner_cutting": "data.corner_cutting"}
+                    for name in ("hjvin", "rhjvin", "ehjvin")}
 # display names of records from before metrics.json named its planners (and of a stage-2 run's
 # source, recorded under its key before ac8dee7)
 V1_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", **REFERENCES}
@@ -322,7 +325,7 @@ def _v1_config(config: dict) -> None:
         if isinstance(net, dict) and net:
             for arg, value in args.items():
                 net.setdefault(arg, value)
-            for arg, key in V1_NET_FROM_DATA.items():
+            for arg, key in V1_NET_FROM_DATA.get(name, {}).items():
                 net.setdefault(arg, node(config, key) if node(config, key) is not None else True)
 
 

@@ -83,7 +83,8 @@ NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "da
                      "callbacks")
 # training keys a folder locked before they were config keys ran at (JSON text, as locked): the
 # Trainer was built in code with these until the trainer node named its class
-LOCKED_BEFORE = {"trainer._target_": '"lightning.pytorch.Trainer"',
+LOCKED_BEFORE = {"model.fc_init": '"random"', "planner.vin.net.fc_init": '"random"',
+                 "trainer._target_": '"lightning.pytorch.Trainer"',
                  "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0"}
 RUN_CONFIG = "run_config.json"
 
