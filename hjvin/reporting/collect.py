@@ -406,7 +406,6 @@ def find_metrics(roots: Iterable[str | Path]) -> list[Path]:
     return sorted(found.values())
 
 
-def _natural(path: Path) -> list:
 def inside_its_run(folder: Path, root: Path) -> bool:
     """True for a folder below ``root`` that lies in a run's ``eval/`` folder (where
     ``python -m hjvin.evaluate eval.run=RUN`` writes): the tables of a sweep show its runs'
@@ -417,6 +416,7 @@ def inside_its_run(folder: Path, root: Path) -> bool:
                for i, part in enumerate(parts))
 
 
+def _natural(path: Path) -> list:
     """Sort key that puts job folder 2 before 10."""
     return [int(t) if t.isdigit() else t for t in re.split(r"(\d+)", str(path))]
 
@@ -454,9 +454,9 @@ def sweep_problems(roots: Iterable[str | Path], state: dict[Path, str]) -> list[
         launched = set()
         for file in sorted(sweep.rglob(".hydra/overrides.yaml"), key=_natural):
             job = file.parent.parent
-            try:
             if inside_its_run(job, sweep):  # an evaluation of a job, not a job
                 continue
+            try:
                 overrides = [str(o) for o in OmegaConf.to_container(OmegaConf.load(file))]
             except Exception:  # a job's broken overrides.yaml must not stop the tables
                 overrides = ["unreadable .hydra/overrides.yaml"]
