@@ -29,7 +29,15 @@ from hjvin.metrics.protocol import headline, planning_k
 from hjvin.metrics.schema import EXPERT
 from hjvin.reporting.collect import has_prefix
 from hjvin.reporting.provenance import NOT_DATA
-from hjvin.reporting.run_folder import EVALUATION, TrainedRun, read_json_object, trained_run
+from hjvin.reporting.run_folder import (
+    EVALUATION,
+    TrainedRun,
+    claim,
+    hold,
+    keep_hydra_files,
+    read_json_object,
+    trained_run,
+)
 from hjvin.reporting.run_record import RunRecord, best_checkpoint, overrides, run_dir
 
 log = logging.getLogger(__name__)
@@ -255,7 +263,17 @@ def provenance(trained: TrainedRun, cfg: DictConfig, checkpoints: list[str]) -> 
 @hydra.main(config_path="../conf", config_name="config", version_base="1.3")
 @C.one_line_errors
 def main(cfg: DictConfig) -> None:
+    release = hold(run_dir(), EVALUATION)  # its own folder: no record is ever overwritten
+    try:
+        evaluate_run(cfg)
+    finally:
+        release()
+
+
+def evaluate_run(cfg: DictConfig) -> None:
+    """The evaluation of one training run (or checkpoint) into the job's folder."""
     trained, checkpoints = evaluated_run(cfg)
+    keep_hydra_files(run_dir())
     cfg = evaluation_config(cfg, trained)
     modules = [load_module(path) for path in checkpoints]
     k = asked_k(cfg, modules)
@@ -296,8 +314,22 @@ def evaluation_folder(argv: list[str]) -> str | None:
     return f"hydra.run.dir='{where}'"
 
 
+def before_hydra(argv: list[str]):
+    """The checks made before Hydra makes or writes the evaluation's folder, so that a refusal
+    changes nothing: the run evaluated (:func:`evaluated_run`), and the folder (``hydra.run.dir``,
+    given or :func:`evaluation_folder`'s), whose writer's lock is held from here to the end."""
+
+    def check(cfg: DictConfig) -> None:
+        evaluated_run(cfg)
+        folder = C.argv_value(argv, "hydra.run.dir")
+        if folder is not None:
+            claim(folder, EVALUATION)
+
+    return check
+
+
 if __name__ == "__main__":
-    C.check_argv(sys.argv[1:], then=evaluated_run)  # refused before Hydra makes any folder
     if (folder := evaluation_folder(sys.argv[1:])) is not None:
         sys.argv.append(folder)
+    C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
     main()

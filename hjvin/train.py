@@ -21,6 +21,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
+from hjvin.core.errors import FolderRefused
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.fitting import (
     check_callbacks,
@@ -37,12 +38,14 @@ from hjvin.metrics.schema import HEADLINE
 from hjvin.planners.networks import HJ_BACKUPS
 from hjvin.planners.registry import PlannerSpec, planner_specs
 from hjvin.planners.shield import NO_SHIELD, SHIELDS
+from hjvin.reporting.run_folder import TRAINING, claim, hold, keep_hydra_files, restore_hydra_files
 from hjvin.reporting.run_record import (
     DONE,
     RunRecord,
     best_checkpoint,
     check_run_folder,
     done_record,
+    mark_refused,
     overrides,
     run_dir,
     write_json_atomic,
@@ -236,10 +239,13 @@ def run(cfg: DictConfig) -> float:
     progress = Progress()
     previous = signal.signal(signal.SIGTERM, progress.on_sigterm)
     record = RunRecord(cfg, out / "metrics.json")
+    release = None
     try:
+        release = hold(out, TRAINING)  # one kind of run a folder, one writer at a time
         specs = validate(cfg)
         if check_run_folder(cfg, out):
             record.resumed()
+        keep_hydra_files(out)  # what a refused rerun's Hydra overwrites is put back from here
         if cfg.trainer.num_threads:
             torch.set_num_threads(cfg.trainer.num_threads)
         extra = dict.fromkeys((*cfg.eval.splits, *C.monitor_splits(cfg)))  # ordered, no repeats
@@ -283,12 +289,17 @@ def run(cfg: DictConfig) -> float:
             return float("nan")
         sys.exit(Interrupted.EXIT_CODES[name])
     except Exception as err:
-        if isinstance(err, C.ConfigError) and str(err).startswith("hydra.run.dir="):
-            pass  # the folder belongs to another config: leave its record alone
+        refused = isinstance(err, FolderRefused)  # not this run's folder: leave it as it was
+        if refused:
+            restore_hydra_files(out)
         else:
             record.finish(err)
-        if multirun:  # one failed job must not end the sweep
-            log.error("job failed (recorded in %s): %s", getattr(record, "written", record.path), err)
+        if multirun:  # one failed job must not end the sweep; the sweep exits non-zero
+            if refused:
+                mark_refused(out, err)
+                log.error("job refused, nothing recorded: %s", err)
+            else:
+                log.error("job failed (recorded in %s): %s", record.written, err)
             return float("nan")
         if isinstance(err, C.ConfigError | FileNotFoundError):
             print(f"error: {err}", file=sys.stderr)
@@ -296,6 +307,8 @@ def run(cfg: DictConfig) -> float:
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if release is not None:
+            release()
     last = [r for r in record.payload["results"] if r["model"] == specs[-1].name]
     return last[0]["success_rate"] if last else float("nan")
 
@@ -305,6 +318,26 @@ def main(cfg: DictConfig) -> float:
     return run(cfg)
 
 
+def before_hydra(argv: list[str]):
+    """The check of the run folder a command line names (``hydra.run.dir``), made before Hydra
+    writes into it, so that a refusal changes nothing there: the kind of run it holds, its
+    writer's lock (held from here to the end), and the config it was made with."""
+
+    def check(cfg: DictConfig) -> None:
+        folder = C.argv_value(argv, "hydra.run.dir")
+        if folder is None:
+            return
+        claim(folder, TRAINING)
+        try:
+            check_run_folder(cfg, Path(folder), write=False)
+        except C.ConfigError:
+            raise
+        except Exception:  # a config that does not resolve: the run says so, in one line
+            pass
+
+    return check
+
+
 if __name__ == "__main__":
-    C.check_argv(sys.argv[1:])
+    C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
     main()

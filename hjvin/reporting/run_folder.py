@@ -4,19 +4,24 @@ training run, the config it ran under as an evaluation reads it back (docs/confi
 
 from __future__ import annotations
 
+import atexit
 import json
+import shutil
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from hjvin.core.errors import ConfigError
+from hjvin.core.errors import ConfigError, FolderRefused
+from hjvin.core.lock import FolderLock
 from hjvin.metrics.schema import RECORD_SCHEMA
 from hjvin.reporting.collect import migrate, read_config
 from hjvin.reporting.run_record import RUN_CONFIG, training_config
 
 TRAINING, EVALUATION = "training", "evaluation"  # the record's "kind"
 KINDS = (TRAINING, EVALUATION)
+A_RUN_OF = {TRAINING: "a training run", EVALUATION: "an evaluation"}  # as the refusals say it
 RECORD = "metrics.json"
 
 
@@ -50,6 +55,64 @@ def folder_kind(folder: str | Path) -> str | None:
         evaluated = ((record.get("config") or {}).get("eval") or {})
         return EVALUATION if evaluated.get("run") or evaluated.get("checkpoint") else TRAINING
     return None
+
+
+def check_kind(folder: str | Path, kind: str) -> None:
+    """Refuse, in one line (FolderRefused), to write a run of ``kind`` into ``folder`` where it
+    holds the other kind, or, for an evaluation, a record already: no record is ever
+    overwritten, and a repeated evaluation gets a folder of its own."""
+    folder = Path(folder)
+    held = folder_kind(folder)
+    where = f"hydra.run.dir={str(folder)!r}"
+    if held is not None and held != kind:
+        raise FolderRefused(f"{where}: holds {A_RUN_OF[held]}, and a folder holds one kind of "
+                            f"run; write {A_RUN_OF[kind]} into a folder of its own (leave out "
+                            "hydra.run.dir)")
+    if kind == EVALUATION and (folder / RECORD).exists():
+        raise FolderRefused(f"{where}: holds an evaluation's record already; a repeated "
+                            "evaluation gets a folder of its own (leave out hydra.run.dir)")
+
+
+def hold(folder: str | Path, kind: str) -> Callable[[], None]:
+    """Check ``folder`` for a run of ``kind`` (:func:`check_kind`) and take its writer's lock;
+    returns what gives the lock back (nothing to give back where this process took it before
+    Hydra started, :func:`claim`). A refusal puts back the ``.hydra/`` files the folder's own
+    run left (:func:`restore_hydra_files`): Hydra rewrote them before this job could refuse."""
+    try:
+        check_kind(folder, kind)
+        lock = FolderLock(folder, A_RUN_OF[kind])
+        took = lock.acquire()
+    except FolderRefused:
+        restore_hydra_files(folder)
+        raise
+    return lock.release if took else (lambda: None)
+
+
+def claim(folder: str | Path, kind: str) -> None:
+    """:func:`hold` before Hydra writes into ``folder``, for this process's lifetime."""
+    check_kind(folder, kind)
+    lock = FolderLock(folder, A_RUN_OF[kind])
+    if lock.acquire():
+        atexit.register(lock.release)
+
+
+ACCEPTED = Path(".hydra") / "accepted"  # the .hydra/ files of the last start a folder accepted
+
+
+def keep_hydra_files(folder: str | Path) -> None:
+    """Keep a copy of the ``.hydra/`` files Hydra wrote for a start the folder accepted."""
+    files, kept = sorted((Path(folder) / ".hydra").glob("*.yaml")), Path(folder) / ACCEPTED
+    if files:
+        kept.mkdir(parents=True, exist_ok=True)
+    for file in files:
+        shutil.copy2(file, kept / file.name)
+
+
+def restore_hydra_files(folder: str | Path) -> None:
+    """Put back the ``.hydra/`` files of the folder's last accepted start, where it kept them."""
+    kept = Path(folder) / ACCEPTED
+    for file in kept.glob("*.yaml") if kept.is_dir() else ():
+        shutil.copy2(file, Path(folder) / ".hydra" / file.name)
 
 
 @dataclass(frozen=True)

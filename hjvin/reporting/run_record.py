@@ -4,6 +4,7 @@ the run dir, and the planners' ``done.json``, which name their best checkpoints.
 from __future__ import annotations
 
 import json
+import shutil
 import subprocess
 import sys
 from datetime import UTC, datetime
@@ -14,7 +15,7 @@ from hydra.experimental.callback import Callback
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin.core.atomic import write_json_atomic
-from hjvin.core.errors import ConfigError
+from hjvin.core.errors import FolderRefused
 from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, ROW_KEY, json_row
 from hjvin.reporting.collect import flatten, has_prefix
 from hjvin.reporting.provenance import describe, display_of
@@ -96,23 +97,25 @@ def training_config(cfg: DictConfig) -> dict[str, str]:
             if not has_prefix(k, NOT_TRAINING_KEYS)}
 
 
-def check_run_folder(cfg: DictConfig, out: Path) -> bool:
-    """A run folder holds one training config. The first start writes it (``run_config.json``);
-    a rerun (a resume, or a finished run evaluated again) must match it on every training key,
-    else a one-line ConfigError names the keys that differ. Returns True for a rerun."""
+def check_run_folder(cfg: DictConfig, out: Path, write: bool = True) -> bool:
+    """A run folder holds one training config. The first start writes it (``run_config.json``;
+    not with ``write=False``, the check made before Hydra touches the folder); a rerun (a
+    resume, or a finished run evaluated again) must match it on every training key, else a
+    one-line FolderRefused names the keys that differ. Returns True for a rerun."""
     lock, now_cfg = out / RUN_CONFIG, training_config(cfg)
     fresh = "start fresh in a new folder (leave out hydra.run.dir) or delete this one"
     if not lock.exists():
         if any(out.glob("*/done.json")) or any(out.glob("*/checkpoints/*.ckpt")):
-            raise ConfigError(f"hydra.run.dir={str(out)!r}: holds checkpoints but no {RUN_CONFIG} "
-                              f"to say which config made them; {fresh}")
-        write_json_atomic(lock, now_cfg)
+            raise FolderRefused(f"hydra.run.dir={str(out)!r}: holds checkpoints but no "
+                                f"{RUN_CONFIG} to say which config made them; {fresh}")
+        if write:
+            write_json_atomic(lock, now_cfg)
         return False
     try:
         before = json.loads(lock.read_text())
         assert isinstance(before, dict)
     except (OSError, ValueError, AssertionError):
-        raise ConfigError(f"{lock}: unreadable; {fresh}") from None
+        raise FolderRefused(f"{lock}: unreadable; {fresh}") from None
     before = {**LOCKED_BEFORE, **{k: v for k, v in before.items()
                                   if not has_prefix(k, NOT_TRAINING_KEYS)}}
     differ = sorted((k for k in before.keys() | now_cfg.keys() if before.get(k) != now_cfg.get(k)),
@@ -120,7 +123,8 @@ def check_run_folder(cfg: DictConfig, out: Path) -> bool:
     if differ:
         shown = ", ".join(f"{k}={before.get(k, 'unset')} (now {now_cfg.get(k, 'unset')})"
                           for k in differ[:5]) + (f" and {len(differ) - 5} more" if len(differ) > 5 else "")
-        raise ConfigError(f"hydra.run.dir={str(out)!r} was made with another config: {shown}; {fresh}")
+        raise FolderRefused(f"hydra.run.dir={str(out)!r} was made with another config: {shown}; "
+                            f"{fresh}")
     return True
 
 
@@ -135,8 +139,8 @@ class RunRecord:
         seed = cfg.get("seed")
         self.payload = {
             "schema": RECORD_SCHEMA,
-            "status": "failed",
             "kind": kind,  # a folder holds one kind of run: "training" or "evaluation"
+            "status": "failed",
             "error": None,
             "experiment": str(cfg.get("name", "default")),
             "seed": seed if isinstance(seed, int) and not isinstance(seed, bool) else str(seed),
@@ -211,21 +215,37 @@ class RunRecord:
         self.written = path
 
 
+REFUSED = ".refused"  # <sweep>/.refused/<job>.json: this sweep's jobs that refused their folder
+
+
+def mark_refused(job: Path, err: Exception) -> None:
+    """Note in the sweep's folder that job folder ``job`` refused to run (its folder is another
+    config's or another writer's, and keeps its own record): the sweep then exits non-zero."""
+    sweep = Path(HydraConfig.get().sweep.dir)
+    write_json_atomic(sweep / REFUSED / f"{job.name}.json", {"job": str(job), "error": str(err)})
+
+
 class SweepStatus(Callback):
     """Hydra callback: at the end of a multirun of ``train`` or ``evaluate``, exit non-zero if
-    any job has no ok record; the other jobs' results are already written and stay."""
+    any job has no ok record or refused its folder (:func:`mark_refused`); the other jobs'
+    results are already written and stay."""
+
+    def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
+        shutil.rmtree(Path(config.hydra.sweep.dir) / REFUSED, ignore_errors=True)  # an earlier sweep's
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         if config.hydra.job.name not in ("train", "evaluate"):
             return
         sweep = Path(config.hydra.sweep.dir)
         jobs = sorted((p for p in sweep.iterdir() if (p / ".hydra").is_dir()), key=lambda p: p.name)
+        refused = {p.stem for p in (sweep / REFUSED).glob("*.json")}
         bad = []
         for job in jobs:
             try:
                 status = json.loads((job / "metrics.json").read_text()).get("status")
             except (OSError, ValueError, AttributeError):
                 status = "no metrics.json"
+            status = "refused" if job.name in refused else status
             if status != "ok":
                 bad.append(f"{job.name} ({status})")
         if bad:
