@@ -1,7 +1,7 @@
 # @package _global_
-# The quick start (`make run`): both stages on 16x16 in under a minute on 2 CPU cores, data
-# and evaluation included. VIN gets 8 epochs of 5000 maps (~5000 Adam steps, ~97-99 % test
-# accuracy), HJ-VIN one epoch on top of it; small val/test/detour splits keep the rollouts cheap.
+# The quick start (`make run`): both stages on 16x16, data and evaluation included: about a minute
+# on 2 idle CPU cores, 2-3 beside two training jobs. VIN gets 8 epochs of 5000 maps (~5000 Adam steps,
+# ~99 % test accuracy), HJ-VIN one epoch on top of it; small val/test/detour splits keep the rollouts cheap.
 # Short training leaves this VIN far less safe on detours than the paper-scale one (case1).
 name: quickstart
 data:
