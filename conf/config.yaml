@@ -39,6 +39,8 @@ stage2:
   max_epochs: ${trainer.max_epochs}
   lr: 1.0e-4            # a fresh Adam at the stage-1 lr throws the transferred HJ-VIN far from its VIN (docs/method.md#two-stage-training)
   vin_checkpoint: null  # reuse a stage-1 VIN checkpoint instead of training one
+  reuse_vin: true       # reuse the VIN an earlier run trained under the same stage-1 config and data (the index below)
+  vin_cache: ${data.dir}/stage1  # the stage-1 cache: <key>.json names the run and checkpoint (hjvin/imitation/reuse.py)
 eval:
   splits: [test]        # which of test, detour to evaluate on after training
   monitor_splits: []    # test / detour evaluated after every epoch too (TensorBoard monitor/*; not used to pick checkpoints)

@@ -122,6 +122,9 @@ def run_checkpoints(run: str | Path, record: dict | None = None) -> list[str]:
     record = read_json_object(folder / "metrics.json") if record is None else record
     found = {d.name: best for d in sorted(folder.iterdir()) if d.is_dir()
              and (best := best_checkpoint(folder, d.name)) is not None}  # as done.json says
+    for name, entry in (record.get("reused") or {}).items():  # a stage-1 planner it reused
+        if name not in found and isinstance(entry, dict) and Path(entry.get("checkpoint", "")).is_file():
+            found[name] = Path(entry["checkpoint"])
     source = ((record.get("config") or {}).get("stage2") or {}).get("vin_checkpoint")
     external = [n for n in (record.get("planners") or {}) if n not in found and n != EXPERT]
     if found and source and len(external) == 1:

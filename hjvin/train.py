@@ -32,6 +32,7 @@ from hjvin.imitation.fitting import (
     writes_tensorboard,
 )
 from hjvin.imitation.lit import PlannerModule, load_module
+from hjvin.imitation.reuse import cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.imitation.scoring import eval_options, evaluate_into
 from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import HEADLINE
@@ -256,8 +257,18 @@ def run(cfg: DictConfig) -> float:
             checkpoints |= {s.source: Path(cfg.stage2.vin_checkpoint) for s in specs
                             if s.role == "transfer"}
         for spec in specs:
-            if spec.name not in checkpoints:
-                checkpoints[spec.name] = fit_planner(cfg, dm, out, spec, checkpoints, progress)
+            if spec.name in checkpoints:
+                continue
+            reused = cached_stage1(cfg, spec) if reusable(cfg, out, spec, specs) else None
+            if reused is not None:  # trained before under this very stage-1 config
+                checkpoints[spec.name] = Path(reused["checkpoint"])
+                record.payload.setdefault("reused", {})[spec.name] = reused
+                log.info("%s: reused, not trained: the same stage-1 config trained it in %s",
+                         spec.display, reused["run"])
+                continue
+            checkpoints[spec.name] = fit_planner(cfg, dm, out, spec, checkpoints, progress)
+            if stage1_source(spec, specs):
+                remember_stage1(cfg, spec, out, checkpoints[spec.name])
         progress.planner = progress.epoch = None
         displays = {s.name: s.display for s in specs}
         order = [*(n for n in checkpoints if n not in displays), *displays]  # external source first

@@ -43,7 +43,7 @@ IGNORED_PREFIXES = (
     "seed", "data.seed", "data.dir", "hydra", "paths", "launcher", "trainer.devices",
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "eval.allow_unfinished",
-    "stage2.vin_checkpoint",
+    "stage2.vin_checkpoint", "stage2.reuse_vin", "stage2.vin_cache",
     "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
     "logger", "callbacks",  # where a run logged and which checkpoints it kept
 )

@@ -81,7 +81,7 @@ def overrides() -> list[str]:
 NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "data.dir",
                      "data.n_test", "data.n_detour", "data.detour", "trainer.num_threads",
                      "trainer.enable_progress_bar", "trainer.log_every_n_steps", "logger",
-                     "callbacks")
+                     "callbacks", "stage2.reuse_vin", "stage2.vin_cache")
 # training keys a folder locked before they were config keys ran at (JSON text, as locked): the
 # Trainer was built in code with these until the trainer node named its class
 LOCKED_BEFORE = {"model.fc_init": '"random"', "planner.vin.net.fc_init": '"random"',

@@ -1,0 +1,93 @@
+"""The stage-1 cache: a planner that a run trains from scratch as the source of a stage-2
+planner (VIN, under HJ-VIN) is trained once per stage-1 config. Its key is a hash of what
+trains it (:func:`stage1_key`); ``stage2.vin_cache/<key>.json`` names the run that trained it,
+its best checkpoint and that file's SHA-256, so a sweep over stage-2 settings only
+(``model.lam=0.9,0.99``) trains stage 1 once, and a checkpoint replaced since is not reused.
+Training is deterministic given the config, so a reused VIN is the one the run would train."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import logging
+from pathlib import Path
+
+from omegaconf import DictConfig, OmegaConf
+
+from hjvin.config import check_bool
+from hjvin.core.atomic import write_json_atomic
+from hjvin.planners.registry import PlannerSpec
+from hjvin.reporting.collect import has_prefix
+from hjvin.reporting.run_record import DONE, git_commit, training_config
+
+log = logging.getLogger(__name__)
+
+# what trains a scratch planner beside the training keys: which checkpoint is its best
+# (callbacks) and the validation that picks it (its rollout horizon)
+STAGE1_EXTRA = ("callbacks", "eval.horizon_factor")
+
+
+def stage1_key(cfg: DictConfig, spec: PlannerSpec) -> str:
+    """16 hex digits of SHA-256 over what trains scratch planner ``spec``: the training keys
+    (data, seed, optim, trainer, ...) less the other planners' nodes, stage 2's and the
+    ``model.*`` keys (the planner's own node holds those it reads), with STAGE1_EXTRA and the
+    code's commit."""
+    keys = {k: v for k, v in training_config(cfg).items()
+            if not has_prefix(k, ("model", "stage2", "planner")) or has_prefix(k, [f"planner.{spec.name}"])}
+    for key in STAGE1_EXTRA:
+        keys[key] = json.dumps(OmegaConf.to_container(OmegaConf.create(
+            {"v": OmegaConf.select(cfg, key)}), resolve=True)["v"], sort_keys=True, default=str)
+    keys["code"] = git_commit()
+    return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
+
+
+def file_sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def stage1_source(spec: PlannerSpec, specs: list[PlannerSpec]) -> bool:
+    """True for a scratch planner that a planner of this run transfers from (VIN, for HJ-VIN)."""
+    return spec.role == "scratch" and any(s.role == "transfer" and s.source == spec.name
+                                          for s in specs)
+
+
+def reusable(cfg: DictConfig, out: Path, spec: PlannerSpec, specs: list[PlannerSpec]) -> bool:
+    """True where ``spec`` may come from the cache: reuse is on (``stage2.reuse_vin``), it is a
+    stage-1 source, and this run folder has not started training it (a resume continues its
+    own)."""
+    own = out / spec.name
+    return (check_bool(cfg, "stage2.reuse_vin") and stage1_source(spec, specs)
+            and not (own / DONE).exists() and not (own / "checkpoints" / "last.ckpt").exists())
+
+
+def cached_stage1(cfg: DictConfig, spec: PlannerSpec) -> dict | None:
+    """The cache's entry for ``spec`` under this config ({"run", "checkpoint", "sha256",
+    "key"}), or None where there is none, or its checkpoint is gone or no longer that file."""
+    key = stage1_key(cfg, spec)
+    try:
+        entry = json.loads((Path(cfg.stage2.vin_cache) / f"{key}.json").read_text())
+        checkpoint = Path(entry["checkpoint"])
+        if checkpoint.is_file() and file_sha256(checkpoint) == entry["sha256"]:
+            return {**entry, "key": key}
+    except (OSError, ValueError, KeyError, TypeError):
+        pass
+    return None
+
+
+def remember_stage1(cfg: DictConfig, spec: PlannerSpec, out: Path, best: Path) -> None:
+    """Enter a freshly trained scratch planner's best checkpoint into the cache (where reuse is
+    on); a cache that cannot be written is a warning, not a failed run."""
+    if not check_bool(cfg, "stage2.reuse_vin"):
+        return
+    key = stage1_key(cfg, spec)
+    entry = {"run": str(out.resolve()), "planner": spec.name,
+             "checkpoint": str(Path(best).resolve()), "sha256": file_sha256(best)}
+    try:
+        write_json_atomic(Path(cfg.stage2.vin_cache) / f"{key}.json", entry)
+    except OSError as err:
+        log.warning("stage2.vin_cache=%s: cannot enter %s there (%s)", cfg.stage2.vin_cache,
+                    spec.name, err.strerror or err)
