@@ -111,3 +111,46 @@ def test_a_bad_trainer_logger_or_callback_node_is_one_line(override, said):
 def test_the_callbacks_config_names_the_best_checkpoint():
     cfg = composed()
     assert list(cfg.callbacks) == [BEST, "last_checkpoint", "epoch_summary"]
+
+
+def test_lightning_says_no_banner_or_tip(tmp_path):
+    """Quiet output: building a Trainer after quiet_lightning logs none of Lightning's INFO
+    banners (GPU/TPU available, the cloud tips); before it, the same Trainer does."""
+    import logging
+
+    import lightning as L
+
+    from hjvin.imitation.fitting import LIGHTNING_LOGGERS, quiet_lightning
+
+    class Keep(logging.Handler):
+        def __init__(self):
+            super().__init__(logging.DEBUG)
+            self.lines = []
+
+        def emit(self, record):
+            self.lines.append(record.getMessage())
+
+    def said() -> str:
+        keep = Keep()
+        loggers = [logging.getLogger(n) for n in LIGHTNING_LOGGERS]
+        for log in loggers:
+            log.addHandler(keep)
+        try:
+            L.Trainer(accelerator="cpu", logger=False, enable_checkpointing=False,
+                      enable_progress_bar=False, default_root_dir=str(tmp_path))
+        finally:
+            for log in loggers:
+                log.removeHandler(keep)
+        return "\n".join(keep.lines)
+
+    levels = {n: logging.getLogger(n).level for n in LIGHTNING_LOGGERS}
+    try:
+        for n in LIGHTNING_LOGGERS:
+            logging.getLogger(n).setLevel(logging.INFO)
+        assert "GPU available" in said()  # the banner is live
+        quiet_lightning()
+        assert "GPU available" not in said() and "Tip" not in said()
+        assert logging.getLogger("lightning.pytorch").isEnabledFor(logging.WARNING)
+    finally:
+        for n, level in levels.items():
+            logging.getLogger(n).setLevel(level)

@@ -12,7 +12,9 @@ a logger's ``save_dir`` (the run folder) and ``version`` (the planner's name), a
 from __future__ import annotations
 
 import inspect
+import logging
 import sys
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -129,11 +131,25 @@ def check_node(node, key: str, per_planner: Sequence[str], skip: Sequence[str] =
 
 # ---------------------------------------------------------------- building
 
+# Lightning's INFO lines (GPU/TPU available, its cloud tips, "limit_*_batches=1.0 was
+# configured ...", "Trainer.fit stopped") say nothing about the run; its warnings stay.
+LIGHTNING_LOGGERS = ("lightning.pytorch", "lightning.fabric", "lightning")
+
+
+def quiet_lightning() -> None:
+    """Silence Lightning's banners and tips, and torch's treespec deprecation warning that
+    Lightning triggers on every fit: the log then holds hjvin's epoch lines and what matters."""
+    for name in LIGHTNING_LOGGERS:
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=r".*treespec.*LeafSpec.*")
+
+
 def stage_trainer(cfg: DictConfig, out: Path, planner: str, max_epochs: int,
                   extra: Sequence[L.Callback] = ()) -> tuple[L.Trainer, ModelCheckpoint | None]:
     """The Trainer of ``planner`` in the run folder ``out``: the ``trainer`` node with the
     ``logger`` and the ``callbacks`` (in their config order, then ``extra``, e.g. stage 2's
     transfer). Returns it and its :data:`BEST` checkpoint callback (None without one)."""
+    quiet_lightning()
     callbacks = stage_callbacks(cfg, out / planner / "checkpoints")
     args = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items()
             if k not in OWN_TRAINER_KEYS}
