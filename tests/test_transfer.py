@@ -211,6 +211,7 @@ def run_train(tmp: Path, run: str, *extra: str) -> subprocess.CompletedProcess:
     return subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=300)
 
 
+@pytest.mark.slow  # 35 s; test_evaluate_run and test_experiments train end to end in make test
 def test_train_end_to_end(tmp_path, capsys):
     # the smoke experiment as `make run` runs it (about 10 s on one core)
     proc = run_train(tmp_path, "run")
