@@ -330,11 +330,18 @@ def main(cfg: DictConfig) -> float:
 
 
 def before_hydra(argv: list[str]):
-    """The check of the run folder a command line names (``hydra.run.dir``), made before Hydra
-    writes into it, so that a refusal changes nothing there: the kind of run it holds, its
-    writer's lock (held from here to the end), and the config it was made with."""
+    """The checks made before Hydra makes or writes a run folder, so that a refusal changes
+    nothing: every value (:func:`validate`), and for the folder a command line names
+    (``hydra.run.dir``) the kind of run it holds, its writer's lock (held from here to the
+    end), and the config it was made with."""
 
     def check(cfg: DictConfig) -> None:
+        try:  # a bad value is refused before Hydra makes the run's folder
+            validate(cfg)
+        except C.ConfigError:
+            raise
+        except Exception:  # what needs Hydra's runtime (the run folder) is checked in main
+            pass
         folder = C.argv_value(argv, "hydra.run.dir")
         if folder is None:
             return

@@ -51,3 +51,14 @@ def test_the_entry_point_says_one_line_exits_2_and_makes_no_folder(tmp_path):
     lines = out.stderr.strip().splitlines()
     assert len(lines) == 1 and "did you mean model.k?" in lines[0], out.stderr
     assert not (tmp_path / "run").exists()
+
+
+def test_a_bad_value_is_refused_before_hydra_makes_a_folder(tmp_path):
+    """train.validate runs before Hydra: model.k=0 is one line, exit 2, and no run folder."""
+    out = subprocess.run([sys.executable, "-m", "hjvin.train", "+experiment=smoke", "model.k=0",
+                          f"paths.output_dir={tmp_path}"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert out.returncode == 2
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: model.k=0"), out.stderr
+    assert not any(tmp_path.iterdir())

@@ -275,6 +275,4 @@ def test_train_rejects_bad_values_in_one_line(tmp_path, override, key):
     assert lines, "no error message on stderr"
     assert key in lines[-1] and lines[-1].startswith("error:"), lines[-1]
     assert "Traceback" not in proc.stderr
-    metrics = json.loads((tmp_path / "run" / "metrics.json").read_text())
-    assert metrics["status"] == "failed" and key in metrics["error"]
-    assert not (tmp_path / "run" / "vin").exists()  # failed at validation, before training
+    assert not (tmp_path / "run").exists()  # refused at validation, before Hydra made the folder
