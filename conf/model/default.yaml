@@ -4,6 +4,7 @@ k: ${k_for_grid:${data.grid_size}}  # value-iteration steps K: 10 / 20 / 36 for 
 l_h: 150                 # channels of the hidden conv h
 l_q: 10                  # channels of Q (l_q)
 w_init: shift            # init of q, w: shift (VI module starts as exact value iteration) | zeros (public PyTorch VIN) | default
+fc_init: random        # init of the policy head fc: random (the public VIN's) | identity (move a's logit is Q channel a: with shift, exact VI)
 reward_init: obstacle    # init of h, r: obstacle (R starts as the per-cell reward cell_reward) | default (random)
 cell_reward: [-10.0, 1.0, -0.5]  # reward_init=obstacle: R on obstacles, per unit of the goal channel (10 at the goal), on free cells
 # --- HJ-VIN only ---

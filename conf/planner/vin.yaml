@@ -10,3 +10,4 @@ vin:
     w_init: ${model.w_init}
     reward_init: ${model.reward_init}
     cell_reward: ${model.cell_reward}
+    fc_init: ${model.fc_init}

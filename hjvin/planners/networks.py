@@ -181,7 +181,8 @@ class Planner(nn.Module):
 
     def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10,
                  reward_init: str = "obstacle",
-                 cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5)):
+                 cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
+                 fc_init: str = "random"):
         super().__init__()
         if k < 1:
             raise ValueError(f"model.k={k}: must be >= 1")
@@ -190,10 +191,26 @@ class Planner(nn.Module):
         self.r = nn.Conv2d(l_h, 1, 1, bias=False)
         self.vi = vi
         self.fc = nn.Linear(l_q, N_ACTIONS, bias=False)
+        if fc_init == "identity":
+            self.init_greedy_head()
+        elif fc_init != "random":
+            raise ValueError(f"model.fc_init={fc_init!r}: must be random or identity")
         if reward_init == "obstacle":
             self.init_cell_reward(*cell_reward)
         elif reward_init != "default":
             raise ValueError(f"model.reward_init={reward_init!r}: must be default or obstacle")
+
+    @torch.no_grad()
+    def init_greedy_head(self):
+        """Start the policy head as the greedy policy of the VI module: the logit of move a is
+        Q channel a (the shift init's channel a reads V one move a away), extra channels
+        unread. With ``w_init=shift`` and ``reward_init=obstacle`` the untrained VIN is then
+        exact value iteration on the initial reward, policy included
+        (docs/method.md#initialisation); with a random head (``fc_init=random``, the public
+        VIN's) it starts at chance, 10-17 % on 28x28 validation maps."""
+        self.fc.weight.zero_()
+        n = min(self.fc.in_features, N_ACTIONS)
+        self.fc.weight[:n, :n] = torch.eye(n)
 
     @torch.no_grad()
     def init_cell_reward(self, obstacle: float = -10.0, goal: float = 1.0, step: float = -0.5):
@@ -252,8 +269,10 @@ class VIN(Planner):
 
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "shift",
                  reward_init: str = "obstacle",
-                 cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5)):
-        super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q, reward_init, cell_reward)
+                 cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
+                 fc_init: str = "random"):
+        super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q, reward_init, cell_reward,
+                         fc_init)
 
 
 class HJVIN(Planner):
