@@ -86,3 +86,55 @@ def optimal_sets(obstacles, goal, corner_cutting=True):
     not cells that cannot reach the goal)."""
     return {cell: set(acts) for cell, acts in ref_optimal_sets(obstacles, goal, corner_cutting).items()
             if acts}
+
+
+# ---------------------------------------------------------------- checks on a world's splits
+
+
+def check_splits_disjoint(params, splits) -> None:
+    """Every split of a world has its size, trajectories, distinct maps and the rules of the
+    world it was drawn for (no corner cutting here), and val/test/detour share no map with
+    the splits built before them."""
+    from hjvin.data.splits import SPLITS
+    from hjvin.worlds.gridworld import World
+
+    seen = {}
+    for split, data in splits.items():
+        assert data.n_maps == params.split_size(split) and data.world == World(False)
+        assert len(data.traj_map) > 0
+        seen[split] = {o.tobytes() + g.tobytes() for o, g in zip(data.obstacles, data.goals,
+                                                                 strict=True)}
+        assert len(seen[split]) == data.n_maps
+    for earlier in ("train", "val"):
+        for later in SPLITS[SPLITS.index(earlier) + 1 :]:
+            assert not seen[earlier] & seen[later], (earlier, later)
+
+
+def check_labels_and_paths(params, splits, optimal_sets, also=None) -> None:
+    """Every label is optimal and names every optimal action, as ``optimal_sets(obstacles,
+    goal)`` (an independent Dijkstra) gives them (``also(action, optimal)`` checks more per
+    label); every trajectory's labelled moves walk from its start to the goal in its step count;
+    detour starts meet the detour criterion."""
+    for split, data in splits.items():
+        sets = [optimal_sets(data.obstacles[m], tuple(int(x) for x in data.goals[m]))
+                for m in range(data.n_maps)]
+        for m, (r, c), a, bits in zip(data.pair_map, data.pair_pos, data.pair_action,
+                                      data.pair_opt, strict=True):
+            ref = sets[m][(int(r), int(c))]
+            assert int(a) in ref and {b for b in range(8) if bits >> b & 1} == ref, split
+            if also is not None:
+                also(int(a), ref)
+        for t in range(len(data.traj_map)):
+            rows = np.flatnonzero(data.pair_traj == t)
+            cell = tuple(int(x) for x in data.traj_start[t])
+            for j in rows:
+                assert tuple(int(x) for x in data.pair_pos[j]) == cell
+                dr, dc = MOVES[int(data.pair_action[j])]
+                cell = (cell[0] + dr, cell[1] + dc)
+            goal = tuple(int(x) for x in data.goals[data.traj_map[t]])
+            assert cell == goal and len(rows) == data.traj_steps[t]
+            if split == "detour":
+                d = max(abs(int(x) - y) for x, y in zip(data.traj_start[t], goal, strict=True))
+                assert 1 <= d <= params.detour_max_start_distance
+                assert len(rows) >= params.detour_min_ratio * d
+                assert len(rows) >= d + params.detour_min_extra_steps

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
 from omegaconf import OmegaConf
+from reference import check_labels_and_paths, check_splits_disjoint
 from reference import optimal_sets as reference_sets
 from test_train import run_in
 
@@ -111,42 +112,16 @@ def maze_splits(tmp_path_factory):
 def test_maze_config_composes_and_builds_every_split(maze_splits):
     params, splits, _ = maze_splits
     assert (params.world_kind, params.grid_size, params.corner_cutting) == ("maze", 15, False)
-    keys = {}
-    for split, data in splits.items():
-        assert data.n_maps == params.split_size(split) and data.world == World(False)
-        assert len(data.traj_map) > 0
-        keys[split] = {o.tobytes() + g.tobytes() for o, g in zip(data.obstacles, data.goals,
-                                                                 strict=True)}
-        assert len(keys[split]) == data.n_maps
-    for earlier in ("train", "val"):
-        for later in SPLITS[SPLITS.index(earlier) + 1 :]:
-            assert not keys[earlier] & keys[later], (earlier, later)
+    check_splits_disjoint(params, splits)
 
 
 def test_every_maze_label_is_optimal_and_every_path_reaches_the_goal(maze_splits):
     params, splits, _ = maze_splits
-    for split, data in splits.items():
-        sets = [optimal_sets(data.obstacles[m], tuple(int(x) for x in data.goals[m]))
-                for m in range(data.n_maps)]
-        for m, (r, c), a, bits in zip(data.pair_map, data.pair_pos, data.pair_action,
-                                      data.pair_opt, strict=True):
-            ref = sets[m][(int(r), int(c))]
-            assert int(a) in ref and {b for b in range(8) if bits >> b & 1} == ref, split
-            assert len(ref) == 1 and int(a) < 4  # a tree: one shortest path, straight moves
-        for t in range(len(data.traj_map)):
-            rows = np.flatnonzero(data.pair_traj == t)
-            cell = tuple(int(x) for x in data.traj_start[t])
-            for j in rows:
-                assert tuple(int(x) for x in data.pair_pos[j]) == cell
-                dr, dc = MOVES[int(data.pair_action[j])]
-                cell = (cell[0] + dr, cell[1] + dc)
-            goal = tuple(int(x) for x in data.goals[data.traj_map[t]])
-            assert cell == goal and len(rows) == data.traj_steps[t]
-            if split == "detour":
-                d = max(abs(int(x) - y) for x, y in zip(data.traj_start[t], goal, strict=True))
-                assert 1 <= d <= params.detour_max_start_distance
-                assert len(rows) >= params.detour_min_ratio * d
-                assert len(rows) >= d + params.detour_min_extra_steps
+
+    def tree(action, ref):  # a tree: one shortest path, straight moves
+        assert len(ref) == 1 and action < 4
+
+    check_labels_and_paths(params, splits, optimal_sets, also=tree)
 
 
 def test_maze_splits_are_cached_and_reproducible(maze_splits, monkeypatch):

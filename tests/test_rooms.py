@@ -12,6 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
+from reference import check_labels_and_paths, check_splits_disjoint
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
 from hjvin.config import ConfigError, data_params
@@ -178,41 +179,12 @@ def rooms_splits(tmp_path_factory):
 def test_rooms_config_composes_and_builds_every_split(rooms_splits):
     params, splits, _ = rooms_splits
     assert (params.world_kind, params.grid_size, params.corner_cutting) == ("rooms", 16, False)
-    seen = {}
-    for split, data in splits.items():
-        assert data.n_maps == params.split_size(split) and data.world == World(False)
-        assert len(data.traj_map) > 0
-        seen[split] = {o.tobytes() + g.tobytes() for o, g in zip(data.obstacles, data.goals,
-                                                                 strict=True)}
-        assert len(seen[split]) == data.n_maps
-    for earlier in ("train", "val"):
-        for later in SPLITS[SPLITS.index(earlier) + 1 :]:
-            assert not seen[earlier] & seen[later], (earlier, later)
+    check_splits_disjoint(params, splits)
 
 
 def test_every_rooms_label_is_optimal_and_every_path_reaches_the_goal(rooms_splits):
     params, splits, _ = rooms_splits
-    for split, data in splits.items():
-        sets = [optimal_sets(data.obstacles[m], tuple(int(x) for x in data.goals[m]))
-                for m in range(data.n_maps)]
-        for m, (r, c), a, bits in zip(data.pair_map, data.pair_pos, data.pair_action,
-                                      data.pair_opt, strict=True):
-            ref = sets[m][(int(r), int(c))]
-            assert int(a) in ref and {b for b in range(8) if bits >> b & 1} == ref, split
-        for t in range(len(data.traj_map)):
-            rows = np.flatnonzero(data.pair_traj == t)
-            cell = tuple(int(x) for x in data.traj_start[t])
-            for j in rows:
-                assert tuple(int(x) for x in data.pair_pos[j]) == cell
-                dr, dc = MOVES[int(data.pair_action[j])]
-                cell = (cell[0] + dr, cell[1] + dc)
-            goal = tuple(int(x) for x in data.goals[data.traj_map[t]])
-            assert cell == goal and len(rows) == data.traj_steps[t]
-            if split == "detour":
-                d = max(abs(int(x) - y) for x, y in zip(data.traj_start[t], goal, strict=True))
-                assert 1 <= d <= params.detour_max_start_distance
-                assert len(rows) >= params.detour_min_ratio * d
-                assert len(rows) >= d + params.detour_min_extra_steps
+    check_labels_and_paths(params, splits, optimal_sets)
 
 
 def test_rooms_splits_are_cached_and_reproducible(rooms_splits, monkeypatch):
