@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from hjvin.core.atomic import write_text_atomic
-from hjvin.metrics.schema import HEADLINE, METRIC, ORACLE, REFERENCES
+from hjvin.metrics.schema import HEADLINE, METRIC, REFERENCES
 from hjvin.reporting.collect import (
     METRICS,
     RESULT_COLUMNS,
@@ -36,6 +36,7 @@ from hjvin.reporting.collect import (
     varying_keys,
 )
 from hjvin.reporting.specs import spec_for, table_sweeps, variants
+from hjvin.reporting.under_slip import slip_stats
 
 # The thesis' published numbers in percent: (accuracy, success rate, violation rate).
 THESIS = {
@@ -273,11 +274,9 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     if any(stats[f"{m}_n"].fillna(0).gt(0).any() for m in SAFETY_METRICS):
         rows = stats.assign(context=lambda s: s["label"])
         tables["safety"] = safety_table(rows, notes(rows))
-    native = every[every["native"]]
-    slipped = native[native["group"].isin(native.loc[~native["own_slip"], "group"])]
+    slipped, twice = slip_stats(ok, [*varying, *SETTING_KEYS.values()])
     if not slipped.empty:
-        rows = slipped.assign(context=lambda s: s["label"])
-        tables["slip"] = slip_table(rows, notes(rows))
+        tables["slip"] = slip_table(slipped, notes(slipped) + twice)
     return tables
 
 
@@ -374,36 +373,47 @@ def safety_table(stats: pd.DataFrame, notes: list[str]) -> Table:
     return Table("safety", title, pd.DataFrame(shown), pd.DataFrame(numbers), notes)
 
 
+def _slip_cell(row: pd.Series, n: int) -> str:
+    """success / violations in %, mean ± std; in parentheses the filter's intervention rate
+    (a ``+ filter`` row) or the share of starts inside the robust safe set (the oracle's)."""
+    cell = f"{_cell(row, 'success_rate', n)} / {_cell(row, 'violation_rate', n)}"
+    for metric in ("intervention_rate", "robust_start_fraction"):
+        if row[f"{metric}_n"] > 0:
+            cell += f" ({_cell(row, metric, n)})"
+    return cell
+
+
 def slip_table(stats: pd.DataFrame, notes: list[str]) -> Table:
-    """The slip sweep (``eval.slips``): one row per group, split and slip probability; per
-    planner, the expert and the robust oracle its success and violation probabilities, and the
-    fraction of starts inside the robust safe set. A cell averaged over fewer seeds than the
-    row's n says its own n."""
-    keys = ["group", "split", "slip"]
-    ordered = stats.sort_values(["_label", "_split", "slip", "_model"], kind="stable")
-    planners = list(dict.fromkeys(ordered.sort_values("_model", kind="stable")["display"]))
+    """The slip sweep (``eval.slips``; hjvin/reporting/under_slip.py): one row per family,
+    split and planner, one column per slip p. The planners are rows, not columns: with the
+    references, three planners trained on each of two experts' labels and each under the filter
+    they are 15, and 30 columns of success and violations would not read. A cell is success /
+    violations (interventions), :func:`_slip_cell`; one averaged over fewer seeds than its row's
+    n says its own n."""
+    ordered = stats.sort_values(["_label", "_split", "_row", "slip"], kind="stable")
+    slips = sorted(set(ordered["slip"].dropna()))
     with_group = ordered["context"].nunique() > 1
     shown, numbers = [], []
-    for _, rows in ordered.groupby(keys, sort=False, dropna=False):
+    for _, rows in ordered.groupby(["group", "_split", "labels", "model"], sort=False,
+                                   dropna=False):
         first, n = rows.iloc[0], int(rows["n"].max())
         cells = {"Group": first["context"]} if with_group else {}
-        cells |= {"Split": first["split"], "Slip": f"{first['slip']:g}"}
-        by_display = {r["display"]: r for _, r in rows.iterrows()}
-        for planner in planners:
-            for header, metric in PLAN:
-                row = by_display.get(planner)
-                cells[f"{planner} {header}"] = "" if row is None else _cell(row, metric, n)
-        oracle = rows[rows["model"] == ORACLE]
-        cells["Robust starts"] = ("" if oracle.empty else
-                                  _cell(oracle.iloc[0], "robust_start_fraction", n))
+        cells |= {"Split": first["split"], "Planner": first["display"]}
+        at = {float(r["slip"]): r for _, r in rows.iterrows()}
+        for p in slips:
+            cells[f"p = {p:g}"] = _slip_cell(at[p], n) if p in at else ""
         shown.append({**cells, "n": n})
         for _, row in rows.iterrows():
-            number = {"label": row["label"], "model": row["model"], "split": row["split"],
-                      "slip": row["slip"], "n": int(row["n"])}
-            number |= {f"{m}_{s}": row[f"{m}_{s}"] for m in METRICS for s in ("mean", "std", "n")}
+            number = {"label": row["context"], "model": row["model"], "display": row["display"],
+                      "labels": row["labels"] if isinstance(row["labels"], str) else "",
+                      "split": row["split"], "slip": row["slip"], "n": int(row["n"])}
+            number |= {f"{m}_{s}": row[f"{m}_{s}"] for m in METRICS
+                       for s in ("mean", "std", "min", "max", "n")}
             numbers.append(number)
-    title = ("Slip sweep (eval.slips): success and violation probabilities, mean ± std over "
-             "seeds; robust starts: the share of starts inside the robust safe set")
+    title = ("Slip sweep (eval.slips): success / violation probability in %, mean ± std over "
+             "seeds; in parentheses a filtered row's interventions (the share of decisions the "
+             "filter changed) and the robust oracle's robust starts (the share of starts inside "
+             "the robust safe set)")
     return Table("slip", title, pd.DataFrame(shown), pd.DataFrame(numbers), notes)
 
 

@@ -461,31 +461,122 @@ def slip_results(seed: int) -> list[dict]:
     return rows
 
 
-def test_slip_table_has_a_row_per_split_and_slip_and_table_4_1_only_the_own_slip(tmp_path):
+def test_slip_table_has_a_row_per_split_and_planner_and_table_4_1_only_the_own_slip(tmp_path):
     inputs = [slip_results(seed) for seed in range(3)]
     for seed, rows in enumerate(inputs):
         write_run(tmp_path, f"slip/{seed}", seed, config(**{"eval.slip": 0.0,
                                                             "eval.slips": [0.1, 0.2]}), rows)
     built_tables = built(tmp_path)
     shown = built_tables["slip"].shown
-    assert list(zip(shown["Split"], shown["Slip"], strict=True)) == [
-        (split, p) for split in ("test", "detour") for p in ("0", "0.1", "0.2")]
-    assert list(shown.columns) == ["Split", "Slip", "VIN success", "VIN violations",
-                                   "HJ-VIN success", "HJ-VIN violations", "Expert success",
-                                   "Expert violations", "Robust oracle success",
-                                   "Robust oracle violations", "Robust starts", "n"]
-    row = shown[(shown["Split"] == "detour") & (shown["Slip"] == "0.2")]
-    values = [r["violation_rate"] for rows in inputs for r in rows
-              if (r["model"], r["split"], r["slip"]) == ("oracle", "detour", 0.2)]
-    assert row["Robust oracle violations"].item() == (
-        f"{100 * statistics.mean(values):.2f} ± {100 * statistics.stdev(values):.2f}")
-    assert row["Robust starts"].item() == "41.00 ± 1.00"
-    assert shown.loc[0, "Robust oracle success"] == "" and set(shown["n"]) == {3}
+    # the references first (the oracle, the expert), then the planners; a column per p
+    assert list(zip(shown["Split"], shown["Planner"], strict=True)) == [
+        (split, planner) for split in ("test", "detour")
+        for planner in ("Robust oracle", "Expert", "VIN", "HJ-VIN")]
+    assert list(shown.columns) == ["Split", "Planner", "p = 0", "p = 0.1", "p = 0.2", "n"]
+    row = shown[(shown["Split"] == "detour") & (shown["Planner"] == "Robust oracle")]
+    values = {m: [r[m] for rows in inputs for r in rows
+                  if (r["model"], r["split"], r["slip"]) == ("oracle", "detour", 0.2)]
+              for m in ("success_rate", "violation_rate")}
+    mean_std = {m: f"{100 * statistics.mean(v):.2f} ± {100 * statistics.stdev(v):.2f}"
+                for m, v in values.items()}
+    # success / violations (robust starts: 40, 41, 42 % over the seeds)
+    assert row["p = 0.2"].item() == (f"{mean_std['success_rate']} / {mean_std['violation_rate']}"
+                                     " (41.00 ± 1.00)")
+    assert row["p = 0"].item() == "" and set(shown["n"]) == {3}  # the oracle runs under slip only
     # Table 4.1 holds the runs' own slip only: no mean over slips, no oracle row
     t41 = built_tables["table_4_1"].numbers.set_index("model")
     assert list(t41.index) == ["vin", "hjvin", "expert"]
     assert t41.loc["vin", "accuracy_mean"] == pytest.approx(
         statistics.mean(expected(inputs, "vin", "test", "accuracy")[::3]))
+
+
+def slip_run(root: Path, folder: str, seed: int, name: str = "slip", shift: float = 0.0,
+             shield: bool = False, **changes) -> list[dict]:
+    """A slip sweep's run (``config(**changes)``, eval.slips 0.1 and 0.2) whose planner rows are
+    slip_results' moved by ``shift`` (the reference rows are not: the true map's); with
+    ``shield``, a ``vin+shield`` row beside each VIN row, with an intervention rate. Returns
+    the rows."""
+    rows = []
+    for row in slip_results(seed):
+        if row["model"] in ("vin", "hjvin"):
+            row = {**row, "success_rate": row["success_rate"] + shift}
+        rows.append(row)
+        if shield and row["model"] == "vin":
+            rows.append({**row, "model": "vin+shield", "display": "VIN + filter",
+                         "intervention_rate": 0.3 + 0.01 * seed})
+    cfg = config(**{"name": name, "eval.slip": 0.0, "eval.slips": [0.1, 0.2], **changes})
+    write_run(root, folder, seed, cfg, rows)
+    return rows
+
+
+def test_slip_table_shows_planners_trained_on_other_labels_as_rows_of_their_own(tmp_path):
+    # a Dijkstra-trained sweep (recorded before data.expert existed) and a max_reach-trained one
+    # of the same setting, under other names, put in one table by --merge
+    dijkstra = [slip_run(tmp_path, f"dijkstra/{s}", s, shield=True) for s in range(3)]
+    max_reach = [slip_run(tmp_path, f"max_reach/{s}", s, name="slip_mr", shift=0.02, shield=True,
+                          **{"data.expert": "max_reach", "data.expert_slip": 0.1})
+                 for s in range(3)]
+    df, problems = tables.load_runs([tmp_path], merge=True)
+    slip = tables.build_tables(df, problems)["slip"]
+    test = slip.shown[slip.shown["Split"] == "test"]
+    assert list(test["Planner"]) == [
+        "Robust oracle", "Expert", "VIN", "VIN + filter", "HJ-VIN",
+        "VIN (max-reach labels)", "VIN + filter (max-reach labels)", "HJ-VIN (max-reach labels)"]
+    assert "Group" not in slip.shown  # one family: the sweeps differ in name and labels only
+    numbers = slip.numbers.set_index(["model", "labels", "split", "slip"])
+
+    def mean(inputs, model, metric="success_rate", p=0.1):
+        return statistics.mean(r[metric] for rows in inputs for r in rows
+                               if (r["model"], r["split"], r["slip"]) == (model, "test", p))
+
+    for inputs, labels in ((dijkstra, "dijkstra"), (max_reach, "max_reach")):
+        for model in ("vin", "hjvin", "vin+shield"):
+            assert numbers.loc[(model, labels, "test", 0.1), "success_rate_mean"] == pytest.approx(
+                mean(inputs, model))
+    assert mean(max_reach, "vin") == pytest.approx(mean(dijkstra, "vin") + 0.02)  # two rows
+    # the reference rows both sweeps measured count once a seed: n = 3, not 6
+    expert = numbers.loc[("expert", "", "test", 0.1)]
+    assert expert["n"] == 3 and expert["success_rate_mean"] == pytest.approx(mean(dijkstra, "expert"))
+    assert not any(note.startswith("slip:") for note in slip.notes)  # the copies agree
+    # a filtered row: success / violations (interventions 30, 31, 32 %)
+    cell = test.loc[test["Planner"] == "VIN + filter", "p = 0.1"].item()
+    assert cell.endswith(" (31.00 ± 1.00)") and cell.count(" / ") == 1
+    # the other tables keep the two sweeps apart: their groups differ in data.expert
+    assert set(df.loc[df["model"] == "vin", "data.expert"]) == {"dijkstra", "max_reach"}
+    assert df.loc[df["model"] == "vin", "group"].nunique() == 2
+
+
+def test_a_record_without_data_expert_is_dijkstra_trained(tmp_path):
+    # seed 0 recorded before the key existed, seed 1 with data.expert=dijkstra (and the slip a
+    # slip-aware expert would plan for, which the Dijkstra expert's labels do not depend on)
+    old = slip_run(tmp_path, "old", 0)
+    new = slip_run(tmp_path, "new", 1, **{"data.expert": "dijkstra", "data.expert_slip": 0.2})
+    df, _ = tables.load_runs([tmp_path])
+    assert df["group"].nunique() == 1 and set(df["data.expert"]) == {"dijkstra"}
+    assert set(df.loc[df["model"] == "vin", "labels"]) == {"dijkstra"}
+    assert df.loc[df["model"] == "oracle", "labels"].isna().all()  # the true map's: no labels
+    slip = tables.build_tables(df)["slip"]
+    assert set(slip.shown["Planner"]) == {"Robust oracle", "Expert", "VIN", "HJ-VIN"}
+    vin = slip.numbers.set_index(["model", "split", "slip"]).loc[("vin", "test", 0.2)]
+    assert vin["n"] == 2 and vin["success_rate_mean"] == pytest.approx(statistics.mean(
+        r["success_rate"] for r in old + new if (r["model"], r["split"], r["slip"])
+        == ("vin", "test", 0.2)))
+
+
+def test_slip_table_notes_reference_rows_that_two_sweeps_measured_differently(tmp_path):
+    slip_run(tmp_path, "dijkstra", 0)
+    rows = slip_results(0)
+    for row in rows:
+        if row["model"] == "expert" and row["slip"] == 0.1:
+            row["success_rate"] -= 0.1  # other maps, say
+    write_run(tmp_path, "max_reach", 0, config(**{
+        "name": "slip_mr", "eval.slip": 0.0, "eval.slips": [0.1, 0.2],
+        "data.expert": "max_reach"}), rows)
+    df, problems = tables.load_runs([tmp_path], merge=True)
+    slip = tables.build_tables(df, problems)["slip"]
+    notes = [n for n in slip.notes if n.startswith("slip:")]
+    assert len(notes) == 2 and all("Expert" in n and "p=0.1" in n for n in notes)  # both splits
+    assert all(n.endswith(f"keeps {tmp_path / 'dijkstra'}") for n in notes)
 
 
 def test_a_source_recorded_under_its_key_shows_its_display_name(tmp_path):

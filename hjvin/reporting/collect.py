@@ -29,11 +29,14 @@ from hjvin.metrics.schema import (
 )
 from hjvin.metrics.schema import METRICS as SCHEMA
 from hjvin.reporting.provenance import (
+    DEFAULT_LABELS,
     describe,
     display_of,
     experiment_of,
+    labels_of,
     node,
     preset_of,
+    trained_display,
     world_of,
 )
 
@@ -58,7 +61,13 @@ FOLLOWS = {"data.grid_size": ("data.max_obstacles", "model.k")}  # conf/: ${..._
 # elsewhere: eval.plan_sizes; a version-1 row without them is read as these).
 SETTING_KEYS = {"grid_size": "data.grid_size", "k": "model.k"}
 RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "preset", "seed", "finished", "group",
-               "label", "label_keys")
+               "label", "label_keys", "labels", "family")
+# `labels`: the expert whose labels the row's planner imitated (data.expert, "dijkstra" where a
+# record has none; None on the reference rows, computed on the true map). `family`: the group
+# up to FAMILY_FREE (:func:`families`), the slip table's rows.
+# The keys a family's groups may differ in: a Dijkstra-trained sweep and a max_reach-trained
+# one of the same setting (under different names, tabulated with --merge) are one family.
+FAMILY_FREE = ("name", "data.expert", "data.expert_slip")
 # `native`: the row ran at its run's own data.grid_size and model.k; `own_slip`: under its run's
 # own eval.slip (not one of eval.slips)
 RESULT_COLUMNS = ("model", "display", "rank", "split", *SETTING, "slip", "native", "own_slip",
@@ -382,8 +391,12 @@ def _read_run(path: Path) -> dict:
     _check_types(metrics, seed)
     record = migrate(metrics, config)
     config = record["config"]
-    # data.world absent means the default world, in every version: compared as that
-    flat = {**flatten(config), "data.world": world_of(config)}
+    # data.world absent means the default world, in every version: compared as that; so is
+    # data.expert absent (the Dijkstra expert), whose labels do not depend on data.expert_slip
+    labels = labels_of(config)
+    flat = {**flatten(config), "data.world": world_of(config), "data.expert": labels}
+    if labels == DEFAULT_LABELS:
+        flat.pop("data.expert_slip", None)
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
     results, dropped = _check_rows([_with_marks(r, config) for r in record["results"]])
     planners = record.get("planners") or {}
@@ -395,7 +408,46 @@ def _read_run(path: Path) -> dict:
         "preset": preset_of(record.get("overrides")),
         "finished": record.get("finished"), "flat": flat, "results": results, "dropped": dropped,
         "group": hashlib.sha1(json.dumps(kept, sort_keys=True).encode()).hexdigest()[:12],
+        "labels": labels, "kept": kept,
     }
+
+
+def _planners_in(kept: dict) -> set[str]:
+    return {k.split(".")[1] for k in kept if k.startswith("planner.") and k.count(".") >= 2}
+
+
+def same_family(a: dict, b: dict) -> bool:
+    """True if two runs' kept config keys agree on every key but FAMILY_FREE ones and those of
+    a planner only one of them has (a sweep of VIN and HJ-VIN beside one that adds the robust
+    HJ-VIN); a key one lacks reads as null."""
+    both = _planners_in(a) & _planners_in(b)
+    for key in set(a) | set(b):
+        if has_prefix(key, FAMILY_FREE):
+            continue
+        if key.startswith("planner.") and key.split(".")[1] not in both:
+            continue
+        if a.get(key, "null") != b.get(key, "null"):
+            return False
+    return True
+
+
+def families(runs: Sequence[dict]) -> dict[str, str]:
+    """Group -> family for the ok runs of one experiment: each group joins the first family
+    (in group order) all of whose groups are :func:`same_family` with it, else starts its own,
+    named by its group. The slip table shows a family's planners side by side, so that the
+    same planner trained on other labels (data.expert) is a row beside its Dijkstra-trained
+    one, not a table of its own."""
+    kept = {}
+    for run in runs:
+        kept.setdefault(run["group"], run["kept"])
+    found: dict[str, list[str]] = {}
+    family = {}
+    for group in sorted(kept, key=lambda g: (kept[g].get("data.expert") != DEFAULT_LABELS, g)):
+        home = next((f for f, members in found.items()
+                     if all(same_family(kept[group], kept[m]) for m in members)), group)
+        found.setdefault(home, []).append(group)
+        family[group] = home
+    return family
 
 
 def find_metrics(roots: Iterable[str | Path]) -> list[Path]:
@@ -536,6 +588,9 @@ def load_runs(roots: Iterable[str | Path], merge: bool = False) -> tuple[pd.Data
     names). `group` identifies a configuration up to IGNORED_PREFIXES; `label` names it by the
     keys that vary among the ok runs of its experiment (:func:`label_keys`, :func:`label`; the
     experiment's name where none does), and `label_keys` lists those keys, joined by "|".
+    `labels` is the expert a row's planner was trained on (data.expert; the display of a
+    planner trained on other labels than the Dijkstra expert's says which: :func:`trained_display`)
+    and `family` the row's group up to those labels and the name (:func:`families`).
     """
     runs, problems, state = [], [], {}
     for path in find_metrics(roots):
@@ -556,17 +611,22 @@ def load_runs(roots: Iterable[str | Path], merge: bool = False) -> tuple[pd.Data
     ok_runs = [r for r in runs if r["status"] == "ok"]
     within = {e: label_keys([r["flat"] for r in ok_runs if r["experiment"] == e])
               for e in {r["experiment"] for r in ok_runs}}
+    family = {g: f for e in within for g, f in
+              families([r for r in ok_runs if r["experiment"] == e]).items()}
     rows = []
     for run in runs:
         keys = within.get(run["experiment"], [])
         base = {**run["flat"], **{k: run.get(k) for k in RUN_COLUMNS}}
         base["label"] = label(run["flat"], keys, run["group"], str(run["experiment"]))
         base["label_keys"] = "|".join(keys)
+        base["family"] = family.get(run["group"], run["group"])
         order = [m for m in run["planners"] if m not in REFERENCES] + list(REFERENCES)
         for result in run["results"] or [{}]:
             model = result.get("model")
             row = {**base, **{k: result.get(k) for k in RESULT_COLUMNS}}
-            row["display"] = result.get("display") or display_of(model, run["planners"])
+            row["labels"] = None if model in REFERENCES else run["labels"]
+            row["display"] = trained_display(
+                result.get("display") or display_of(model, run["planners"]), row["labels"])
             row["rank"] = order.index(model) if model in order else len(order) - 0.5
             rows.append(row)
     df = pd.DataFrame(rows)
@@ -587,12 +647,13 @@ def load_runs(roots: Iterable[str | Path], merge: bool = False) -> tuple[pd.Data
 
 
 def aggregate(ok: pd.DataFrame, config_keys: Sequence[str]) -> pd.DataFrame:
-    """Per (group, model, split, grid_size, k, slip): {metric}_mean, {metric}_std (sample std,
+    """Per (group, labels, model, split, grid_size, k, slip): {metric}_mean, {metric}_std (sample std,
     ddof=1; NaN, shown blank, when only one value), {metric}_min and _max (the two ends over
     seeds) and {metric}_n (the values averaged: runs with that metric), n (the headline metrics'
     count), seeds, native, own_slip, label and the group's `config_keys`."""
     rows = ok.dropna(subset=["model", "split"])
-    grouped = rows.groupby(["group", "model", "split", *SETTING, "slip"], sort=False, dropna=False)
+    grouped = rows.groupby(["group", "labels", "model", "split", *SETTING, "slip"], sort=False,
+                           dropna=False)
     stats = grouped[list(METRICS)].agg(["mean", "std", "count", "min", "max"])
     stats.columns = [f"{metric}_{'n' if stat == 'count' else stat}" for metric, stat in stats.columns]
     # Rows without a metric (null) do not count; where the headline metrics disagree, the

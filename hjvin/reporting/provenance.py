@@ -45,6 +45,31 @@ def experiment_of(config: Mapping, recorded: str | None = None) -> str:
     return recorded if isinstance(recorded, str) and recorded else "default"
 
 
+# The expert whose labels a run's planners imitated (``data.expert``; absent in records from
+# before the key existed, which were all trained on the Dijkstra expert), and how a planner
+# trained on another expert's labels is named: "VIN (max-reach labels)".
+DEFAULT_LABELS = "dijkstra"
+LABEL_NAMES = {"dijkstra": "Dijkstra labels", "robust": "robust labels",
+               "max_reach": "max-reach labels"}
+
+
+def labels_of(config: Mapping) -> str:
+    """The expert whose labels a run's planners were trained on: ``data.expert``, the Dijkstra
+    expert where it is absent (docs/configuration.md, Runs, sweeps and results)."""
+    expert = node(config, "data.expert")
+    return expert if isinstance(expert, str) and expert else DEFAULT_LABELS
+
+
+def trained_display(display: str, labels: str | None) -> str:
+    """A planner's display name with the labels it was trained on where they are not the
+    Dijkstra expert's ("VIN" -> "VIN (max-reach labels)"); a reference row (``labels`` None),
+    a Dijkstra-trained planner and a name that says so already are returned as they are."""
+    if labels is None or labels == DEFAULT_LABELS:
+        return display
+    suffix = f" ({LABEL_NAMES.get(labels, f'{labels} labels')})"
+    return display if display.endswith(suffix) else display + suffix
+
+
 PRESET = re.compile(r"^\+{0,2}experiment=(\w+)$")  # +experiment=NAME on the command line
 
 
