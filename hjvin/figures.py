@@ -1,7 +1,7 @@
 """Thesis figures 3.1, 4.1, 4.2 from one trained run, and the sweep plots (and the slip sweep's)
 from every metrics.json.
 
-Usage: python -m hjvin.figures [ROOT ...] [--out DIR] [--run RUN_DIR] [--data-dir DIR]
+Usage: python -m hjvin.figures [ROOT ...] [--out DIR] [--run RUN_DIR] [--data-dir DIR] [--merge]
 """
 
 from __future__ import annotations
@@ -26,8 +26,8 @@ from hjvin.core.atomic import atomic_path
 from hjvin.data.splits import GridData
 from hjvin.metrics.protocol import expert_table
 from hjvin.metrics.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
-from hjvin.metrics.schema import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES
-from hjvin.reporting import collect
+from hjvin.metrics.schema import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES, SHIELD_SUFFIX
+from hjvin.reporting import collect, under_slip
 from hjvin.reporting.pictures import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
 from hjvin.reporting.run_record import best_checkpoint
 from hjvin.reporting.specs import spec_for, table_sweeps
@@ -282,15 +282,16 @@ def _maps(sub: GridData, trajs: list[int]) -> str:
 
 # ---------------------------------------------------------------- sweep plots
 
-def sweep_figures(roots: Sequence[str], out: Path) -> list[Path]:
+def sweep_figures(roots: Sequence[str], out: Path, merge: bool = False) -> list[Path]:
     """sweep_<key>.png for every key an experiment sweeps (hjvin/reporting/specs.py: declared,
     or clearly what its runs vary), from its ok runs alone: those that agree on every other
     varying key but those that follow it (in a grid sweep K and the obstacle count follow the
     size: they label its ticks, and make no K plot). Where several such sets of runs exist, the
     one with the most values of the key is drawn; where several experiments sweep one key,
     each plot is sweep_<key>_<experiment>.png. Only rows at their run's own grid size and K
-    count (not those of eval.plan_sizes)."""
-    df, _ = collect.load_runs(roots)
+    count (not those of eval.plan_sizes). ``merge``: the runs of every experiment as one, as
+    ``python -m hjvin.tables --merge`` has them."""
+    df, _ = collect.load_runs(roots, merge=merge)
     ok = df[(df["status"] == "ok") & df["model"].notna() & ~df["model"].isin(list(REFERENCES))
             & df["native"] & df["own_slip"]]
     config_keys = [c for c in ok.columns if c not in (*collect.RUN_COLUMNS, *collect.RESULT_COLUMNS)]
@@ -362,54 +363,85 @@ def sweep_figure(rows: pd.DataFrame, key: str, context: str,
     return fig
 
 
-def slip_figures(roots: Sequence[str], out: Path) -> list[Path]:
-    """slip.png: the slip sweep (``eval.slips``) of the configuration with the most slips:
-    violation and success probability against the slip p, one panel per split, one line per
-    planner (the band: min to max over seeds), the expert dotted, the robust oracle dashed black
-    and the max-reach limit dashed grey; ticks at the measured p only."""
-    df, _ = collect.load_runs(roots)
-    ok = df[(df["status"] == "ok") & df["model"].notna() & df["native"]]
-    swept = ok[ok["group"].isin(ok.loc[~ok["own_slip"], "group"])]
-    if swept.empty:
+# The slip figure's lines: the references by kind, the planners by colour (a tab20 pair per
+# planner: dark, and light under the filter) and by the labels they were trained on (line and
+# marker); the references on top, so that a planner on the expert's line leaves it visible
+REFERENCE_STYLE = {LIMIT: {"color": "0.35", "ls": "--", "marker": "^", "zorder": 3},
+                   ORACLE: {"color": "k", "ls": ":", "marker": "s", "zorder": 3},
+                   EXPERT: {"color": "tab:blue", "ls": ":", "marker": ".", "zorder": 3}}
+LABELS_STYLE = {"dijkstra": {"ls": "-", "marker": "o"}, "max_reach": {"ls": "-.", "marker": "D"},
+                "robust": {"ls": (0, (3, 1, 1, 1, 1, 1)), "marker": "v"}}
+SLIP_METRICS = (("violation_rate", "violation probability"), ("success_rate", "success probability"))
+
+
+def slip_style(model: str, labels, bases: Sequence[str]) -> dict:
+    """How slip.png draws a row (REFERENCE_STYLE, LABELS_STYLE); `bases` orders the planners
+    without their filter suffix, which pick the colour pair."""
+    if model in REFERENCE_STYLE:
+        return dict(REFERENCE_STYLE[model])
+    base = model.removesuffix(SHIELD_SUFFIX)
+    pair = 2 * (1 + bases.index(base) % 9)  # tab20's pair 0 is the expert's blue
+    filtered = base != model
+    style = {"color": plt.get_cmap("tab20")(pair + filtered),
+             **LABELS_STYLE.get(labels if isinstance(labels, str) else "dijkstra",
+                                {"ls": (0, (1, 2)), "marker": "X"})}
+    return style | ({"mfc": "none"} if filtered else {})
+
+
+def slip_figures(roots: Sequence[str], out: Path, merge: bool = False) -> list[Path]:
+    """slip.png: the slip sweep (``eval.slips``) of the family with the most slips (the
+    configuration up to its name and the expert whose labels it trained on: a Dijkstra-trained
+    and a max_reach-trained sweep, with ``merge`` when their names differ): violation and
+    success probability against the slip p, one panel per split, one line per planner row
+    (those trained on other labels and those under the filter included), the band the min-max
+    over seeds (never below 0, as mean ± std would be), the max-reach limit dashed, the robust
+    oracle and the expert dotted; ticks at the measured p only."""
+    df, _ = collect.load_runs(roots, merge=merge)
+    ok = df[df["status"] == "ok"]
+    keys = sorted({k for keys in ok["label_keys"].dropna() for k in str(keys).split("|") if k})
+    found = [under_slip.slip_stats(runs, keys)[0] for _, runs in ok.groupby("experiment")]
+    found = [stats for stats in found if not stats.empty]
+    if not found:
         return []
-    group = swept.groupby("group")["slip"].nunique().sort_values(ascending=False).index[0]
-    stats = collect.aggregate(swept[swept["group"] == group], []).sort_values(["_model", "slip"])
+    every = pd.concat(found)
+    spread = every.groupby("group")["slip"].agg(["nunique", "size"])
+    family = spread.sort_values(["nunique", "size"], ascending=False).index[0]
+    stats = every[every["group"] == family].sort_values(["_row", "slip"], kind="stable")
     splits = [s for s in ("test", "detour") if s in set(stats["split"])]
-    metrics = (("violation_rate", "violation probability"), ("success_rate", "success probability"))
-    fig, axes = plt.subplots(len(metrics), len(splits), figsize=(4.6 * len(splits), 7.0),
+    fig, axes = plt.subplots(len(SLIP_METRICS), len(splits), figsize=(5.2 * len(splits), 8.0),
                              squeeze=False)
-    order = [m for m in dict.fromkeys(stats["model"]) if m not in REFERENCES]
+    bases = list(dict.fromkeys(stats.loc[~stats["model"].isin(list(REFERENCES)), "model"]
+                               .str.removesuffix(SHIELD_SUFFIX)))
     slips = sorted(set(stats["slip"].dropna()))
-    for (model, split), line in stats.groupby(["model", "split"], sort=False):
-        if model == ORACLE:
-            style = {"color": "k", "ls": "--", "marker": "s"}
-        elif model == LIMIT:
-            style = {"color": "0.45", "ls": "--", "marker": "^"}
-        elif model == EXPERT:
-            style = {"color": "tab:blue", "ls": ":", "marker": "."}
-        else:
-            style = {"color": PALETTE[order.index(model) % len(PALETTE)], "ls": "-", "marker": "o"}
-        for i, (metric, _) in enumerate(metrics):
+    for (model, labels, split), line in stats.groupby(["model", "labels", "split"], sort=False,
+                                                      dropna=False):
+        style = slip_style(model, labels, bases)
+        for i, (metric, _) in enumerate(SLIP_METRICS):
             ax = axes[i, splits.index(split)]
             ax.plot(line["slip"], 100 * line[f"{metric}_mean"], label=line["display"].iloc[0],
                     **style)
             # the spread over seeds as a min-max band: a probability band never dips below 0
             ax.fill_between(line["slip"], 100 * line[f"{metric}_min"],
-                            100 * line[f"{metric}_max"], color=style["color"], alpha=0.15,
+                            100 * line[f"{metric}_max"], color=style["color"], alpha=0.12,
                             linewidth=0)
-    for i, (_, label) in enumerate(metrics):
+    for i, (_, label) in enumerate(SLIP_METRICS):
         for j, split in enumerate(splits):
             axes[i, j].set(xlabel="slip probability p", ylabel="%", title=f"{split}: {label}")
-            axes[i, j].set_xticks(slips)  # ticks only where p was measured
-            axes[i, j].set_ylim(bottom=0)
+            axes[i, j].set_xticks(slips, [f"{p:g}" for p in slips])  # only where p was measured
+            axes[i, j].set_ylim(0, 101)
             axes[i, j].grid(alpha=0.3)
-    handles, labels = axes[0, 0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=9,
+    entries = {}  # every panel's entries once (a row measured on one split only included)
+    for ax in axes.flat:
+        entries |= dict(zip(*reversed(ax.get_legend_handles_labels()), strict=True))
+    ncol = min(len(entries), 4)
+    fig.legend(list(entries.values()), list(entries), loc="lower center", ncol=ncol, fontsize=8,
                frameon=False)
     n = int(stats["n"].max())
-    fig.suptitle(f"Slip sweep: mean and min-max over {n} seed{'s' * (n > 1)} "
-                 f"({stats['label'].iloc[0]})", fontsize=10)
-    fig.tight_layout(rect=(0, 0.06, 1, 0.96))
+    context = stats["context"].iloc[0]
+    fig.suptitle(f"Slip sweep: mean and min-max over {n} seed{'s' * (n > 1)}"
+                 + (f" ({context})" if context else ""), fontsize=10)
+    rows_of_legend = -(-len(entries) // ncol)
+    fig.tight_layout(rect=(0, 0.02 + 0.025 * rows_of_legend, 1, 0.96))
     return [save(fig, out / "slip.png")]
 
 
@@ -422,6 +454,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--run", help="the run folder for figs. 3.1/4.1/4.2 (default: the newest "
                         "usable one below the roots, 16x16 preferred)")
     parser.add_argument("--data-dir", help="data cache folder (default: the run's data.dir)")
+    parser.add_argument("--merge", action="store_true",
+                        help="plot the runs of every experiment together, as one (as "
+                        "python -m hjvin.tables --merge), e.g. a Dijkstra-trained slip sweep "
+                        "beside a max_reach-trained one")
     args = parser.parse_args(argv)
     out = Path(args.out) if args.out else Path(args.roots[0]) / "figures"
     if args.run and (problem := run_problem(Path(args.run))):
@@ -434,8 +470,8 @@ def main(argv: Sequence[str] | None = None) -> int:
               f"with `{TRAIN_HINT}`. Skipping figs. 3.1, 4.1, 4.2.")
     else:
         written += trajectory_figures(run_dir, out, args.data_dir)
-    written += sweep_figures(args.roots, out)
-    written += slip_figures(args.roots, out)
+    written += sweep_figures(args.roots, out, args.merge)
+    written += slip_figures(args.roots, out, args.merge)
     return 0 if written else 1
 
 

@@ -225,38 +225,75 @@ def test_plan_sizes_rows_make_no_sweep_plot(tmp_path, monkeypatch):
     assert figures.sweep_figures([tmp_path], tmp_path / "fig") == []
 
 
-def test_slip_figure_plots_violations_against_p_with_the_oracle(tmp_path, monkeypatch):
-    # a slip sweep of two seeds: rows under the run's own slip 0 and under eval.slips 0.1, 0.2
+def slip_record(seed: int, labels: str | None, violation: dict, name: str = "slip") -> dict:
+    """One seed of a slip sweep (rows under the run's own slip 0 and under eval.slips 0.05,
+    0.1, 0.2), trained on ``labels`` (None: a record from before data.expert); ``violation``
+    gathers each (model, labels, p)'s violation rates. VIN's violations spread far over the
+    seeds (0, 0, 0.3 at p = 0.05): mean - std < 0 < min."""
+    data = {"grid_size": 8, "seed": seed} | ({"expert": labels} if labels else {})
+    config = {"seed": seed, "name": name, "model": {"k": 10}, "data": data,
+              "eval": {"slip": 0.0, "slips": [0.05, 0.1, 0.2]}}
+    rows = []
+    for p in (0.0, 0.05, 0.1, 0.2):
+        models = ("vin", "hjvin", "vin+shield", "expert") + (("oracle", "max_reach") if p else ())
+        for m, model in enumerate(models):
+            trained = model not in ("expert", "oracle", "max_reach")
+            shift = 0.03 if trained and labels == "max_reach" else 0.0
+            v = 0.1 * m + p + 0.01 * seed + shift
+            if model == "vin" and p == 0.05:
+                v = 0.3 * (seed == 2)
+            if trained or labels != "max_reach":  # the true map's rows once a seed
+                violation.setdefault((model, labels if trained else None, p), []).append(v)
+            rows.append({"model": model, "split": "test", "accuracy": 0.9, "slip": p,
+                         "success_rate": 1 - v, "violation_rate": v})
+    return {"status": "ok", "finished": "2024-01-01T00:00:00", "seed": seed, "config": config,
+            "planners": {"vin": "VIN", "hjvin": "HJ-VIN", "vin+shield": "VIN + filter"},
+            "results": rows}
+
+
+def test_slip_figure_plots_violations_against_p_with_the_references(tmp_path, monkeypatch):
+    # a Dijkstra-trained sweep of three seeds (an old record: no data.expert) and a
+    # max_reach-trained one under another name, plotted together (--merge)
     violation = {}
-    for seed in (0, 1):
-        metrics = {"status": "ok", "finished": "2024-01-01T00:00:00", "seed": seed, "config": {
-            "seed": seed, "name": "slip", "model": {"k": 10}, "data": {"grid_size": 8, "seed": seed},
-            "eval": {"slip": 0.0, "slips": [0.1, 0.2]}}}
-        rows = []
-        for p in (0.0, 0.1, 0.2):
-            models = ("vin", "hjvin", "expert") + (("oracle",) if p else ())
-            for m, model in enumerate(models):
-                v = 0.1 * m + p + 0.01 * seed
-                violation.setdefault((model, p), []).append(v)
-                rows.append({"model": model, "split": "test", "accuracy": 0.9, "slip": p,
-                             "success_rate": 1 - v, "violation_rate": v})
-        metrics["results"] = rows
-        (tmp_path / f"s{seed}").mkdir()
-        (tmp_path / f"s{seed}" / "metrics.json").write_text(json.dumps(metrics))
+    for seed in (0, 1, 2):
+        for labels, name in ((None, "slip"), ("max_reach", "slip_mr")):
+            folder = tmp_path / (labels or "dijkstra") / f"s{seed}"
+            folder.mkdir(parents=True)
+            record = slip_record(seed, labels, violation, name)
+            (folder / "metrics.json").write_text(json.dumps(record))
     shown = []
     monkeypatch.setattr(figures, "save", lambda fig, path: shown.append((fig, path)) or path)
     assert figures.sweep_figures([tmp_path], tmp_path / "fig") == []  # not a sweep of configs
-    figures.slip_figures([tmp_path], tmp_path / "fig")
+    figures.slip_figures([tmp_path], tmp_path / "fig", merge=True)
     assert [path.name for _, path in shown] == ["slip.png"]
     panel = shown[0][0].axes[0]  # test: violation probability
     lines = {c.get_label(): c for c in panel.get_lines()}
-    assert set(lines) == {"VIN", "HJ-VIN", "Expert", "Robust oracle"}
-    vin, oracle = lines["VIN"], lines["Robust oracle"]
-    assert list(vin.get_xdata()) == [0.0, 0.1, 0.2] and list(oracle.get_xdata()) == [0.1, 0.2]
-    assert np.allclose(vin.get_ydata(), [100 * statistics.mean(violation[("vin", p)])
-                                         for p in (0.0, 0.1, 0.2)])
-    assert oracle.get_linestyle() == "--"
-    assert list(panel.get_xticks()) == [0.0, 0.1, 0.2]  # ticks at the measured p only
+    assert set(lines) == {"VIN", "HJ-VIN", "VIN + filter", "VIN (max-reach labels)",
+                          "HJ-VIN (max-reach labels)", "VIN + filter (max-reach labels)",
+                          "Expert", "Robust oracle", "Max-reach limit"}
+    measured = [0.0, 0.05, 0.1, 0.2]
+    for label, labels in (("VIN", None), ("VIN (max-reach labels)", "max_reach")):
+        assert list(lines[label].get_xdata()) == measured
+        assert np.allclose(lines[label].get_ydata(),
+                           [100 * statistics.mean(violation[("vin", labels, p)]) for p in measured])
+    oracle, limit = lines["Robust oracle"], lines["Max-reach limit"]
+    assert list(oracle.get_xdata()) == [0.05, 0.1, 0.2]
+    # the references both sweeps measured: once a seed
+    assert np.allclose(oracle.get_ydata(), [100 * statistics.mean(violation[("oracle", None, p)])
+                                            for p in (0.05, 0.1, 0.2)])
+    assert limit.get_linestyle() == "--" and oracle.get_linestyle() == ":"
+    assert lines["Expert"].get_linestyle() == ":"
+    assert lines["VIN"].get_linestyle() != lines["VIN (max-reach labels)"].get_linestyle()
+    assert list(panel.get_xticks()) == measured  # ticks at the measured p only
+    assert [t.get_text() for t in panel.get_xticklabels()] == ["0", "0.05", "0.1", "0.2"]
     assert panel.get_ylim()[0] == 0  # no negative probabilities
-    for band in panel.collections:  # the seeds' min-max bands
-        assert (band.get_paths()[0].vertices[:, 1] >= 0).all()
+    vin = [100 * np.array(violation[("vin", None, p)]) for p in measured]
+    assert vin[1].mean() - vin[1].std(ddof=1) < 0  # a mean ± std band would dip below 0
+    bands = [band.get_paths()[0].vertices[:, 1] for band in panel.collections]
+    assert len(bands) == len(lines) and all((b >= 0).all() and (b <= 100).all() for b in bands)
+    # VIN's band runs from the seeds' min to their max
+    first = next(b for b, label in zip(bands, [c.get_label() for c in panel.get_lines()],
+                                       strict=True) if label == "VIN")
+    assert np.isclose(first.min(), 0.0) and np.isclose(first.max(), max(v.max() for v in vin))
+
+
