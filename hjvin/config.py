@@ -14,7 +14,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from hjvin.core.errors import ConfigError
-from hjvin.data.splits import TIE_BREAKS, DataParams
+from hjvin.data.splits import EXPERTS, TIE_BREAKS, DataParams
 from hjvin.metrics.schema import check_splits
 from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import kind_names, map_kind
@@ -292,12 +292,25 @@ def check_world(cfg: DictConfig) -> str:
     return value
 
 
+def check_expert(cfg: DictConfig) -> tuple[str, float]:
+    """``data.expert`` and ``data.expert_slip`` (docs/method.md#experts-that-know-the-dynamics):
+    dijkstra and 0 where absent, as the configs from before the keys existed ran."""
+    expert = OmegaConf.select(cfg, "data.expert", default="dijkstra", throw_on_missing=False)
+    if expert not in EXPERTS:
+        raise ConfigError(f"data.expert={expert!r}: must be one of {', '.join(EXPERTS)}")
+    slip = OmegaConf.select(cfg, "data.expert_slip", default=0.0, throw_on_missing=False)
+    if isinstance(slip, bool) or not isinstance(slip, int | float) or not 0 <= slip < 1:
+        raise ConfigError(f"data.expert_slip={slip!r}: must be a number in [0, 1)")
+    return expert, float(slip)
+
+
 def data_params(cfg: DictConfig) -> DataParams:
     """Validate the ``data`` node and build the parameters that determine the splits."""
     size = check_int(cfg, "data.grid_size", 8, 64)
     world = check_world(cfg)
     kind = map_kind(world)
     longest = kind.longest_path(size)  # no path on a map of this kind is longer
+    expert, expert_slip = check_expert(cfg)
     params = DataParams(
         seed=check_int(cfg, "data.seed", 0),
         grid_size=size,
@@ -311,6 +324,8 @@ def data_params(cfg: DictConfig) -> DataParams:
         max_obstacle_size=check_int(cfg, "data.max_obstacle_size", 1, size),
         corner_cutting=check_bool(cfg, "data.corner_cutting"),
         tie_break=check_choice(cfg, "data.tie_break", TIE_BREAKS),
+        expert=expert,
+        expert_slip=expert_slip,
         detour_max_start_distance=check_int(cfg, "data.detour.max_start_distance", 1, size),
         detour_min_ratio=check_float(cfg, "data.detour.min_ratio", 1.0, 1e6),
         detour_min_extra_steps=check_int(cfg, "data.detour.min_extra_steps", 0),

@@ -404,7 +404,8 @@ def slip_table(stats: pd.DataFrame, notes: list[str]) -> Table:
             cells[f"p = {p:g}"] = _slip_cell(at[p], n) if p in at else ""
         shown.append({**cells, "n": n})
         for _, row in rows.iterrows():
-            number = {"label": row["context"], "model": row["model"], "display": row["display"],
+            number = {"label": row["context"] or row["label"], "model": row["model"],
+                      "display": row["display"],
                       "labels": row["labels"] if isinstance(row["labels"], str) else "",
                       "split": row["split"], "slip": row["slip"], "n": int(row["n"])}
             number |= {f"{m}_{s}": row[f"{m}_{s}"] for m in METRICS
@@ -453,11 +454,23 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 1
     tables = build_tables(df, problems)
     out = Path(args.out) if args.out else Path(args.roots[0]) / "tables"
-    write_tables(tables, out)
+    try:
+        write_tables(tables, out)
+    except OSError as err:  # a read-only OUT, a file in its place, a full disk: one line
+        print(f"error: {out}: cannot write the tables there ({unwritable(err)}); name another "
+              "folder with --out", file=sys.stderr)
+        return 2
     print(printed(tables))
     count = sum(t.grid for t in tables.values())
     print(f"Wrote {count} tables (.md, .csv, .tex) to {out}")
     return 0
+
+
+def unwritable(err: OSError) -> str:
+    """Why a folder could not be written, in a few words (and the file, where it is another)."""
+    why = "a file is in the way" if isinstance(err, FileExistsError | NotADirectoryError) \
+        else err.strerror or type(err).__name__
+    return f"{why}: {err.filename}" if err.filename else why
 
 
 def printed(tables: dict[str, Table]) -> str:

@@ -523,6 +523,7 @@ def test_slip_table_shows_planners_trained_on_other_labels_as_rows_of_their_own(
         "Robust oracle", "Expert", "VIN", "VIN + filter", "HJ-VIN",
         "VIN (max-reach labels)", "VIN + filter (max-reach labels)", "HJ-VIN (max-reach labels)"]
     assert "Group" not in slip.shown  # one family: the sweeps differ in name and labels only
+    assert slip.numbers["label"].nunique() == 1 and slip.numbers["label"].iloc[0]  # named
     numbers = slip.numbers.set_index(["model", "labels", "split", "slip"])
 
     def mean(inputs, model, metric="success_rate", p=0.1):

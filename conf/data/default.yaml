@@ -11,6 +11,10 @@ max_obstacle_size: 2
 corner_cutting: true      # diagonal moves between two blocked cells allowed (public VIN)
 tie_break: first          # the expert's move among optimal ones: first (N S E W NE NW SE SW order) or random
                           # (uniform, drawn from the data seed; its paths follow it): docs/method.md#the-tie-rule
+expert: dijkstra          # who labels the paths: dijkstra, or an expert that knows slip expert_slip: robust (the
+                          # robust oracle's policy) or max_reach (the time-varying max-reach policy, horizon 2x the
+                          # Dijkstra path); same maps, starts and traj_steps: docs/method.md#experts-that-know-the-dynamics
+expert_slip: 0.0          # the slip p in [0, 1) robust / max_reach plan for (ignored by dijkstra)
 max_draws_factor: 200     # give up after this many map draws per wanted map
 batch_size: 8             # maps per batch (each with all its labelled states)
 dir: ${paths.output_dir}/data   # dataset cache

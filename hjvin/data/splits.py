@@ -25,6 +25,7 @@ from hjvin.worlds.experts import (
 )
 from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import MapKind, kind_names, map_kind
+from hjvin.worlds.slip_paths import action_bits, max_reach_paths, robust_paths
 
 SPLITS = ("train", "val", "test", "detour")
 GENERATOR_VERSION = 1  # bump when generation changes: it is part of every cache key
@@ -36,6 +37,11 @@ DRAW_BATCH = (64, 20000)
 # held at once; maps are judged and labelled this many at a time
 CHUNK_CELLS = 1 << 20
 TIE_BREAKS = ("first", "random")  # data.tie_break: which optimal action the expert takes
+# data.expert: who labels the paths (docs/method.md#experts-that-know-the-dynamics)
+EXPERTS = ("dijkstra", "robust", "max_reach")
+# the slip-aware experts' horizon H0 = ceil(factor x the Dijkstra path length): the rollout
+# horizon the evaluation gives each start at its default eval.horizon_factor (conf/config.yaml)
+EXPERT_HORIZON_FACTOR = 2.0
 # DataParams fields that only the test and detour splits read: an evaluation may change them
 # and still draw its maps apart from the run's own train and val maps
 EVALUATION_ONLY = ("n_test", "n_detour", "detour_max_start_distance", "detour_min_ratio",
@@ -58,6 +64,14 @@ class DataParams:
     max_obstacle_size: int = 2
     corner_cutting: bool = True
     tie_break: str = "first"  # or "random": docs/method.md#the-tie-rule
+    # who labels the paths: the Dijkstra expert, or one that knows slip expert_slip (robust:
+    # the robust oracle's policy; max_reach: the time-varying max-reach policy, with the
+    # horizon H0 - t). At expert_slip 0 both label the Dijkstra expert's paths: max_reach its
+    # very moves (its ties go to the Dijkstra move), robust the first-tie expert's (its ties go
+    # to the first action), though their optimal sets differ (every move that still reaches the
+    # goal within H0 - t moves, for max_reach). Ignored (and not keyed) with dijkstra.
+    expert: str = "dijkstra"
+    expert_slip: float = 0.0
     detour_max_start_distance: int = 2
     detour_min_ratio: float = 3.0
     detour_min_extra_steps: int = 6
@@ -66,6 +80,11 @@ class DataParams:
     def __post_init__(self):
         if self.tie_break not in TIE_BREAKS:
             raise ConfigError(f"data.tie_break={self.tie_break!r}: must be one of {', '.join(TIE_BREAKS)}")
+        if self.expert not in EXPERTS:
+            raise ConfigError(f"data.expert={self.expert!r}: must be one of {', '.join(EXPERTS)}")
+        slip = self.expert_slip
+        if isinstance(slip, bool) or not isinstance(slip, int | float) or not 0 <= slip < 1:
+            raise ConfigError(f"data.expert_slip={slip!r}: must be a number in [0, 1)")
         if self.world_kind not in kind_names():
             raise ConfigError(f"data.world={self.world_kind!r}: must be one of "
                               f"{', '.join(kind_names())}")
@@ -93,6 +112,10 @@ class DataParams:
         keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}
         if self.tie_break == "first":  # the splits from before the key existed: their keys stay
             del keyed["tie_break"]
+        if self.expert == "dijkstra":  # likewise; the slip is the slip-aware experts' only
+            del keyed["expert"], keyed["expert_slip"]
+        else:
+            keyed["expert_slip"] = float(self.expert_slip)  # 0 and 0.0: one key
         kind = self.map_kind()
         if not kind.keyed_by_name:  # the obstacles world: likewise
             del keyed["world_kind"]
@@ -114,8 +137,8 @@ class GridData:
     goals: np.ndarray  # N x 2 int16              goal (row, col)
     traj_map: np.ndarray  # T int32               map of each trajectory
     traj_start: np.ndarray  # T x 2 int16         start (row, col)
-    traj_steps: np.ndarray  # T int16             expert path length in moves
-    traj_cost: np.ndarray  # T float32            expert path cost (1 / sqrt 2 per move)
+    traj_steps: np.ndarray  # T int16             Dijkstra expert path length in moves (any data.expert)
+    traj_cost: np.ndarray  # T float32            its path cost (1 / sqrt 2 per move)
     pair_map: np.ndarray  # M int32               map of each labelled state
     pair_pos: np.ndarray  # M x 2 int16           labelled state (row, col)
     pair_action: np.ndarray  # M int8             expert action
@@ -127,6 +150,13 @@ class GridData:
     @property
     def n_maps(self) -> int:
         return len(self.obstacles)
+
+    @property
+    def labelled_steps(self) -> np.ndarray:
+        """``T``: the moves of each labelled path (its pairs): ``traj_steps`` for the Dijkstra
+        expert, the slip-aware expert's own path length otherwise (data.expert)."""
+        known = self.pair_traj >= 0
+        return np.bincount(self.pair_traj[known], minlength=len(self.traj_map))
 
     @property
     def optimal_mask(self) -> np.ndarray:
@@ -274,6 +304,20 @@ def start_candidates(
     return opt.any(1)  # where the expert has an action
 
 
+def slip_labels(params: DataParams, obstacles, goals, world: World, paths, dist, policy, opt):
+    """The pairs of a slip-aware expert (``data.expert``, docs/method.md#experts-that-know-the-
+    dynamics) from the Dijkstra paths' starts, each with the horizon H0 = ceil(
+    EXPERT_HORIZON_FACTOR x its Dijkstra path length), the Dijkstra expert (``policy``, ``opt``)
+    its fallback: :mod:`hjvin.worlds.slip_paths`. Reads no rng."""
+    horizon = np.ceil(EXPERT_HORIZON_FACTOR * paths.traj_steps.astype(float)).astype(np.int64)
+    fallback_bits = action_bits(opt)
+    common = (paths.traj_map, paths.traj_start, horizon)
+    p = float(params.expert_slip)
+    if params.expert == "robust":
+        return robust_paths(obstacles, goals, world, p, *common, policy, fallback_bits)
+    return max_reach_paths(obstacles, goals, world, p, *common, dist, policy, fallback_bits)
+
+
 def _label(params, parts, draws, rng, tie_rng, detour: bool) -> GridData:
     """Draw the starts and roll the expert out from them, CHUNK_CELLS of map at a time (the
     rng draws of the chunks, in order, are those of the whole at once)."""
@@ -306,6 +350,12 @@ def _label(params, parts, draws, rng, tie_rng, detour: bool) -> GridData:
         paths = rollout_expert(policy, dist, traj_map, traj_start, gl)
         pair_map = paths.traj_map[paths.pair_traj]
         r, c = paths.pair_pos[:, 0], paths.pair_pos[:, 1]
+        pair_opt = mask_to_bits(opt[pair_map, :, r, c])
+        if params.expert != "dijkstra":  # same starts and path lengths, the expert's pairs
+            labelled = slip_labels(params, obs, gl, world, paths, dist, policy, opt)
+            pair_opt, paths = labelled.pair_opt, replace(paths, **{
+                f: getattr(labelled.paths, f) for f in ("pair_traj", "pair_pos", "pair_action")})
+            pair_map = paths.traj_map[paths.pair_traj]
         for name, value in (
             ("traj_map", (traj_map + lo).astype(np.int32)),
             ("traj_start", traj_start.astype(np.int16)),
@@ -314,7 +364,7 @@ def _label(params, parts, draws, rng, tie_rng, detour: bool) -> GridData:
             ("pair_map", (pair_map + lo).astype(np.int32)),
             ("pair_pos", paths.pair_pos.astype(np.int16)),
             ("pair_action", paths.pair_action.astype(np.int8)),
-            ("pair_opt", mask_to_bits(opt[pair_map, :, r, c])),
+            ("pair_opt", pair_opt),
             ("pair_traj", (paths.pair_traj + n_traj).astype(np.int32)),
         ):
             out[name].append(value)

@@ -15,7 +15,9 @@ a*_{k+1}(s) is the maximising action, ties going to the one least likely to viol
 
 A start with horizon h (the split's, :func:`hjvin.metrics.rollout.horizon_of`) reads P_h and U_h. P_h is
 the largest success probability any policy, learned or not, can have from that start within h
-moves: the ceiling of every row of a slip table. Pure numpy, vectorised across maps.
+moves: the ceiling of every row of a slip table. Pure numpy, vectorised across maps; the recursion
+itself (:func:`max_reach_steps`) lives in :mod:`hjvin.worlds.slip_experts`, where the data floor
+also labels splits with it (``data.expert=max_reach``).
 """
 
 from __future__ import annotations
@@ -23,41 +25,11 @@ from __future__ import annotations
 import numpy as np
 
 from hjvin.data.splits import GridData
-from hjvin.metrics.oracle import at_horizons, step_table
+from hjvin.metrics.oracle import at_horizons
 from hjvin.metrics.rollout import horizon_of
-from hjvin.worlds.gridworld import World
+from hjvin.worlds.slip_experts import TIE, max_reach_steps  # noqa: F401  re-exported
 
 MAX_REACH = "max_reach"  # the result rows' model key
-TIE = 1e-12  # success probabilities this close count as a tie
-
-
-def max_reach_steps(obstacles: np.ndarray, goals: np.ndarray, world: World, p: float,
-                    k_max: int, keep_policy: bool = False):
-    """Yield ``(k, P_k, U_k, a*_k)`` for k = 0 .. ``k_max`` on a few maps (each ``N x (H W)``;
-    a*_0 is None, and every a*_k is None unless ``keep_policy``): the module's recursion."""
-    table = world.outcome_table(p)
-    n, h, w = obstacles.shape
-    dest, viol = step_table(obstacles, world)  # N x A x HW
-    outs, weights = table.moves, table.probs  # A x D, D
-    goal = np.zeros((n, h * w))
-    goal[np.arange(n), goals[:, 0].astype(np.int64) * w + goals[:, 1]] = 1.0
-    legal = ~viol
-    wt = weights[None, None, :, None]
-    success, violation = goal.copy(), np.zeros((n, h * w))
-    yield 0, success, violation, None
-    for k in range(1, k_max + 1):
-        # each move's landing value once (N x A x HW), then each action's mix of its outcomes
-        land_s = np.where(legal, np.take_along_axis(success[:, None, :], dest, 2), 0.0)
-        land_u = np.where(legal, np.take_along_axis(violation[:, None, :], dest, 2), 1.0)
-        q_success = (land_s[:, outs] * wt).sum(2)
-        q_violation = (land_u[:, outs] * wt).sum(2)
-        best = q_success.max(1, keepdims=True)
-        tied = q_success >= best - TIE
-        action = np.where(tied, q_violation, np.inf).argmin(1)  # N x HW
-        chosen = np.take_along_axis(q_violation, action[:, None], 1)[:, 0]
-        success = goal + (1 - goal) * best[:, 0]
-        violation = (1 - goal) * chosen
-        yield k, success, violation, action if keep_policy else None
 
 
 def max_reach_probabilities(data: GridData, horizon_factor: float, p: float) -> np.ndarray:

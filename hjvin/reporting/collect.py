@@ -304,6 +304,9 @@ V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_sample
                   "model.margin_reward": "full", "model.backup_slip": 0.1, "model.shield": "none",
                   "model.fc_init": "random", "trainer._target_": "lightning.pytorch.Trainer",
                   "trainer.enable_model_summary": False, "trainer.num_sanity_val_steps": 0}
+# Keys of the data node added since version 2, with the value every run before them ran at: a
+# record of any version whose config has a data node but not the key reads as that value
+DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0}
 V1_NET_KEYS = {"vin": {"fc_init": "random"},
                "hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
                "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
@@ -359,8 +362,12 @@ def migrate(record: dict, config: dict) -> dict:
     its run ran at (V1_CONFIG_KEYS, V1_NET_KEYS); display names for its planners (V1_DISPLAY:
     none recorded, or a source recorded under its key); and in every row the grid size, K and
     slip of its run where the row has none, and what produced it (PROVENANCE, as the writer
-    fills it). A current record is returned as it is."""
+    fills it). A record of any version whose config has a data node gains the DATA_KEYS_ADDED
+    it lacks; a current record is otherwise returned as it is."""
     record = {**record, "config": copy.deepcopy(config)}
+    if isinstance(record["config"].get("data"), dict):
+        for key, value in DATA_KEYS_ADDED.items():
+            _set_absent(record["config"], key, value)
     if record.get("schema", 1) >= RECORD_SCHEMA:
         return record
     config = record["config"]

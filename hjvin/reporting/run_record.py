@@ -83,8 +83,10 @@ NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "da
                      "trainer.enable_progress_bar", "trainer.log_every_n_steps", "logger",
                      "callbacks", "stage2.reuse_vin", "stage2.vin_cache")
 # training keys a folder locked before they were config keys ran at (JSON text, as locked): the
-# Trainer was built in code with these until the trainer node named its class
+# Trainer was built in code with these until the trainer node named its class, and the Dijkstra
+# expert labelled every split until data.expert named it
 LOCKED_BEFORE = {"model.fc_init": '"random"', "planner.vin.net.fc_init": '"random"',
+                 "data.expert": '"dijkstra"', "data.expert_slip": "0.0",
                  "trainer._target_": '"lightning.pytorch.Trainer"',
                  "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0"}
 RUN_CONFIG = "run_config.json"
