@@ -35,6 +35,7 @@ from hjvin.reporting.collect import (
     text,
     varying_keys,
 )
+from hjvin.reporting.per_seed import per_seed
 from hjvin.reporting.specs import spec_for, table_sweeps, variants
 from hjvin.reporting.under_slip import slip_stats
 
@@ -274,10 +275,34 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     if any(stats[f"{m}_n"].fillna(0).gt(0).any() for m in SAFETY_METRICS):
         rows = stats.assign(context=lambda s: s["label"])
         tables["safety"] = safety_table(rows, notes(rows))
+    seeded = ok[ok["native"] & ok["own_slip"]]
+    if seeded.groupby("label")["seed"].nunique().gt(1).any():
+        tables["per_seed"] = per_seed_table(seeded, notes(stats))
     slipped, twice = slip_stats(ok, [*varying, *SETTING_KEYS.values()])
     if not slipped.empty:
         tables["slip"] = slip_table(slipped, notes(slipped) + twice)
     return tables
+
+
+def per_seed_table(rows: pd.DataFrame, notes: list[str]) -> Table:
+    """Every seed of each group of several seeds (hjvin/reporting/per_seed.py): success /
+    violations per planner and split, the mean and the worst seed, the stage-2 transfer, and
+    the seeds where HJ-VIN's success is below its VIN's."""
+    shown, numbers, below = [], [], []
+    labels = [lab for lab, g in rows.groupby("label", sort=True) if g["seed"].nunique() > 1]
+    for lab in labels:
+        cells, plain, own_notes = per_seed(rows[rows["label"] == lab])
+        if len(labels) > 1:
+            cells.insert(0, "Group", lab)
+            own_notes = [f"{lab}: {note}" for note in own_notes]
+        shown.append(cells)
+        numbers.append(plain.assign(label=lab))
+        below += own_notes
+    title = ("Per seed: success / violations in %, the mean and the worst seed (lowest success, "
+             "highest violations); HJ-VIN's validation accuracy after stage 2's first epoch and "
+             "at its lowest, minus its VIN's best")
+    return Table("per_seed", title, pd.concat(shown, ignore_index=True).fillna(""),
+                 pd.concat(numbers, ignore_index=True), below + notes)
 
 
 def _whole(value) -> int | None:

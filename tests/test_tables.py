@@ -250,7 +250,8 @@ def test_each_experiment_has_its_own_tables_labelled_by_what_varies_within_it(tm
         ("paper", "paper"), ("sweep_k", "model.k=10"), ("sweep_k", "model.k=30")}
     built_tables = tables.build_tables(df)
     assert set(built_tables) == {"paper/table_4_1", "paper/table_4_2", "sweep_k/table_4_1",
-                                 "sweep_k/table_4_2", "sweep_k/sweep_k"}
+                                 "sweep_k/table_4_2", "sweep_k/sweep_k",
+                                 "paper/per_seed"}  # paper has two seeds, each sweep_k group one
     sweep = built_tables["sweep_k/sweep_k"]
     assert sweep.title.endswith("experiment sweep_k") and set(sweep.numbers["model.k"]) == {10, 30}
     assert "model.lam" not in sweep.markdown()  # constant within each experiment: not a label
