@@ -14,6 +14,13 @@ and 64x64 K=80, three ways, interleaved in one run so that machine noise hits al
 
 Prints median milliseconds per step and the ratios to ``conv2d``; the target is ``fused`` at
 least 3x faster than ``conv2d`` at every size (5x the stretch). Not a test: nothing fails.
+
+``--threads 1,2`` (several counts) times instead, at each torch thread count in turn within
+each round, the compiled VI loop alone (forward and backward of ``vi_loop.fused_loop`` with the
+d Q of the training loss) and the whole ``fused`` step, and prints the median ms per count and
+the speed-up over the first count: with more than one thread the compiled loop runs chunks of
+the batch's maps in parallel threads (hjvin/planners/vi_loop.py), and torch's own ops use the
+same count.
 """
 
 from __future__ import annotations
@@ -29,6 +36,7 @@ import torch.nn.functional as F
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import MapCollate
 from hjvin.planners.networks import VIN
+from hjvin.planners.vi_loop import BACKUPS, fused_loop
 
 SIZES = ((16, 20), (28, 36), (64, 80))  # (grid size, K) as the VIN literature pairs them
 TARGET, STRETCH = 3.0, 5.0
@@ -49,13 +57,18 @@ def conv2d_q(net: VIN, images: torch.Tensor) -> torch.Tensor:
     return F.conv2d(torch.cat([r, v], 1), kernel, padding=1)
 
 
-def steps(size: int, k: int, maps: int, seed: int = 0) -> dict:
-    """The three training steps on the same batch of ``maps`` generated maps."""
+def batch_and_net(size: int, k: int, maps: int, seed: int = 0):
+    """A batch of ``maps`` generated maps and a VIN of K iterations."""
     params = DataParams(seed=seed, grid_size=size, n_train=maps,
                         max_obstacles=max(1, round(50 * (size / 16) ** 2)))
     batch = MapCollate(generate_split(params, "train"))(np.arange(maps))
     torch.manual_seed(seed)
-    net = VIN(k)
+    return batch, VIN(k)
+
+
+def steps(size: int, k: int, maps: int, seed: int = 0) -> dict:
+    """The three training steps on the same batch of ``maps`` generated maps."""
+    batch, net = batch_and_net(size, k, maps, seed)
     opt = torch.optim.RMSprop(net.parameters(), lr=1e-3, eps=1e-6)
 
     def train(logits_of):
@@ -94,19 +107,97 @@ def measure(size: int, k: int, maps: int, repeats: int) -> dict[str, float]:
     return {name: statistics.median(t) * 1000 for name, t in times.items()}
 
 
+def loop_pass(size: int, k: int, maps: int, seed: int = 0):
+    """The compiled VI loop alone, forward and backward (``vi_loop.fused_loop``), on the VIN's
+    reward of a generated batch, with the d Q the training loss sends it (cross-entropy at the
+    labelled states): the part the threads split, without torch's ops around it."""
+    batch, net = batch_and_net(size, k, maps, seed)
+    b, h, w = maps, size, size
+    with torch.no_grad():
+        reward = net.reward(batch.images).reshape(b, h * w)
+    inputs = [reward.requires_grad_(), net.vi.q.weight.detach().view(-1, 9).requires_grad_(),
+              net.vi.w.detach().view(-1, 9).requires_grad_()]
+    zeros = (torch.zeros(b, h * w), torch.zeros(b, h * w), torch.zeros(b))
+    code = BACKUPS["vin"]
+
+    def forward():
+        return fused_loop(*inputs, *zeros, 0.0, code, (h, w), k)[0]
+
+    q = forward()
+    logits = net.fc(q.view(b, -1, h, w)[batch.map_index, :, batch.rows, batch.cols])
+    (d_q,) = torch.autograd.grad(F.cross_entropy(logits, batch.actions), q)
+
+    def run():
+        torch.autograd.grad(forward(), inputs, d_q)
+    return run
+
+
+def measure_threads(size: int, k: int, maps: int, repeats: int,
+                    counts: list[int]) -> dict[tuple[str, int], tuple[float, float]]:
+    """(median ms, median cores used: process CPU time over wall time) of the loop alone and
+    of the ``fused`` training step at each torch thread count, interleaved over ``repeats``
+    rounds; the thread count is set back after."""
+    fns = {"loop": loop_pass(size, k, maps), "step": steps(size, k, maps)["fused"]}
+    before = torch.get_num_threads()
+    times: dict[tuple[str, int], list[tuple[float, float]]] = {
+        (f, n): [] for f in fns for n in counts}
+    try:
+        for rnd in range(repeats + 1):  # round 0: warm-up
+            for name, fn in fns.items():
+                for n in counts:
+                    torch.set_num_threads(n)
+                    start, cpu = time.perf_counter(), time.process_time()
+                    fn()
+                    if rnd:
+                        wall = time.perf_counter() - start
+                        times[name, n].append((wall, (time.process_time() - cpu) / wall))
+    finally:
+        torch.set_num_threads(before)
+    return {key: (statistics.median(w for w, _ in t) * 1000, statistics.median(c for _, c in t))
+            for key, t in times.items()}
+
+
+def main_threads(sizes, maps: int, repeats: int, counts: list[int]) -> None:
+    print(f"VIN, {maps} maps per batch, median ms at each torch thread count (interleaved "
+          "rounds): the VI loop alone (forward + backward) and the whole fused training step; "
+          "cores: CPU time over wall time (on busy cores, the share the scheduler gave)")
+    head = "".join(f"{f'{n} thr':>10}" for n in counts)
+    ratios = "".join(f"{f'{counts[0]}/{n}':>8}" for n in counts[1:])
+    cores = "".join(f"{f'cores {n}':>9}" for n in counts)
+    print(f"{'grid':>6}{'K':>5}{'':>6}{head}{ratios}{cores}")
+    for size, k in sizes:
+        ms = measure_threads(size, k, maps, repeats or 5, counts)
+        for name in ("loop", "step"):
+            print(f"{size:>6}{k:>5}{name:>6}"
+                  + "".join(f"{ms[name, n][0]:>10.1f}" for n in counts)
+                  + "".join(f"{ms[name, counts[0]][0] / ms[name, n][0]:>7.2f}x"
+                            for n in counts[1:])
+                  + "".join(f"{ms[name, n][1]:>9.2f}" for n in counts))
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(prog="python -m hjvin.bench.step_vi", description=__doc__,
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--threads", type=int, default=1, help="torch threads")
+    parser.add_argument("--threads", default="1",
+                        help="torch threads; several (1,2): the fused step at each, side by side")
     parser.add_argument("--maps", type=int, default=8, help="maps per batch")
     parser.add_argument("--repeats", type=int, default=0,
                         help="timed rounds per size (0: 40 / 20 / 6 for 16 / 28 / 64)")
     parser.add_argument("--sizes", default=",".join(f"{s}:{k}" for s, k in SIZES),
                         help="size:K,... to measure")
     args = parser.parse_args(argv)
-    torch.set_num_threads(args.threads)
+    try:
+        counts = [int(n) for n in args.threads.split(",")]
+    except ValueError:
+        parser.error(f"--threads={args.threads!r}: must be a count or counts like 1,2")
+    if min(counts) < 1:
+        parser.error(f"--threads={args.threads!r}: counts must be at least 1")
     sizes = [tuple(int(x) for x in item.split(":")) for item in args.sizes.split(",")]
-    print(f"VIN training step, {args.maps} maps per batch, {args.threads} torch thread(s), "
+    if len(counts) > 1:
+        main_threads(sizes, args.maps, args.repeats, counts)
+        return
+    torch.set_num_threads(counts[0])
+    print(f"VIN training step, {args.maps} maps per batch, {counts[0]} torch thread(s), "
           "median ms per step (interleaved rounds)")
     print(f"{'grid':>6}{'K':>5}{'conv2d':>10}{'autograd':>10}{'fused':>10}"
           f"{'conv2d/fused':>14}{'autograd/fused':>16}  target >= {TARGET:g}x")

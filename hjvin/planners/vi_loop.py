@@ -18,10 +18,20 @@ iteration and the tabular HJ backups in tests/test_modules.py.
 
 Backups are coded by number: 0 VIN (V = m), 1 HJ safety (eq. 3.7), 2 HJ reach-avoid (eq. 3.8).
 A module whose backup is not one of these runs the plain loop.
+
+Maps are independent, so with ``torch.get_num_threads() > 1`` the batch is cut into that many
+contiguous chunks and the compiled functions (which release the GIL) run on them in parallel
+Python threads (:func:`_over_chunks`). Each chunk writes its own slice of the outputs; the
+weight gradients, summed over maps, are summed per chunk into private arrays and added after,
+so with several threads they differ from one thread's only in summation order. With one thread
+every function is called once on the whole batch, as before the threads existed.
+tests/test_vi_threads.py checks 1 against 2 threads.
 """
 
 from __future__ import annotations
 
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 
 import numpy as np
@@ -69,6 +79,50 @@ def flush_subnormals():
         yield
     finally:
         torch.set_flush_denormal(False)
+
+
+def chunks(n_maps: int) -> list[tuple[int, int]]:
+    """``[start, stop)`` of ``min(torch.get_num_threads(), n_maps)`` contiguous chunks of the
+    batch, sizes differing by at most one (one chunk for an empty batch)."""
+    n = max(1, min(torch.get_num_threads(), n_maps))
+    bounds = [n_maps * i // n for i in range(n + 1)]
+    return list(zip(bounds[:-1], bounds[1:], strict=True))
+
+
+_POOL: list = [None, 0]  # the process-wide pool and its number of threads
+_POOL_LOCK = threading.Lock()
+
+
+def _pool(workers: int) -> ThreadPoolExecutor:
+    """One process-wide pool of at least ``workers`` threads (grown, never shrunk)."""
+    with _POOL_LOCK:
+        if _POOL[1] < workers:
+            old = _POOL[0]
+            _POOL[:] = ThreadPoolExecutor(workers, thread_name_prefix="hjvin-vi"), workers
+            if old is not None:
+                old.shutdown(wait=False)  # its running chunks still finish
+        return _POOL[0]
+
+
+def _over_chunks(fn, spans: list[tuple[int, int]], flush: bool = True) -> list:
+    """``fn(start, stop)`` for every span, the first in this thread and the others in the pool,
+    each with subnormals flushed if ``flush`` (the flag is per thread: each sets its own); their
+    results in span order. One span: just ``fn`` here."""
+
+    def flushed(span):
+        if not flush:
+            return fn(*span)
+        with flush_subnormals():
+            return fn(*span)
+
+    if len(spans) == 1:
+        return [flushed(spans[0])]
+    futures = [_pool(len(spans) - 1).submit(flushed, span) for span in spans[1:]]
+    try:
+        first = flushed(spans[0])
+    finally:
+        rest = [f.result() for f in futures]  # wait for every chunk, even if this one failed
+    return [first, *rest]
 
 
 def _numpy(*tensors: torch.Tensor) -> list[np.ndarray]:
@@ -265,27 +319,46 @@ class FusedValueIteration(torch.autograd.Function):
 
     @staticmethod
     def backward(ctx, d_q, d_v):
-        ms, vs, firsts = ctx.saved
         b, hw = ctx.arrays[0].shape
         (d_q,) = _numpy(d_q)
         d_v = np.zeros((b, hw), d_q.dtype) if d_v is None else _numpy(d_v.reshape(b, hw))[0]
         grads = [np.zeros_like(x) for x in ctx.arrays]
-        with flush_subnormals():
-            _backward(d_q, d_v, *ctx.arrays, ctx.lam, ctx.kind, *ctx.shape, ms, vs, firsts,
-                      *grads)
+        reward, qw, kern, l, g, pad = ctx.arrays
+        d_reward, d_qw, d_kern, d_l, d_g, d_pad = grads
+        saved = dict(ctx.saved)  # the forward's chunks -> their (m, V, first)
+        first_span = ctx.saved[0][0]
+
+        def chunk(a, z):
+            # the first chunk sums its d q, d w into the gradients, the others into their own
+            dw = (d_qw, d_kern) if (a, z) == first_span else (np.zeros_like(qw),
+                                                               np.zeros_like(kern))
+            _backward(d_q[a:z], d_v[a:z], reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z],
+                      ctx.lam, ctx.kind, *ctx.shape, *saved[a, z], d_reward[a:z], *dw,
+                      d_l[a:z], d_g[a:z], d_pad[a:z])
+            return dw
+
+        for dw in _over_chunks(chunk, list(saved))[1:]:
+            d_qw += dw[0]
+            d_kern += dw[1]
         return (*(torch.from_numpy(x) for x in grads), None, None, None, None)
 
 
 def _run(arrays, lam, kind, shape, k, save):
-    reward, qw = arrays[:2]
+    """Q, V and, per chunk of maps, ``((start, stop), (m, V, first))`` saved for the backward."""
+    reward, qw, kern, l, g, pad = arrays
     (b, hw), c = reward.shape, qw.shape[0]
     n = k if save else 0
-    saved = (np.empty((n, b, hw), reward.dtype), np.empty((n, b, hw), reward.dtype),
-             np.empty((n, b, hw), np.uint8))  # m, V and the first maximal channel
     q = np.empty((b, c, hw), reward.dtype)
     v = np.empty((b, hw), reward.dtype)
-    with flush_subnormals():
-        _forward(*arrays, lam, kind, *shape, k, *saved, q, v, save)
+
+    def chunk(a, z):
+        saved = (np.empty((n, z - a, hw), reward.dtype), np.empty((n, z - a, hw), reward.dtype),
+                 np.empty((n, z - a, hw), np.uint8))  # m, V and the first maximal channel
+        _forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], lam, kind, *shape, k, *saved,
+                 q[a:z], v[a:z], save)
+        return (a, z), saved
+
+    saved = _over_chunks(chunk, chunks(b))
     return torch.from_numpy(q), torch.from_numpy(v).view(b, 1, hw), saved
 
 
@@ -328,16 +401,24 @@ class RewardConv(torch.autograd.Function):
     def forward(ctx, images, kernel, bias, shape: tuple[int, int]):
         x, kern = _numpy(images, kernel)
         out = np.empty((x.shape[0], x.shape[2]), x.dtype)
-        _reward_forward(x, kern, float(bias), *shape, out)
+        bias = float(bias)
+        _over_chunks(lambda a, z: _reward_forward(x[a:z], kern, bias, *shape, out[a:z]),
+                     chunks(x.shape[0]), flush=False)
         ctx.x, ctx.kern, ctx.shape = x, kern, shape
         return torch.from_numpy(out)
 
     @staticmethod
     def backward(ctx, d_out):
         (d,) = _numpy(d_out)
-        d_kern = np.zeros_like(ctx.kern)
-        with flush_subnormals():
-            _reward_backward(ctx.x, ctx.kern, d, *ctx.shape, d_kern)
+
+        def chunk(a, z):  # each chunk sums d kernel over its own maps
+            d_kern = np.zeros_like(ctx.kern)
+            _reward_backward(ctx.x[a:z], ctx.kern, d[a:z], *ctx.shape, d_kern)
+            return d_kern
+
+        d_kern, *rest = _over_chunks(chunk, chunks(ctx.x.shape[0]))
+        for part in rest:
+            d_kern += part
         return None, torch.from_numpy(d_kern), d_out.sum().reshape(1), None
 
 
