@@ -149,6 +149,7 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     assert out["config"]["planner"]["rhjvin"]["net"]["backup"] == "robust"
     df, problems = tables.load_runs([tmp_path / "s"])
     built = tables.build_tables(df, problems)
-    assert list(built["slip"].shown["Slip"]) == ["0", "0.3"]
-    assert "Robust HJ-VIN violations" in built["slip"].shown
+    shown = built["slip"].shown  # planners as rows, one column per slip p (25c3000)
+    assert [c for c in shown if c.startswith("p = ")] == ["p = 0", "p = 0.3"]
+    assert "Robust HJ-VIN" in set(shown["Planner"])
     assert len(built["table_4_1"].shown) == 4  # the own slip only: three planners and the expert
