@@ -50,7 +50,7 @@ eval:
   slip: 0.0             # the world's slip (not model.backup_slip, the slip a planner assumes): probability in [0, 1] that an executed move slips 45 degrees to either side (half each); 0: deterministic
   slip_samples: 32      # Monte Carlo rollouts per start when slip > 0 (seeded by seed and split); rows add *_se over starts
   slips: []             # the slip sweep: also evaluate eval.splits under these slips (rows record slip; +experiment=slip)
-  shield: null          # also evaluate every planner under an HJ-VIN's safety filter: margin | safety | robust
+  shield: null          # also evaluate every planner under an HJ-VIN's safety filter: margin | safety | robust | risk
                         # (rows <planner>+shield, "VIN + filter"; docs/method.md#the-safety-filter)
   shield_from: null     # ... the HJ-VIN whose safety value filters (null: the first of the run)
   image_maps: 4         # fixed validation maps drawn to TensorBoard each epoch

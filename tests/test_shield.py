@@ -18,7 +18,9 @@ from hjvin.metrics.schema import SHIELD_SUFFIX
 from hjvin.planners.networks import HJVIN, VIN
 from hjvin.planners.shield import (
     blocked_moves,
+    least_risk_moves,
     margin_errors,
+    move_risk,
     safe_moves,
     safety_value,
     shield_logits,
@@ -345,3 +347,74 @@ def test_eval_shield_needs_an_hjvin():
 def test_safe_moves_from_a_value_equals_blocked_moves_of_its_sign():
     v = torch.randn(3, 1, 6, 6)
     assert torch.equal(safe_moves(v), ~blocked_moves(v[:, 0] < 0))
+
+
+def risk_by_hand(obstacles: np.ndarray, slip: float, corner_cutting: bool) -> np.ndarray:
+    """``A x H x W``: each action's probability of a violating move under slip, one cell and one
+    outcome at a time through World.step (independent of the filter's shifted tensors)."""
+    world = World(corner_cutting)
+    h, w = obstacles.shape
+    risk = np.zeros((len(DELTAS), h, w))
+    for a in range(len(DELTAS)):
+        for r in range(h):
+            for c in range(w):
+                for move, prob in world.outcomes(a, slip):
+                    _, bad = world.step(obstacles[None], np.zeros(1, np.int64),
+                                        np.array([[r, c]]), np.array([move]))
+                    risk[a, r, c] += prob * bool(bad[0])
+    return risk
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+@pytest.mark.parametrize("slip", [0.0, 0.1, 0.3])
+def test_move_risk_against_the_worlds_step_by_hand(slip, corner_cutting):
+    obs = random_maps(3, n=2, size=6)
+    value = torch.from_numpy(np.where(obs, -1.0, 1.0))[:, None]
+    risk = move_risk(value, corner_cutting, slip).numpy()
+    free = ~obs
+    for i in range(len(obs)):
+        by_hand = risk_by_hand(obs[i], slip, corner_cutting)
+        assert np.allclose(risk[i][:, free[i]], by_hand[:, free[i]])  # from free cells
+
+
+def test_risk_filter_without_slip_is_the_margin_filter():
+    obs = random_maps(4)
+    value = torch.from_numpy(np.where(obs, -1.0, 1.0))[:, None]
+    plain, least = safe_moves(value), least_risk_moves(value, True, 0.0)
+    somewhere = plain.any(1, keepdim=True)  # where a safe move exists the two agree
+    assert torch.equal(least & somewhere, plain & somewhere)
+    assert least.any(1).all()  # and the risk filter never leaves a cell without a move
+
+
+def test_risk_filter_steps_away_from_a_wall_and_through_a_gap():
+    """The corridor of rows 1-3 (walls at rows 0 and 4): under slip, east along row 1 can slip
+    into the wall, so the risk filter takes it away and keeps south-east (all outcomes free)
+    and east on row 2. In a one-cell gap (row 2, column 4 the only free cell of column 4)
+    every move east through it may slip into the wall: the least risky moves are kept, so
+    the cell still has one."""
+    value = -torch.ones(1, 1, 5, 8)
+    value[0, 0, 1:4, 1:7] = 1.0
+    allowed = least_risk_moves(value, True, 0.1)[0]
+    assert not allowed[E, 1, 2] and allowed[DELTAS.tolist().index([1, 1]), 1, 2]
+    assert allowed[E, 2, 2]
+    gap = value.clone()
+    gap[0, 0, [1, 3], 4] = -1.0
+    risk = move_risk(gap, True, 0.1)[0]
+    assert risk[E, 2, 3] == pytest.approx(0.1)  # either slip of east hits column 4's wall
+    kept = least_risk_moves(gap, True, 0.1)[0]
+    assert kept[:, 2, 3].any() and (risk[:, 2, 3][kept[:, 2, 3]] == risk[:, 2, 3].min()).all()
+
+
+def test_risk_filter_reads_the_world_slip_in_the_evaluation():
+    """eval.shield=risk: at the run's own slip 0 the filtered rows equal eval.shield=margin's;
+    under eval.slips its rows are planned again for each p."""
+    data = generate_split(DataParams(grid_size=8, n_test=20, max_obstacles=10), "test")
+    nets = {"vin": VIN(k=3, l_h=4, reward_init="default"), "hjvin": exact_hjvin()}
+    rows = {s: evaluate_planners(nets, {"test": data}, 2.0, shield=s, slips=[0.2],
+                                 slip_samples=4) for s in ("margin", "risk")}
+    def pick(rs, p):
+        return {r["model"]: r["success_rate"] for r in rs if r["slip"] == p
+                and r["model"].endswith(SHIELD_SUFFIX)}
+    assert pick(rows["margin"], 0.0) == pick(rows["risk"], 0.0)
+    risky = [r for r in rows["risk"] if r["slip"] == 0.2 and r["model"].endswith(SHIELD_SUFFIX)]
+    assert risky and all(r["violation_rate"] <= 1 for r in risky)

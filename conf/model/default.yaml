@@ -34,6 +34,6 @@ lam: 0.99                # lambda of eqs. 3.7 / 3.8 (fixed schedule; end value w
 lam_schedule: fixed      # fixed | anneal: lam_t = 1 - (1 - lam_start) * 0.5 ** (step / halving)
 lam_start: 0.9
 lam_halving_steps: 2000
-shield: none             # HJ-VIN's own safety filter, in training and rollouts: none | margin | safety | robust
+shield: none             # HJ-VIN's own safety filter, in training and rollouts: none | margin | safety | robust | risk
                          # (docs/method.md#the-safety-filter); eval.shield filters any planner at evaluation
 transfer_vi: true        # stage 2 also starts q, w, fc from the VIN (trainable); h, r frozen

@@ -36,7 +36,7 @@ from hjvin.metrics.schema import (
     SLIP_SAMPLES,
     STANDARD_ERRORS,
 )
-from hjvin.planners.shield import NO_SHIELD, SHIELDS, margin_errors
+from hjvin.planners.shield import NO_SHIELD, RISK, SHIELDS, margin_errors
 from hjvin.worlds.experts import (
     expert_policy,
     goal_distances,
@@ -310,10 +310,16 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
             if guard is not None:
                 for n, net in nets.items():
                     name = n + SHIELD_SUFFIX
-                    planned[name], marks[name], value = shielded_policy(net, data, guard, shield)
+                    planned[name], marks[name], value = shielded_policy(net, data, guard, shield,
+                                                                        world_slip=slip)
                     errors[name] = margin_errors(value, data.obstacles, data.goals)
             size = int(data.obstacles.shape[-1])
             for p in (slip, *slips):
+                if guard is not None and shield == RISK and p != slip:  # its moves read p
+                    for n, net in nets.items():
+                        name = n + SHIELD_SUFFIX
+                        planned[name], marks[name], _ = shielded_policy(net, data, guard, shield,
+                                                                        world_slip=p)
                 tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
                           **planned}
                 cells = every_cell(data) if p == 0 else None

@@ -162,12 +162,14 @@ def _raw_logits(net: torch.nn.Module, images: torch.Tensor) -> torch.Tensor:
 
 
 def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module, kind: str,
-                    batch_maps: int = 256) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+                    batch_maps: int = 256, world_slip: float | None = None,
+                    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``net``'s greedy policy under the safety filter of ``guard`` (an HJ-VIN; ``kind``: its
     safety value, :data:`hjvin.planners.shield.SHIELDS`), judged by the split's corner rule:
     (the filtered argmax ``N x H x W``, the rollout marks ``N x H x W`` uint8, bit 0 where the
     filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
-    ``N x H x W``)."""
+    ``N x H x W``). ``world_slip``: the slip the rollouts move under, which the ``risk`` filter
+    reads (None: the slip ``guard`` assumes)."""
     from hjvin.planners.shield import shield_logits
 
     cut = data.world.corner_cutting
@@ -175,7 +177,7 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
     def filtered(x):
         raw = _raw_logits(net, x)
         value = guard.filter_value(x, kind, cut)
-        masked, none = shield_logits(raw, guard.filter_moves(value, kind, cut))
+        masked, none = shield_logits(raw, guard.filter_moves(value, kind, cut, world_slip))
         chosen = masked.argmax(1)
         mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
         return chosen, mark, value[:, 0]

@@ -11,8 +11,10 @@ from torch import nn
 from hjvin.planners.shield import (
     ASSUMED_SLIP,
     NO_SHIELD,
+    RISK,
     ROBUST,
     SHIELDS,
+    least_risk_moves,
     safe_moves,
     safety_value,
     shield_logits,
@@ -433,16 +435,21 @@ class HJVIN(Planner):
             raise ValueError(f"shield={kind!r}: must be {', '.join(SHIELDS)}")
         with torch.no_grad():
             l_margin = self.margin_of(self.reward(without_goal(images)))
-            if kind == "margin":
+            if kind in ("margin", RISK):
                 return l_margin
             goal = images[:, 1] > 0  # the rollout ends there: no move need follow
             return safety_value(l_margin, cut, robust=kind == ROBUST, terminal=goal,
                                 slip=self.vi.slip)
 
-    def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool) -> torch.Tensor:
+    def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool,
+                     world_slip: float | None = None) -> torch.Tensor:
         """``B x A x H x W`` bool: the moves a filter of ``kind`` on safety value ``value`` allows
         under the corner rule ``corner_cutting`` (``robust``: those whose every outcome under
-        the slip the planner assumes it allows)."""
+        the slip the planner assumes it allows; ``risk``: those of least risk under the world's
+        slip ``world_slip``, default the assumed one)."""
+        if kind == RISK:
+            return least_risk_moves(value, corner_cutting,
+                                    self.vi.slip if world_slip is None else world_slip)
         return safe_moves(value, corner_cutting, robust=kind == ROBUST, slip=self.vi.slip)
 
     def allowed_moves(self, images: torch.Tensor, kind: str | None = None,

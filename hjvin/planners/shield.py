@@ -15,7 +15,15 @@ own learned reward, never from the true map:
   slip the planner assumes, read from the world's model (:meth:`World.outcome_table`): for
   0 < p < 1 the move and the two at 45 degrees either side that a slip executes instead), and
   a move is allowed only when every one of its slip outcomes is: whatever the slip does, the
-  agent stays where S >= 0.
+  agent stays where S >= 0;
+- ``risk``: S = l as for ``margin``, and at every cell only the moves of least one-step risk
+  are allowed, the risk of action a being the probability that what it executes under the
+  world's slip p lands where S < 0: sum over d in O_p(a) of w_d [move d blocked]. Where some
+  move is safe whatever the slip does, those are the allowed ones (the one-step robust filter);
+  where none is (a one-cell gap), the least risky ones, so the filter never leaves a cell
+  without a move and never counts a fallback. At p = 0 the risk of a move is whether it is
+  blocked, and the filter is ``margin``'s. It reads the slip the rollout moves under, not the one
+  the planner assumes: a slipping world's filter, that keeps the kernel's caution to one step.
 
 A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
 squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
@@ -35,8 +43,10 @@ import torch.nn.functional as F
 
 from hjvin.worlds.gridworld import World
 
-SHIELDS = ("margin", "safety", "robust")  # the safety value a filter reads
+SHIELDS = ("margin", "safety", "robust", "risk")  # the safety value a filter reads
 ROBUST = "robust"
+RISK = "risk"  # ... and the one whose moves depend on the world's slip (least_risk_moves)
+RISK_TIE = 1e-9  # risks this close count as equal
 NO_SHIELD = "none"
 # the slip a planner assumes unless told (model.backup_slip's default): its backups and robust
 # filter play against it, apart from the world's slip (eval.slip) the rollouts move under
@@ -127,6 +137,24 @@ def safe_moves(value: torch.Tensor, corner_cutting: bool = True,
     if robust:
         allowed = allowed[:, slip_support(slip, allowed.device)].all(2)
     return allowed
+
+
+def move_risk(value: torch.Tensor, corner_cutting: bool, slip: float) -> torch.Tensor:
+    """``B x A x H x W``: the probability that action a, executed under slip ``slip`` (the
+    world's model, :meth:`World.outcome_table`), makes a move onto a cell where ``value``
+    (``B x 1 x H x W``) is negative, off the grid, or (without corner cutting) past one."""
+    blocked = blocked_moves(value[:, 0] < 0, corner_cutting).to(value.dtype)
+    table = World().outcome_table(slip)
+    moves = torch.as_tensor(table.moves, device=value.device)  # A x K
+    probs = torch.as_tensor(table.probs, dtype=value.dtype, device=value.device)  # K
+    return (blocked[:, moves] * probs.view(1, 1, -1, 1, 1)).sum(2)
+
+
+def least_risk_moves(value: torch.Tensor, corner_cutting: bool, slip: float) -> torch.Tensor:
+    """``B x A x H x W`` bool: the moves of least :func:`move_risk` at every cell (the ``risk``
+    filter): where a move is safe under every slip outcome, exactly those."""
+    risk = move_risk(value, corner_cutting, slip)
+    return risk <= risk.amin(1, keepdim=True) + RISK_TIE
 
 
 def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,
