@@ -18,6 +18,7 @@ from hjvin.metrics.schema import SHIELD_SUFFIX
 from hjvin.planners.networks import HJVIN, VIN
 from hjvin.planners.shield import (
     blocked_moves,
+    goal_costs,
     least_risk_moves,
     margin_errors,
     move_risk,
@@ -377,44 +378,98 @@ def test_move_risk_against_the_worlds_step_by_hand(slip, corner_cutting):
         assert np.allclose(risk[i][:, free[i]], by_hand[:, free[i]])  # from free cells
 
 
-def test_risk_filter_without_slip_is_the_margin_filter():
-    obs = random_maps(4)
-    value = torch.from_numpy(np.where(obs, -1.0, 1.0))[:, None]
-    plain, least = safe_moves(value), least_risk_moves(value, True, 0.0)
-    somewhere = plain.any(1, keepdim=True)  # where a safe move exists the two agree
-    assert torch.equal(least & somewhere, plain & somewhere)
-    assert least.any(1).all()  # and the risk filter never leaves a cell without a move
+def _margin_of(obs: np.ndarray) -> torch.Tensor:
+    return torch.from_numpy(np.where(obs, -1.0, 1.0))[:, None]
+
+
+def _goals(obs: np.ndarray, seed: int = 0) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    return np.array([rng.choice(np.argwhere(~o)) for o in obs])
+
+
+def _goal_mask(obs: np.ndarray, goals: np.ndarray) -> torch.Tensor:
+    mask = np.zeros(obs.shape, bool)
+    mask[np.arange(len(obs)), goals[:, 0], goals[:, 1]] = True
+    return torch.from_numpy(mask)
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_goal_costs_are_the_experts_dijkstra_on_the_safe_map(corner_cutting):
+    from hjvin.worlds.experts import goal_distances
+
+    obs = random_maps(5, size=8)
+    goals = _goals(obs)
+    d = goal_costs(_margin_of(obs), _goal_mask(obs, goals), corner_cutting).numpy()
+    expected, _ = goal_distances(obs, goals, World(corner_cutting))
+    assert np.allclose(np.where(np.isinf(expected), -1, expected), np.where(np.isinf(d), -1, d),
+                       atol=1e-5)
+
+
+@pytest.mark.parametrize("slip", [0.0, 0.1])
+def test_risk_filter_keeps_safe_progress_moves_only(slip):
+    """Every kept move is safe by the margin and lands nearer the goal; without slip every such
+    move is kept; with slip a kept move is never riskier than another progress move."""
+    obs = random_maps(6, size=8)
+    goals = _goals(obs, 1)
+    value, goal = _margin_of(obs), _goal_mask(obs, goals)
+    kept = least_risk_moves(value, goal, True, slip)
+    d = goal_costs(value, goal, True)
+    land = torch.stack([torch.nn.functional.pad(d, (1, 1, 1, 1), value=float("inf"))
+                        [:, 1 + dr : 1 + dr + 8, 1 + dc : 1 + dc + 8] for dr, dc in DELTAS], 1)
+    progress = (land < d[:, None] - 1e-6) & safe_moves(value)
+    assert not (kept & ~progress).any()
+    if slip == 0:
+        assert torch.equal(kept, progress)
+    risk = move_risk(value, True, slip)
+    best = torch.where(progress, risk, float("inf")).amin(1)
+    assert torch.all(torch.where(kept, risk, best[:, None]) <= best[:, None] + 1e-9)
 
 
 def test_risk_filter_steps_away_from_a_wall_and_through_a_gap():
-    """The corridor of rows 1-3 (walls at rows 0 and 4): under slip, east along row 1 can slip
-    into the wall, so the risk filter takes it away and keeps south-east (all outcomes free)
-    and east on row 2. In a one-cell gap (row 2, column 4 the only free cell of column 4)
-    every move east through it may slip into the wall: the least risky moves are kept, so
-    the cell still has one."""
+    """The corridor of rows 1-3 (walls at rows 0 and 4), the goal at its east end on row 1:
+    under slip, east along row 1 can slip into the wall, so the risk filter keeps south-east
+    (every outcome free, and nearer the goal) instead. In a one-cell gap (row 2, column 4 the
+    only free cell of column 4) every move through it may slip into the wall: the least risky
+    progress move is kept, so the rollout still gets through."""
     value = -torch.ones(1, 1, 5, 8)
     value[0, 0, 1:4, 1:7] = 1.0
-    allowed = least_risk_moves(value, True, 0.1)[0]
-    assert not allowed[E, 1, 2] and allowed[DELTAS.tolist().index([1, 1]), 1, 2]
-    assert allowed[E, 2, 2]
+    goal = torch.zeros(1, 5, 8, dtype=torch.bool)
+    goal[0, 1, 6] = True
+    kept = least_risk_moves(value, goal, True, 0.1)[0]
+    south_east = DELTAS.tolist().index([1, 1])
+    assert not kept[E, 1, 2] and kept[south_east, 1, 2]
     gap = value.clone()
     gap[0, 0, [1, 3], 4] = -1.0
     risk = move_risk(gap, True, 0.1)[0]
     assert risk[E, 2, 3] == pytest.approx(0.1)  # either slip of east hits column 4's wall
-    kept = least_risk_moves(gap, True, 0.1)[0]
-    assert kept[:, 2, 3].any() and (risk[:, 2, 3][kept[:, 2, 3]] == risk[:, 2, 3].min()).all()
+    kept = least_risk_moves(gap, goal, True, 0.1)[0]
+    assert kept[E, 2, 3] and kept[:, 2, 3].sum() == 1  # the only progress move through the gap
+
+
+def test_risk_filtered_rollouts_never_loop():
+    """A planner that always prefers one move (west, then south), under the risk filter of an
+    exact margin computed for slip 0.2, rolled out without slip: every start the safe map
+    connects to its goal reaches it (progress on every move: no loop, no violation), within
+    the H * W moves a strictly falling path cost allows (horizon 64 x the expert's path)."""
+    data = generate_split(DataParams(grid_size=8, n_test=30, max_obstacles=12), "test")
+    policy, marks, _ = shielded_policy(Constant(W), data, exact_hjvin(), "risk", world_slip=0.2)
+    ro = rollout_split(policy, data, 64.0, marks=marks)
+    assert (ro.outcome == 0).all()
+    plain = rollout_split(shielded_policy(Constant(W), data, exact_hjvin(), "margin")[0], data, 2.0)
+    assert (plain.outcome != 0).any()  # the margin filter alone does not make it reach the goal
 
 
 def test_risk_filter_reads_the_world_slip_in_the_evaluation():
-    """eval.shield=risk: at the run's own slip 0 the filtered rows equal eval.shield=margin's;
-    under eval.slips its rows are planned again for each p."""
+    """eval.shield=risk: at the run's own slip 0 the filtered rows never violate (an exact
+    margin); under eval.slips each p's rows are filtered again, with that p's risks: the same
+    filtered policy as shielded_policy gives for that world slip."""
     data = generate_split(DataParams(grid_size=8, n_test=20, max_obstacles=10), "test")
     nets = {"vin": VIN(k=3, l_h=4, reward_init="default"), "hjvin": exact_hjvin()}
-    rows = {s: evaluate_planners(nets, {"test": data}, 2.0, shield=s, slips=[0.2],
-                                 slip_samples=4) for s in ("margin", "risk")}
-    def pick(rs, p):
-        return {r["model"]: r["success_rate"] for r in rs if r["slip"] == p
-                and r["model"].endswith(SHIELD_SUFFIX)}
-    assert pick(rows["margin"], 0.0) == pick(rows["risk"], 0.0)
-    risky = [r for r in rows["risk"] if r["slip"] == 0.2 and r["model"].endswith(SHIELD_SUFFIX)]
-    assert risky and all(r["violation_rate"] <= 1 for r in risky)
+    rows = evaluate_planners(nets, {"test": data}, 2.0, shield="risk", slips=[0.2],
+                             slip_samples=4)
+    filtered = [r for r in rows if r["model"].endswith(SHIELD_SUFFIX)]
+    assert {r["slip"] for r in filtered} == {0.0, 0.2}
+    assert all(r["violation_rate"] == 0 for r in filtered if r["slip"] == 0.0)
+    at_0, _, _ = shielded_policy(nets["vin"], data, nets["hjvin"], "risk", world_slip=0.0)
+    at_2, _, _ = shielded_policy(nets["vin"], data, nets["hjvin"], "risk", world_slip=0.2)
+    assert not np.array_equal(at_0, at_2)  # the filter depends on the slip it is told

@@ -177,7 +177,8 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
     def filtered(x):
         raw = _raw_logits(net, x)
         value = guard.filter_value(x, kind, cut)
-        masked, none = shield_logits(raw, guard.filter_moves(value, kind, cut, world_slip))
+        allowed = guard.filter_moves(value, kind, cut, world_slip, goal=x[:, 1] > 0)
+        masked, none = shield_logits(raw, allowed)
         chosen = masked.argmax(1)
         mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
         return chosen, mark, value[:, 0]

@@ -442,13 +442,17 @@ class HJVIN(Planner):
                                 slip=self.vi.slip)
 
     def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool,
-                     world_slip: float | None = None) -> torch.Tensor:
+                     world_slip: float | None = None,
+                     goal: torch.Tensor | None = None) -> torch.Tensor:
         """``B x A x H x W`` bool: the moves a filter of ``kind`` on safety value ``value`` allows
         under the corner rule ``corner_cutting`` (``robust``: those whose every outcome under
-        the slip the planner assumes it allows; ``risk``: those of least risk under the world's
-        slip ``world_slip``, default the assumed one)."""
+        the slip the planner assumes it allows; ``risk``: the progress moves towards ``goal``
+        (``B x H x W`` bool) of least risk under the world's slip ``world_slip``, default the
+        assumed one)."""
         if kind == RISK:
-            return least_risk_moves(value, corner_cutting,
+            if goal is None:
+                raise ValueError("the risk filter needs the goal")
+            return least_risk_moves(value, goal, corner_cutting,
                                     self.vi.slip if world_slip is None else world_slip)
         return safe_moves(value, corner_cutting, robust=kind == ROBUST, slip=self.vi.slip)
 
@@ -458,7 +462,8 @@ class HJVIN(Planner):
         allows at every cell, judged by the corner rule ``corner_cutting`` (default: its own)."""
         cut = self.corner_cutting if corner_cutting is None else corner_cutting
         kind = kind or self.shield
-        return self.filter_moves(self.filter_value(images, kind, cut), kind, cut)
+        return self.filter_moves(self.filter_value(images, kind, cut), kind, cut,
+                                 goal=images[:, 1] > 0)
 
     def forward(self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor,
                 cols: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:

@@ -16,14 +16,18 @@ own learned reward, never from the true map:
   0 < p < 1 the move and the two at 45 degrees either side that a slip executes instead), and
   a move is allowed only when every one of its slip outcomes is: whatever the slip does, the
   agent stays where S >= 0;
-- ``risk``: S = l as for ``margin``, and at every cell only the moves of least one-step risk
-  are allowed, the risk of action a being the probability that what it executes under the
-  world's slip p lands where S < 0: sum over d in O_p(a) of w_d [move d blocked]. Where some
-  move is safe whatever the slip does, those are the allowed ones (the one-step robust filter);
-  where none is (a one-cell gap), the least risky ones, so the filter never leaves a cell
-  without a move and never counts a fallback. At p = 0 the risk of a move is whether it is
-  blocked, and the filter is ``margin``'s. It reads the slip the rollout moves under, not the one
-  the planner assumes: a slipping world's filter, that keeps the kernel's caution to one step.
+- ``risk``: a reach-avoid filter (safety and liveness, Hsu et al. 2021) for a slipping world.
+  S = l as for ``margin``; the moves kept at a cell are those that make progress towards the
+  goal on HJ-VIN's own safe map (they land on a cell of smaller path cost d to the goal over
+  the cells with S >= 0, :func:`goal_costs`), and among them those of least one-step risk, the
+  probability that what the action executes under the world's slip p lands where S < 0 (sum
+  over d in O_p(a) of w_d [move d blocked], :func:`move_risk`). Where a progress move is safe
+  whatever the slip does, only such moves are kept; in a one-cell gap, the least risky ones;
+  a cell the safe map does not connect to the goal keeps every move (the fallback). Progress
+  is what keeps it live: a filter that only takes moves away leaves the planner's second
+  choice, which can lead back, and the filtered rollout loops (measured: 70 % timeouts). It
+  reads the slip the rollouts move under, so at p = 0 it keeps every safe move that makes
+  progress.
 
 A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
 squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
@@ -150,11 +154,38 @@ def move_risk(value: torch.Tensor, corner_cutting: bool, slip: float) -> torch.T
     return (blocked[:, moves] * probs.view(1, 1, -1, 1, 1)).sum(2)
 
 
-def least_risk_moves(value: torch.Tensor, corner_cutting: bool, slip: float) -> torch.Tensor:
-    """``B x A x H x W`` bool: the moves of least :func:`move_risk` at every cell (the ``risk``
-    filter): where a move is safe under every slip outcome, exactly those."""
-    risk = move_risk(value, corner_cutting, slip)
-    return risk <= risk.amin(1, keepdim=True) + RISK_TIE
+def _landing(d: torch.Tensor) -> torch.Tensor:
+    """``B x A x H x W``: ``d`` (``B x H x W``) at the cell each move lands on, inf off the grid."""
+    return torch.stack([_shifted(d, dr, dc, float("inf")) for dr, dc in World().deltas.tolist()], 1)
+
+
+@torch.no_grad()
+def goal_costs(value: torch.Tensor, goal: torch.Tensor, corner_cutting: bool) -> torch.Tensor:
+    """``B x H x W``: the cost of the cheapest path to the goal (``goal``: ``B x H x W`` bool)
+    over the cells where ``value`` >= 0, with the world's move costs and corner rule (inf where
+    there is none): Bellman-Ford sweeps until nothing changes, at most H * W of them."""
+    blocked = blocked_moves(value[:, 0] < 0, corner_cutting)
+    cost = torch.as_tensor(World().costs, dtype=torch.float32, device=value.device).view(1, -1, 1, 1)
+    inf = float("inf")
+    d = torch.where(goal, 0.0, inf).float()
+    for _ in range(d.shape[-1] * d.shape[-2]):
+        step = torch.where(blocked, inf, _landing(d) + cost).amin(1)
+        new = torch.where(goal, d, torch.minimum(d, step))
+        new = torch.where(value[:, 0] < 0, inf, new)
+        if torch.equal(new, d):
+            break
+        d = new
+    return d
+
+
+def least_risk_moves(value: torch.Tensor, goal: torch.Tensor, corner_cutting: bool,
+                     slip: float) -> torch.Tensor:
+    """``B x A x H x W`` bool: the ``risk`` filter's moves, those that land nearer the goal on
+    the safe map (:func:`goal_costs`) and, among them, of least :func:`move_risk`."""
+    d = goal_costs(value, goal, corner_cutting)
+    progress = (_landing(d) < d[:, None] - 1e-6) & ~blocked_moves(value[:, 0] < 0, corner_cutting)
+    risk = torch.where(progress, move_risk(value, corner_cutting, slip), float("inf"))
+    return progress & (risk <= risk.amin(1, keepdim=True) + RISK_TIE)
 
 
 def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,
