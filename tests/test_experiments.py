@@ -67,6 +67,11 @@ def test_multirun_sweep_feeds_the_tables(tmp_path):
     assert len(records) == 6
     failed = [r for r in records if r["status"] == "failed"]
     assert len(failed) == 2 and all("model.k" in r["error"] for r in failed)
+    # the sweep's summary: a line per job and planner (a failed job: its error), what to run next
+    lines = done.stdout.strip().splitlines()
+    assert f"sweep {sweep}: 6 jobs, 4 ok" in lines and lines[-1] == f"next: make tables OUT={sweep}"
+    assert [line.split()[:3] for line in lines if line.startswith(("0 ", "4 "))] == [
+        ["0", "model.k=3", "seed=0"], ["0", "model.k=3", "seed=0"], ["4", "model.k=0", "seed=0"]]
 
     df, problems = tables.load_runs([sweep])
     built = tables.build_tables(df, problems)

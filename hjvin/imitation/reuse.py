@@ -16,6 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin.config import check_bool
 from hjvin.core.atomic import write_json_atomic
+from hjvin.core.digest import file_sha256
 from hjvin.planners.registry import PlannerSpec
 from hjvin.reporting.collect import has_prefix
 from hjvin.reporting.run_record import DONE, git_commit, training_config
@@ -39,14 +40,6 @@ def stage1_key(cfg: DictConfig, spec: PlannerSpec) -> str:
             {"v": OmegaConf.select(cfg, key)}), resolve=True)["v"], sort_keys=True, default=str)
     keys["code"] = git_commit()
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
-
-
-def file_sha256(path: Path) -> str:
-    digest = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            digest.update(chunk)
-    return digest.hexdigest()
 
 
 def stage1_source(spec: PlannerSpec, specs: list[PlannerSpec]) -> bool:

@@ -12,13 +12,16 @@ from pathlib import Path
 
 from hydra.core.hydra_config import HydraConfig
 from hydra.experimental.callback import Callback
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin.core.atomic import write_json_atomic
+from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
 from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, ROW_KEY, json_row
 from hjvin.reporting.collect import flatten, has_prefix
 from hjvin.reporting.provenance import describe, display_of
+from hjvin.reporting.sweep_summary import SweepJob, summary
 
 
 def git_commit() -> str:
@@ -90,6 +93,9 @@ LOCKED_BEFORE = {"model.fc_init": '"random"', "planner.vin.net.fc_init": '"rando
                  "trainer._target_": '"lightning.pytorch.Trainer"',
                  "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0"}
 RUN_CONFIG = "run_config.json"
+# the content of the checkpoint a stage-2-only run starts from (stage2.vin_checkpoint), locked
+# beside the config: the path alone would let another file under that name through
+SOURCE_SHA256 = "stage2.vin_checkpoint_sha256"
 
 
 def training_config(cfg: DictConfig) -> dict[str, str]:
@@ -99,12 +105,23 @@ def training_config(cfg: DictConfig) -> dict[str, str]:
             if not has_prefix(k, NOT_TRAINING_KEYS)}
 
 
+def source_lock(cfg: DictConfig) -> dict[str, str]:
+    """{SOURCE_SHA256: the SHA-256 of ``stage2.vin_checkpoint``'s file, as JSON text}, or {}
+    where the run trains its own stage 1."""
+    path = OmegaConf.select(cfg, "stage2.vin_checkpoint")
+    if path is None or not Path(str(path)).is_file():
+        return {}
+    return {SOURCE_SHA256: json.dumps(file_sha256(str(path)))}
+
+
 def check_run_folder(cfg: DictConfig, out: Path, write: bool = True) -> bool:
     """A run folder holds one training config. The first start writes it (``run_config.json``;
     not with ``write=False``, the check made before Hydra touches the folder); a rerun (a
     resume, or a finished run evaluated again) must match it on every training key, else a
-    one-line FolderRefused names the keys that differ. Returns True for a rerun."""
-    lock, now_cfg = out / RUN_CONFIG, training_config(cfg)
+    one-line FolderRefused names the keys that differ. A stage-2-only run locks its source
+    checkpoint's content too (:func:`source_lock`): the same path holding another file is
+    refused. Returns True for a rerun."""
+    lock, now_cfg = out / RUN_CONFIG, training_config(cfg) | source_lock(cfg)
     fresh = "start fresh in a new folder (leave out hydra.run.dir) or delete this one"
     if not lock.exists():
         if any(out.glob("*/done.json")) or any(out.glob("*/checkpoints/*.ckpt")):
@@ -118,10 +135,21 @@ def check_run_folder(cfg: DictConfig, out: Path, write: bool = True) -> bool:
         assert isinstance(before, dict)
     except (OSError, ValueError, AssertionError):
         raise FolderRefused(f"{lock}: unreadable; {fresh}") from None
-    before = {**LOCKED_BEFORE, **{k: v for k, v in before.items()
-                                  if not has_prefix(k, NOT_TRAINING_KEYS)}}
+    old = {k: v for k, v in LOCKED_BEFORE.items() if k in now_cfg}  # a key this run has
+    before = {**old, **{k: v for k, v in before.items() if not has_prefix(k, NOT_TRAINING_KEYS)}}
+    if SOURCE_SHA256 not in before:  # locked before the source's content was: unknown
+        now_cfg.pop(SOURCE_SHA256, None)
     differ = sorted((k for k in before.keys() | now_cfg.keys() if before.get(k) != now_cfg.get(k)),
                     key=lambda k: (k.startswith("planner."), k))  # what the user typed first
+    if differ == [SOURCE_SHA256]:
+        then, now_sha = (json.loads(v) if v else "none" for v in
+                         (before[SOURCE_SHA256], now_cfg.get(SOURCE_SHA256)))
+        raise FolderRefused(
+            f"stage2.vin_checkpoint={str(cfg.stage2.vin_checkpoint)!r}: not the file "
+            f"hydra.run.dir={str(out)!r} started from (SHA-256 {then[:12]} then, {now_sha[:12]} "
+            f"now); put that checkpoint back, or {fresh}")
+    if len(differ) > 1:  # another source path: its other content goes without saying
+        differ = [k for k in differ if k != SOURCE_SHA256]
     if differ:
         shown = ", ".join(f"{k}={before.get(k, 'unset')} (now {now_cfg.get(k, 'unset')})"
                           for k in differ[:5]) + (f" and {len(differ) - 5} more" if len(differ) > 5 else "")
@@ -206,7 +234,8 @@ class RunRecord:
         """Write the record: "ok" without an error, else ``status`` (default "failed") with the
         error's one-line text and ``extra`` fields (e.g. where an interrupted run stopped)."""
         self.payload["status"] = status or ("ok" if error is None else "failed")
-        self.payload["error"] = None if error is None else f"{type(error).__name__}: {error}"
+        self.payload["error"] = (None if error is None else f"{type(error).__name__}: {error}"
+                                 if str(error) else type(error).__name__)  # Ctrl-C says nothing
         self.payload["finished"] = now()
         self.payload.update(extra)
         path = self.path
@@ -218,6 +247,8 @@ class RunRecord:
 
 
 REFUSED = ".refused"  # <sweep>/.refused/<job>.json: this sweep's jobs that refused their folder
+JOBS = ".jobs"  # <sweep>/.jobs/<num>.json: this sweep's jobs, their folders (an evaluation's is
+# beside its run) and overrides
 
 
 def mark_refused(job: Path, err: Exception) -> None:
@@ -227,29 +258,74 @@ def mark_refused(job: Path, err: Exception) -> None:
     write_json_atomic(sweep / REFUSED / f"{job.name}.json", {"job": str(job), "error": str(err)})
 
 
+def sweep_jobs(sweep: Path) -> list[tuple[str, Path, list[str]]]:
+    """The jobs of the sweep in folder ``sweep`` (their numbers, folders and overrides), in
+    job order: as :meth:`SweepStatus.on_job_end` listed them, else its sub-folders that Hydra
+    wrote to."""
+    listed = []
+    for entry in (sweep / JOBS).glob("*.json"):
+        try:
+            job = json.loads(entry.read_text())
+            listed.append((int(entry.stem), Path(job["dir"]), [str(w) for w in job["overrides"]]))
+        except (OSError, ValueError, KeyError, TypeError):
+            continue
+    if listed:
+        return [(str(num), folder, words) for num, folder, words in sorted(listed, key=lambda j: j[0])]
+    def order(folder: Path) -> tuple:  # job numbers as numbers: 2 before 10
+        return (not folder.name.isdigit(), int(folder.name) if folder.name.isdigit() else 0,
+                folder.name)
+
+    found = []
+    for folder in sorted((p for p in sweep.iterdir() if (p / ".hydra").is_dir()), key=order):
+        try:
+            words = [str(w) for w in OmegaConf.load(folder / ".hydra" / "overrides.yaml")]
+        except Exception:
+            words = []
+        found.append((folder.name, folder, words))
+    return found
+
+
 class SweepStatus(Callback):
-    """Hydra callback: at the end of a multirun of ``train`` or ``evaluate``, exit non-zero if
-    any job has no ok record or refused its folder (:func:`mark_refused`); the other jobs'
-    results are already written and stay."""
+    """Hydra callback: at the end of a multirun of ``train`` or ``evaluate``, print the sweep's
+    summary (:func:`hjvin.reporting.sweep_summary.summary`), and exit non-zero if any job has no
+    ok record or refused its folder (:func:`mark_refused`); the other jobs' results are already
+    written and stay."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        shutil.rmtree(Path(config.hydra.sweep.dir) / REFUSED, ignore_errors=True)  # an earlier sweep's
+        for earlier in (REFUSED, JOBS):  # an earlier sweep's into the same folder
+            shutil.rmtree(Path(config.hydra.sweep.dir) / earlier, ignore_errors=True)
+
+    def on_job_end(self, config: DictConfig, job_return=None, **kwargs) -> None:
+        """A sweep's job: list it, its folder and its overrides, in the sweep's folder."""
+        if config.hydra.mode != RunMode.MULTIRUN or config.hydra.job.name not in ("train", "evaluate"):
+            return
+        job = {"dir": str(config.hydra.runtime.output_dir),
+               "overrides": list(config.hydra.overrides.task)}
+        try:
+            write_json_atomic(Path(config.hydra.sweep.dir) / JOBS / f"{config.hydra.job.num}.json",
+                              job)
+        except OSError:
+            pass  # the end of the sweep then finds its jobs in its folder
 
     def on_multirun_end(self, config: DictConfig, **kwargs) -> None:
         if config.hydra.job.name not in ("train", "evaluate"):
             return
         sweep = Path(config.hydra.sweep.dir)
-        jobs = sorted((p for p in sweep.iterdir() if (p / ".hydra").is_dir()), key=lambda p: p.name)
         refused = {p.stem for p in (sweep / REFUSED).glob("*.json")}
-        bad = []
-        for job in jobs:
+        jobs, bad = [], []
+        for name, folder, words in sweep_jobs(sweep):
             try:
-                status = json.loads((job / "metrics.json").read_text()).get("status")
-            except (OSError, ValueError, AttributeError):
-                status = "no metrics.json"
-            status = "refused" if job.name in refused else status
-            if status != "ok":
-                bad.append(f"{job.name} ({status})")
+                record = json.loads((folder / "metrics.json").read_text())
+                record = record if isinstance(record, dict) else {}
+                status = str(record.get("status"))
+            except (OSError, ValueError):
+                record, status = {}, "no metrics.json"
+            if folder.name in refused:  # its record, if any, is an earlier run's
+                record, status = {}, "refused"
+            jobs.append(SweepJob(name, folder, words, status, record))
+            if status != "ok":  # an evaluation's folder is beside its run, not in the sweep's
+                bad.append(f"{folder.name if folder.parent == sweep else folder} ({status})")
+        print(summary(sweep, jobs))
         if bad:
             print(f"error: {len(bad)} of {len(jobs)} jobs of {sweep} did not finish ok: "
                   f"{', '.join(bad)}", file=sys.stderr)
