@@ -4,8 +4,10 @@ allowed, and the resolver that lets K follow the grid size."""
 from __future__ import annotations
 
 import copy
+import re
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from functools import wraps
 from pathlib import Path
@@ -81,11 +83,57 @@ def check_argv(argv: list[str], then: Callable[[DictConfig], None] | None = None
             if sep and key.lstrip("+~") == "name":
                 run_name(value)
         cfg = check_overrides(argv)
+        if cfg is not None:
+            check_interpolations(argv, cfg)
         if then is not None and cfg is not None and not {"-m", "--multirun"} & set(argv):
             then(cfg)
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+
+
+def check_interpolations(argv: list[str], cfg: DictConfig) -> None:
+    """An override whose value holds ``${...}`` (Hydra's interpolation) must resolve in the
+    config composed, else a one-line ConfigError: ``name=${IFS}`` would otherwise fail inside
+    Hydra, in a traceback, once it makes the run's folder name."""
+    for word in argv:
+        key, sep, value = word.partition("=")
+        key = key.lstrip("+~")
+        if not sep or "${" not in value or key == "hydra" or key.startswith("hydra."):
+            continue
+        try:
+            OmegaConf.select(cfg, key)
+        except Exception as err:
+            said = str(err).splitlines()[0] if str(err) else type(err).__name__
+            raise ConfigError(f"{word}: does not resolve ({said}); Hydra reads ${{...}} as an "
+                              "interpolation (a literal one is written \\${...})") from None
+
+
+HYDRA_PLAIN = re.compile(r"[A-Za-z0-9_./+@%-]+")  # what Hydra reads unquoted, as it is
+
+
+def hydra_quoted(text: str) -> str:
+    """``text`` as an override's value that Hydra reads back as ``text``: as it is where it
+    is plain (ASCII letters, digits, ``_./+@%-``), else in single quotes with each quote, the
+    backslashes before a quote or the end, and ``${`` (no interpolation) escaped. A command a
+    run prints (its resume) then works for a folder with spaces, quotes or accents."""
+    if HYDRA_PLAIN.fullmatch(text):
+        return text
+    quoted = re.sub(r"(\\*)'", lambda m: 2 * m.group(1) + "\\'", text)
+    quoted = re.sub(r"(\\+)$", lambda m: 2 * m.group(1), quoted).replace("${", "\\${")
+    return f"'{quoted}'"
+
+
+@contextmanager
+def interruptible() -> Iterator[None]:
+    """An entry point's whole command: Ctrl-C where the run does not catch it itself (while
+    Hydra starts, or the config is checked) ends in one line and exit status 130, not a
+    traceback."""
+    try:
+        yield
+    except KeyboardInterrupt:
+        print("error: interrupted by SIGINT", file=sys.stderr)
+        sys.exit(130)
 
 
 def argv_value(argv: list[str], key: str) -> str | None:

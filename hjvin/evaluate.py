@@ -19,9 +19,13 @@ from datetime import datetime
 from pathlib import Path
 
 import hydra
+from hydra.core.hydra_config import HydraConfig
+from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
+from hjvin.core.digest import file_sha256
+from hjvin.core.errors import FolderRefused
 from hjvin.data.cache import load_splits
 from hjvin.imitation.lit import load_module
 from hjvin.imitation.scoring import eval_options, evaluate_into
@@ -38,7 +42,13 @@ from hjvin.reporting.run_folder import (
     read_json_object,
     trained_run,
 )
-from hjvin.reporting.run_record import RunRecord, best_checkpoint, overrides, run_dir
+from hjvin.reporting.run_record import (
+    RunRecord,
+    best_checkpoint,
+    mark_refused,
+    overrides,
+    run_dir,
+)
 
 log = logging.getLogger(__name__)
 
@@ -124,20 +134,32 @@ def run_checkpoints(run: str | Path, record: dict | None = None) -> list[str]:
              and (best := best_checkpoint(folder, d.name)) is not None}  # as done.json says
     for name, entry in (record.get("reused") or {}).items():  # a stage-1 planner it reused
         if name not in found and isinstance(entry, dict) and Path(entry.get("checkpoint", "")).is_file():
-            found[name] = Path(entry["checkpoint"])
+            found[name] = same_file(run, "its reused " + name, entry["checkpoint"], entry)
     source = ((record.get("config") or {}).get("stage2") or {}).get("vin_checkpoint")
     external = [n for n in (record.get("planners") or {}) if n not in found and n != EXPERT]
     if found and source and len(external) == 1:
         if not Path(source).is_file():
             raise C.ConfigError(f"eval.run={str(run)!r}: its stage2.vin_checkpoint={source!r} "
                                 f"is gone; evaluate its planners one by one with eval.checkpoint")
-        found = {external[0]: Path(source), **found}
+        said = (record.get("sources") or {}).get(external[0])
+        found = {external[0]: same_file(run, "its stage2.vin_checkpoint", source, said), **found}
     order = [n for n in (record.get("planners") or {}) if n in found] + sorted(found)
     paths = [str(found[n]) for n in dict.fromkeys(order)]
     if not paths:
         raise C.ConfigError(f"eval.run={str(run)!r}: no finished planner in that folder "
                             "(<planner>/done.json naming its best checkpoint)")
     return paths
+
+
+def same_file(run, what: str, path: str, said) -> Path:
+    """``path``, a checkpoint a run read from outside its folder, where it is still the file
+    the run's record names by its SHA-256 (``said``: {"sha256": ...}; none in records from
+    before it was recorded), else a one-line ConfigError."""
+    sha = said.get("sha256") if isinstance(said, dict) else None
+    if sha and file_sha256(path) != sha:
+        raise C.ConfigError(f"eval.run={str(run)!r}: {what}={str(path)!r} is no longer the file "
+                            f"the run read (SHA-256 {sha[:12]} then); put that checkpoint back")
+    return Path(path)
 
 
 def checkpoint_run(checkpoint: str | Path) -> Path | None:
@@ -264,17 +286,36 @@ def provenance(trained: TrainedRun, cfg: DictConfig, checkpoints: list[str]) -> 
 
 
 @hydra.main(config_path="../conf", config_name="config", version_base="1.3")
-@C.one_line_errors
 def main(cfg: DictConfig) -> None:
-    release = hold(run_dir(), EVALUATION)  # its own folder: no record is ever overwritten
+    """One evaluation. Alone: a bad value or folder ends it in one line (exit 2), Ctrl-C too
+    (exit 130, the record says "interrupted"). A sweep's job logs its error and the sweep goes
+    on, to exit non-zero at its end (:class:`hjvin.reporting.run_record.SweepStatus`)."""
+    multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     try:
-        evaluate_run(cfg)
-    finally:
-        release()
+        release = hold(run_dir(), EVALUATION)  # its own folder: no record is ever overwritten
+        try:
+            evaluate_run(cfg)
+        finally:
+            release()
+    except KeyboardInterrupt:
+        written = run_dir() / "metrics.json"
+        said = f" (recorded in {written})" if written.is_file() else ""
+        print(f"error: interrupted by SIGINT{said}", file=sys.stderr)
+        sys.exit(130)
+    except (C.ConfigError, OSError) as err:  # a bad value or file; a disk error (exit 1)
+        if not multirun:
+            print(f"error: {err}", file=sys.stderr)
+            sys.exit(2 if isinstance(err, C.ConfigError | FileNotFoundError) else 1)
+        if isinstance(err, FolderRefused):  # another's folder: nothing is written into it
+            mark_refused(run_dir(), err)
+        elif not (run_dir() / "metrics.json").exists():  # refused before it began: say why
+            RunRecord(cfg, run_dir() / "metrics.json", kind=EVALUATION).finish(err)
+        log.error("job failed: %s", err)
 
 
 def evaluate_run(cfg: DictConfig) -> None:
     """The evaluation of one training run (or checkpoint) into the job's folder."""
+    refuse_planner(overrides())
     trained, checkpoints = evaluated_run(cfg)
     keep_hydra_files(run_dir())
     cfg = evaluation_config(cfg, trained)
@@ -297,6 +338,9 @@ def evaluate_run(cfg: DictConfig) -> None:
         print(headline(record.display_rows()))
         record.finish()
         print(f"wrote {record.path}")
+    except KeyboardInterrupt as err:  # Ctrl-C: not a failure of the run or of its evaluation
+        record.finish(err, status="interrupted")
+        raise
     except BaseException as err:
         record.finish(err)
         raise
@@ -312,9 +356,47 @@ def evaluation_folder(argv: list[str]) -> str | None:
     folder = Path(run) if run else checkpoint_run(checkpoint) if checkpoint else None
     if folder is None or not folder.is_dir():
         return None  # main says what is wrong with it
-    stamp = datetime.now().strftime("%Y-%m-%d_%H-%M-%S_%f")
-    where = str(folder / "eval" / stamp).replace("\\", "\\\\").replace("'", "\\'")
-    return f"hydra.run.dir='{where}'"
+    return f"hydra.run.dir={C.hydra_quoted(str(folder / 'eval' / stamp()))}"
+
+
+def stamp() -> str:
+    """An evaluation folder's name: when it started, to the microsecond."""
+    return datetime.now().strftime("%Y-%m-%d_%H-%M-%S_%f")
+
+
+def sweep_job_folder(run, checkpoint, num) -> str:
+    """Resolver ``eval_folder``: a sweep's job folder (``hydra.sweep.subdir``), ``RUN/eval/<time>``
+    (absolute: not below the sweep's folder) for the run that ``eval.run`` or ``eval.checkpoint``
+    names; the job's number where it names none (the job then says what is wrong)."""
+    folder = Path(str(run)) if run else checkpoint_run(checkpoint) if checkpoint else None
+    if folder is None or not folder.is_dir():
+        return str(num)
+    return str((folder / "eval" / stamp()).absolute())
+
+
+if not OmegaConf.has_resolver("eval_folder"):  # cached: one folder a job, however often read
+    OmegaConf.register_new_resolver("eval_folder", sweep_job_folder, use_cache=True)
+SWEEP_SUBDIR = "hydra.sweep.subdir='${eval_folder:${eval.run},${eval.checkpoint},${hydra.job.num}}'"
+
+
+def sweep_folders(argv: list[str]) -> str | None:
+    """For a sweep (``-m``) that names no job folder of its own: the override that puts each
+    job's evaluation beside its run (:func:`sweep_job_folder`), not in the sweep's folder."""
+    if not {"-m", "--multirun"} & set(argv):
+        return None
+    if any(w.lstrip("+~").partition("=")[0] == "hydra.sweep.subdir" for w in argv):
+        return None
+    return SWEEP_SUBDIR
+
+
+def refuse_planner(words: list[str]) -> None:
+    """``planner=...`` on an evaluation's command line: one line, for the planners it evaluates
+    are the run's (its checkpoints), never the command line's."""
+    for word in words:
+        if word.lstrip("+~").partition("=")[0].partition("@")[0] == "planner":
+            raise C.ConfigError(f"{word}: an evaluation evaluates its run's planners, from their "
+                                "checkpoints; evaluate one of them with "
+                                "eval.checkpoint=RUN/<planner>/checkpoints/best.ckpt")
 
 
 def before_hydra(argv: list[str]):
@@ -323,6 +405,7 @@ def before_hydra(argv: list[str]):
     given or :func:`evaluation_folder`'s), whose writer's lock is held from here to the end."""
 
     def check(cfg: DictConfig) -> None:
+        refuse_planner(argv)
         evaluated_run(cfg)
         folder = C.argv_value(argv, "hydra.run.dir")
         if folder is not None:
@@ -332,7 +415,9 @@ def before_hydra(argv: list[str]):
 
 
 if __name__ == "__main__":
-    if (folder := evaluation_folder(sys.argv[1:])) is not None:
-        sys.argv.append(folder)
-    C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
-    main()
+    with C.interruptible():
+        for extra in (evaluation_folder(sys.argv[1:]), sweep_folders(sys.argv[1:])):
+            if extra is not None:
+                sys.argv.append(extra)
+        C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
+        main()

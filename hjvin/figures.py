@@ -57,9 +57,11 @@ def save(fig, path: Path) -> Path:
 # ---------------------------------------------------------------- the run behind figs. 3.1-4.2
 
 def planner_names(metrics: dict) -> list[str]:
-    """The planners with result rows in a run record, in its order (the expert left out)."""
-    return [m for m in dict.fromkeys(r.get("model") for r in metrics.get("results") or [])
-            if m != EXPERT]
+    """The planners with result rows in a run record, in its order (the expert left out);
+    none where its results are not a list of rows (null, a dict: a record gone wrong)."""
+    rows = metrics.get("results")
+    rows = [r for r in rows if isinstance(r, dict)] if isinstance(rows, list) else []
+    return [m for m in dict.fromkeys(r.get("model") for r in rows) if m != EXPERT]
 
 
 def run_problem(run_dir: Path) -> str | None:
@@ -465,13 +467,19 @@ def main(argv: Sequence[str] | None = None) -> int:
         return 2
     run_dir = Path(args.run) if args.run else pick_run(args.roots)
     written = []
-    if run_dir is None:
-        print(f"No run with planner checkpoints under {', '.join(args.roots)}; make one "
-              f"with `{TRAIN_HINT}`. Skipping figs. 3.1, 4.1, 4.2.")
-    else:
-        written += trajectory_figures(run_dir, out, args.data_dir)
-    written += sweep_figures(args.roots, out, args.merge)
-    written += slip_figures(args.roots, out, args.merge)
+    try:
+        if run_dir is None:
+            print(f"No run with planner checkpoints under {', '.join(args.roots)}; make one "
+                  f"with `{TRAIN_HINT}`. Skipping figs. 3.1, 4.1, 4.2.")
+        else:
+            written += trajectory_figures(run_dir, out, args.data_dir)
+        written += sweep_figures(args.roots, out, args.merge)
+        written += slip_figures(args.roots, out, args.merge)
+    except OSError as err:  # a read-only OUT, a file in its place, a full disk: one line
+        why = err.strerror or type(err).__name__
+        print(f"error: {why}: {err.filename} (the figures go to {out}; another folder: --out)",
+              file=sys.stderr)
+        return 2
     return 0 if written else 1
 
 

@@ -17,10 +17,12 @@ import lightning as L
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
+from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
+from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.fitting import (
@@ -29,6 +31,7 @@ from hjvin.imitation.fitting import (
     check_trainer,
     logger_folder,
     stage_trainer,
+    trainer_error,
     writes_tensorboard,
 )
 from hjvin.imitation.lit import PlannerModule, load_module
@@ -165,6 +168,7 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
+    module.lr_key = lr_key(spec)  # what a blow-up blames
     trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs, callbacks)
     last = out / spec.name / "checkpoints" / "last.ckpt"
     if last.exists():
@@ -174,6 +178,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None)
     except SIGTERMException:  # Lightning stops at a safe point and raises it (a SystemExit)
         raise Interrupted("SIGTERM") from None
+    except MisconfigurationException as err:  # e.g. limit_train_batches=0.001 of 2: no batch
+        raise trainer_error(cfg, err) from None
     except SystemExit:  # Lightning turns Ctrl-C into sys.exit(1), and then ignores SIGINT
         signal.signal(signal.SIGINT, signal.default_int_handler)
         raise Interrupted("SIGINT") from None
@@ -193,6 +199,14 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     return best
 
 
+def lr_key(spec: PlannerSpec) -> str:
+    """The key of the learning rate ``spec`` trains at: its own node's, else stage 2's for a
+    transfer planner, else ``optim.lr``."""
+    if "lr" in spec.optim:
+        return f"planner.{spec.name}.optim.lr"
+    return "stage2.lr" if spec.role == "transfer" else "optim.lr"
+
+
 def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
     """The evaluation splits at an ``eval.plan_sizes`` entry's grid size (the run's own when
     its data config is the run's)."""
@@ -204,8 +218,12 @@ def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
 
 
 def log_hparams(cfg: DictConfig, folder: Path, record: RunRecord) -> None:
-    """Hyperparameters with final metrics, for TensorBoard's HParams tab (``folder``/hparams)."""
+    """Hyperparameters with final metrics, for TensorBoard's HParams tab: one session a run, in
+    one event file (``folder``/hparams), with every evaluated split's metrics (hp/<planner>/
+    <split>/<metric>). The planners' own loggers write none (conf/logger/tensorboard.yaml:
+    ``default_hp_metric: false``, else each would add an ``hp_metric = -1`` session)."""
     from torch.utils.tensorboard import SummaryWriter
+    from torch.utils.tensorboard.summary import hparams
 
     flat = {}
     for key in ("seed", "name", "data.grid_size", "data.n_train", "data.batch_size", "model.k",
@@ -216,8 +234,11 @@ def log_hparams(cfg: DictConfig, folder: Path, record: RunRecord) -> None:
     metrics = {f"hp/{r['model']}/{r['split']}{setting_tag(r, own)}/{m}": r[m]
                for r in record.payload["results"] for m in HEADLINE
                if r.get(m) is not None}  # the max-reach limit has no accuracy
-    with SummaryWriter(str(folder / "hparams")) as writer:
-        writer.add_hparams(flat, metrics, run_name=".")
+    with SummaryWriter(str(folder / "hparams")) as writer:  # add_hparams would open a second
+        for summary in hparams(flat, metrics):
+            writer.file_writer.add_summary(summary)
+        for tag, value in metrics.items():
+            writer.add_scalar(tag, value)
 
 
 def setting_tag(row: dict, own: tuple) -> str:
@@ -227,10 +248,21 @@ def setting_tag(row: dict, own: tuple) -> str:
     return "" if size in (own[0], None) and k in (own[1], None) else f"/{size}x{size}_k{k}"
 
 
+def finish_failed(record: RunRecord, err: Exception) -> None:
+    """Record a failed run; where even the record cannot be written (a full disk), say so in
+    the log, and the run's own error is still the one line it ends with."""
+    try:
+        record.finish(err)
+    except OSError as failed:
+        record.written = f"no record: {failed}"
+        log.error("the failure could not be recorded in %s: %s", record.path, failed)
+
+
 def resume_command(out: Path) -> str:
-    """The command that continues this run (or sweep job) in its folder."""
-    words = [*overrides(), f"hydra.run.dir={out}"]
-    return shlex.join(["python", "-m", "hjvin.train", *words])  # quoted: no shell from a name
+    """The command that continues this run (or sweep job) in its folder: quoted for Hydra (a
+    folder with spaces, quotes or non-ASCII letters) and for the shell (no shell from a name)."""
+    words = [*overrides(), f"hydra.run.dir={C.hydra_quoted(str(out))}"]
+    return shlex.join(["python", "-m", "hjvin.train", *words])
 
 
 def run(cfg: DictConfig) -> float:
@@ -254,8 +286,12 @@ def run(cfg: DictConfig) -> float:
         dm.setup()
         checkpoints: dict[str, Path] = {}
         if cfg.stage2.vin_checkpoint is not None:  # the transfers' source, trained elsewhere
-            checkpoints |= {s.source: Path(cfg.stage2.vin_checkpoint) for s in specs
-                            if s.role == "transfer"}
+            source = Path(cfg.stage2.vin_checkpoint)
+            checkpoints |= {s.source: source for s in specs if s.role == "transfer"}
+            # by content too (run_config.json locks it): an evaluation checks it is still that file
+            record.payload["sources"] = {s.source: {"checkpoint": str(source),
+                                                    "sha256": file_sha256(source)}
+                                         for s in specs if s.role == "transfer"}
         for spec in specs:
             if spec.name in checkpoints:
                 continue
@@ -304,7 +340,7 @@ def run(cfg: DictConfig) -> float:
         if refused:
             restore_hydra_files(out)
         else:
-            record.finish(err)
+            finish_failed(record, err)
         if multirun:  # one failed job must not end the sweep; the sweep exits non-zero
             if refused:
                 mark_refused(out, err)
@@ -315,6 +351,9 @@ def run(cfg: DictConfig) -> float:
         if isinstance(err, C.ConfigError | FileNotFoundError):
             print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
+        if isinstance(err, FloatingPointError | OSError):  # a divergence, a full disk: the run's
+            print(f"error: {err}", file=sys.stderr)  # fault, not the code's; said in one line
+            sys.exit(1)
         raise
     finally:
         signal.signal(signal.SIGTERM, previous)
@@ -357,5 +396,6 @@ def before_hydra(argv: list[str]):
 
 
 if __name__ == "__main__":
-    C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
-    main()
+    with C.interruptible():
+        C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
+        main()

@@ -85,8 +85,9 @@ def test_no_training_batches_is_refused_up_front(tmp_path, capsys):
 
 
 def test_a_diverging_run_fails_with_the_reason(tmp_path, capsys):
-    with pytest.raises(FloatingPointError):
+    with pytest.raises(SystemExit) as stopped:  # one line, not a traceback (test_clean_output)
         run_in(tmp_path / "run", "optim.lr=10", "trainer.max_epochs=2")
+    assert stopped.value.code == 1
     record = json.loads((tmp_path / "run" / "metrics.json").read_text())
     assert record["status"] == "failed"
     assert "lower optim.lr" in record["error"]

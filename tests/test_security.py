@@ -64,7 +64,7 @@ def test_the_resume_command_quotes_shell_metacharacters(tmp_path, monkeypatch):
     out = tmp_path / "odd folder" / "é;$(touch Y)"
     command = train.resume_command(out)
     assert shlex.split(command)[3:] == ["+experiment=smoke", f"name=a;touch {marker};b",
-                                        "seed=1", f"hydra.run.dir={out}"]
+                                        "seed=1", f"hydra.run.dir='{out}'"]  # quoted for Hydra too
     # run it through a shell, with `python` standing for a program that only prints its words
     done = subprocess.run(["bash", "-c", "python() { printf '%s\\n' \"$@\"; }; " + command],
                           capture_output=True, text=True, cwd=tmp_path, check=True)

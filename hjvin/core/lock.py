@@ -74,11 +74,19 @@ class FolderLock:
 
     def acquire(self) -> bool:
         """Take the lock: True if this call took it, False if this process holds it already. A
-        live other holder is refused in one line; a dead one's lock is taken over."""
-        self.folder.mkdir(parents=True, exist_ok=True)
+        live other holder is refused in one line; a dead one's lock is taken over, and a folder
+        that cannot be written (read-only, a file) is refused in one line too."""
         for _ in range(3):
-            if self._create():
-                return True
+            try:
+                self.folder.mkdir(parents=True, exist_ok=True)
+                if self._create():
+                    return True
+            except OSError as err:
+                why = err.strerror or type(err).__name__
+                if isinstance(err, FileExistsError) or self.folder.is_file():
+                    why = "a file, not a folder"
+                raise FolderRefused(f"hydra.run.dir={str(self.folder)!r}: cannot be written "
+                                    f"({why}); use another folder") from None
             if self.mine():
                 return False
             held = self.holder()

@@ -12,7 +12,9 @@ a logger's ``save_dir`` (the run folder) and ``version`` (the planner's name), a
 from __future__ import annotations
 
 import inspect
+import io
 import logging
+import re
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
@@ -20,6 +22,9 @@ from pathlib import Path
 
 import hydra
 import lightning as L
+import torch
+from lightning.fabric.plugins.io.checkpoint_io import CheckpointIO
+from lightning.fabric.plugins.io.torch_io import TorchCheckpointIO
 from lightning.fabric.utilities.exceptions import MisconfigurationException
 from lightning.pytorch.accelerators import CUDAAccelerator, MPSAccelerator
 from lightning.pytorch.callbacks import ModelCheckpoint
@@ -27,6 +32,7 @@ from lightning.pytorch.loggers import Logger, TensorBoardLogger
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
+from hjvin.core.atomic import atomic_path
 from hjvin.core.errors import ConfigError
 
 OWN_TRAINER_KEYS = ("num_threads",)  # trainer.* keys hjvin reads itself, not Trainer arguments
@@ -129,7 +135,35 @@ def check_node(node, key: str, per_planner: Sequence[str], skip: Sequence[str] =
     return cls
 
 
+def trainer_error(cfg: DictConfig, err: Exception) -> ConfigError:
+    """What the Trainer refuses once it sees the data (``trainer.limit_train_batches=0.001``
+    of 2 batches is none) as a one-line ConfigError naming the ``trainer.*`` key it mentions."""
+    text = first_line(err)
+    keys = [k for k in cfg.trainer if k not in OWN_TRAINER_KEYS and re.search(rf"\b{k}\b", text)]
+    where = f"trainer.{keys[0]}={OmegaConf.select(cfg, f'trainer.{keys[0]}')!r}" if keys else "trainer"
+    return ConfigError(f"{where}: {text}")
+
+
 # ---------------------------------------------------------------- building
+
+
+def write_bytes(path: Path, data: bytes) -> None:
+    path.write_bytes(data)
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Checkpoints written whole or not at all: serialised in memory, written to a temporary
+    file beside the target and renamed into place (:func:`hjvin.core.atomic.atomic_path`). A
+    full disk then leaves the last whole ``last.ckpt`` (or none), never a truncated one that a
+    resume would take up; Lightning's own writer writes the target in place."""
+
+    def save_checkpoint(self, checkpoint: dict, path, storage_options=None) -> None:
+        if storage_options is not None:
+            raise TypeError(f"{type(self).__name__} takes no storage_options")
+        buffer = io.BytesIO()
+        torch.save(checkpoint, buffer)
+        with atomic_path(path) as tmp:
+            write_bytes(tmp, buffer.getbuffer())
 
 # Lightning's INFO lines (GPU/TPU available, its cloud tips, "limit_*_batches=1.0 was
 # configured ...", "Trainer.fit stopped") say nothing about the run; its warnings stay.
@@ -153,11 +187,15 @@ def stage_trainer(cfg: DictConfig, out: Path, planner: str, max_epochs: int,
     callbacks = stage_callbacks(cfg, out / planner / "checkpoints")
     args = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items()
             if k not in OWN_TRAINER_KEYS}
+    plugins = hydra.utils.instantiate(args.pop("plugins", None) or [], _convert_="all")
+    plugins = plugins if isinstance(plugins, list) else [plugins]
+    if not any(isinstance(p, CheckpointIO) for p in plugins):  # the node's own, where it has one
+        plugins.append(AtomicCheckpointIO())
     make = hydra.utils.instantiate(args, _partial_=True, _convert_="all")
     try:
         trainer = make(max_epochs=max_epochs, default_root_dir=str(out / planner),
                        enable_progress_bar=progress_bar(cfg), logger=stage_logger(cfg, out, planner),
-                       callbacks=[*callbacks.values(), *extra])
+                       callbacks=[*callbacks.values(), *extra], plugins=plugins)
     except MisconfigurationException as err:  # e.g. more devices than the machine has
         raise ConfigError(f"trainer: {first_line(err)}") from None
     return trainer, callbacks.get(BEST)

@@ -3,8 +3,10 @@ expert's actions), with per-epoch rollouts on the validation maps under the data
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -12,6 +14,8 @@ from typing import Any
 import lightning as L
 import torch
 import torch.nn.functional as F
+from lightning.pytorch.callbacks import TQDMProgressBar
+from tqdm import tqdm
 
 from hjvin.core.errors import ConfigError
 from hjvin.imitation.batches import MapBatch
@@ -40,6 +44,7 @@ class PlannerModule(L.LightningModule):
         self.display = display or name
         self.eval_cfg = eval
         self.first_loss: float | None = None  # the blow-up reference; kept in checkpoints
+        self.lr_key = "optim.lr"  # the learning rate's config key, that a blow-up names
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["first_loss"] = self.first_loss
@@ -66,7 +71,7 @@ class PlannerModule(L.LightningModule):
                     f"blew up to {loss.item():.3g} (over {BLOW_UP:.0f}x its first value)")
             raise FloatingPointError(
                 f"{self.display}: {stage} loss {what} at step {self.global_step} (epoch "
-                f"{self.current_epoch + 1}); lower optim.lr (or model.k) or check the data"
+                f"{self.current_epoch + 1}); lower {self.lr_key} (or model.k) or check the data"
             )
         acc = (logits.argmax(1) == batch.actions).float().mean()
         n = len(batch)
@@ -152,8 +157,19 @@ class EpochSummary(L.Callback):
         keys = ("train/loss", "val/acc", "val/success_rate", "val/violation_rate",
                 *sorted(k for k in m if k.startswith(("monitor/", "margin/"))))
         shown = " ".join(f"{k}={float(m[k]):.4f}" for k in keys if k in m)
-        log.info("%s epoch %d/%d: %s (%.1f s)", self.display, trainer.current_epoch + 1,
-                 trainer.max_epochs, shown, time.perf_counter() - self.started)
+        with bar_aside(trainer):
+            log.info("%s epoch %d/%d: %s (%.1f s)", self.display, trainer.current_epoch + 1,
+                     trainer.max_epochs, shown, time.perf_counter() - self.started)
+
+
+def bar_aside(trainer: L.Trainer):
+    """Where the trainer draws a progress bar (tqdm's, on a terminal): a context in which the
+    bars are cleared, so that a line written to the terminal starts a line of its own, and
+    drawn again below it after; elsewhere nothing."""
+    bar = getattr(trainer, "progress_bar_callback", None)
+    if isinstance(bar, TQDMProgressBar) and bar.is_enabled:
+        return tqdm.external_write_mode(file=sys.stderr)
+    return contextlib.nullcontext()
 
 
 def load_module(path, key: str = "eval.checkpoint") -> PlannerModule:

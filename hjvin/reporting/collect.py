@@ -405,7 +405,7 @@ def _read_run(path: Path) -> dict:
     if labels == DEFAULT_LABELS:
         flat.pop("data.expert_slip", None)
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
-    results, dropped = _check_rows([_with_marks(r, config) for r in record["results"]])
+    results, dropped = _check_rows([_with_marks(r, config) for r in record.get("results") or []])
     planners = record.get("planners") or {}
     return {
         "planners": {str(k): str(v) for k, v in planners.items()},

@@ -109,10 +109,14 @@ def keep_hydra_files(folder: str | Path) -> None:
 
 
 def restore_hydra_files(folder: str | Path) -> None:
-    """Put back the ``.hydra/`` files of the folder's last accepted start, where it kept them."""
+    """Put back the ``.hydra/`` files of the folder's last accepted start, where it kept them
+    (as far as the folder can be written: a refusal must still end in its own one line)."""
     kept = Path(folder) / ACCEPTED
     for file in kept.glob("*.yaml") if kept.is_dir() else ():
-        shutil.copy2(file, Path(folder) / ".hydra" / file.name)
+        try:
+            shutil.copy2(file, Path(folder) / ".hydra" / file.name)
+        except OSError:
+            return
 
 
 @dataclass(frozen=True)
