@@ -284,11 +284,20 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     return tables
 
 
+def _without_name(label: str) -> str:
+    """A group label without its ``name=...`` part (the experiment's name when nothing is left)."""
+    parts = [p for p in str(label).split(", ") if not p.startswith("name=")]
+    return ", ".join(parts) or "all"
+
+
 def per_seed_table(rows: pd.DataFrame, notes: list[str]) -> Table:
     """Every seed of each group of several seeds (hjvin/reporting/per_seed.py): success /
     violations per planner and split, the mean and the worst seed, the stage-2 transfer, and
     the seeds where HJ-VIN's success is below its VIN's."""
     shown, numbers, below = [], [], []
+    # runs merged from folders of other names (tables --merge) are one group if nothing else
+    # differs: a name labels a run, it does not change what was trained
+    rows = rows.assign(label=rows["label"].map(_without_name))
     labels = [lab for lab, g in rows.groupby("label", sort=True) if g["seed"].nunique() > 1]
     for lab in labels:
         cells, plain, own_notes = per_seed(rows[rows["label"] == lab])

@@ -294,7 +294,8 @@ def test_an_old_record_and_a_new_one_of_the_same_run_give_the_same_tables(tmp_pa
             (tmp_path / kind / str(seed) / "metrics.json").write_text(
                 json.dumps(as_older(new, ancient)))
     want = built(tmp_path / "new")
-    assert set(want) == {"table_4_1", "table_4_2"} and set(want["table_4_1"].numbers["n"]) == {2}
+    assert set(want) == {"table_4_1", "table_4_2", "per_seed"}
+    assert set(want["table_4_1"].numbers["n"]) == {2}
     assert_same_tables(tmp_path / "old", want)
     assert_same_tables(tmp_path / "ancient", want)
     # and side by side they are one configuration: seed 0 new, seed 1 ancient, averaged together

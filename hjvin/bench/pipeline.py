@@ -272,14 +272,16 @@ def bench_slip(args: argparse.Namespace) -> None:
         print(f"{'max-reach limit (exact)':<36}{slip:>6g}{median * 1000:>11.0f}"
               f"{m['success_rate']:>9.3f}{m['violation_rate']:>10.3f}  <= 10000 ms "
               f"{'ok' if median <= 10 else 'OVER'}")
-    times = []
-    for _ in range(args.repeats):
-        begin = time.perf_counter()
-        shielded_policy(VIN(20), data, guard, "robust")
-        times.append(time.perf_counter() - begin - forward)
-    median = statistics.median(times)
-    print(f"{'robust filter (less one forward pass)':<36}{'':>6}{median * 1000:>11.0f}"
-          f"{'':>9}{'':>10}  <= 10000 ms {'ok' if median <= 10 else 'OVER'}")
+    for kind, slip in (("robust", None), ("risk", 0.1)):  # risk: its moves read the world's slip
+        times = []
+        for _ in range(args.repeats):
+            begin = time.perf_counter()
+            shielded_policy(VIN(20), data, guard, kind, world_slip=slip)
+            times.append(time.perf_counter() - begin - forward)
+        median = statistics.median(times)
+        name = f"{kind} filter (less one forward pass)"
+        print(f"{name:<36}{'' if slip is None else slip:>6}{median * 1000:>11.0f}"
+              f"{'':>9}{'':>10}  <= 10000 ms {'ok' if median <= 10 else 'OVER'}")
 
 
 def recipe_run(maps: int, lr: float, opt_name: str, epochs: int, budget_s: float,

@@ -93,7 +93,8 @@ def per_seed(rows: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame, list[str]]
         shown.append(line(str(numbers["seed"][i]), lambda col, _end, i=i: col[i]))
     shown.append(line("mean", lambda col, _end: col.mean()))
     shown.append(line("worst", lambda col, end: col.min() if end == "min" else col.max()))
-    return pd.DataFrame(shown), numbers, below_vin(numbers)
+    # the CSV names runs by seed: the same runs in another folder give the same table
+    return pd.DataFrame(shown), numbers.drop(columns="run_dir"), below_vin(numbers)
 
 
 def below_vin(numbers: pd.DataFrame) -> list[str]:
