@@ -79,16 +79,21 @@ def test_compiled_loop_float32_and_no_grad(cls, kw):
         torch.testing.assert_close(net.plan(x)["q"], q1)
 
 
-@pytest.mark.parametrize("kind", ["safety", "reach_avoid"])
-def test_compiled_loop_gradients_against_finite_differences(kind):
-    torch.manual_seed(1)
-    b, c, h, w, k = 2, 4, 4, 5, 5
+def loop_inputs(seed: int, b: int, c: int, h: int, w: int, pad: list[float]) -> tuple:
+    """Random float64 inputs of the fused loop, each requiring grad: (r, qw, kernel, l, g, pad)."""
+    torch.manual_seed(seed)
     r = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
     qw = (0.5 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
     kernel = (0.3 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
     l = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
     g = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
-    pad = torch.tensor([-2.0, -3.0], dtype=torch.float64, requires_grad=True)
+    return r, qw, kernel, l, g, torch.tensor(pad, dtype=torch.float64, requires_grad=True)
+
+
+@pytest.mark.parametrize("kind", ["safety", "reach_avoid"])
+def test_compiled_loop_gradients_against_finite_differences(kind):
+    b, c, h, w, k = 2, 4, 4, 5, 5
+    r, qw, kernel, l, g, pad = loop_inputs(1, b, c, h, w, [-2.0, -3.0])
     code = vi_loop.BACKUPS[kind]
 
     def f(r, qw, kernel, l, g, pad):

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
-from test_vi_loop import images, net_of, run
+from test_vi_loop import images, loop_inputs, net_of, run
 
 from hjvin.planners import vi_loop
 from hjvin.planners.networks import HJVIN, VIN
@@ -99,14 +99,8 @@ def test_one_map_on_two_threads(backup):
 def test_gradcheck_on_three_uneven_chunks():
     """The hand-written backward against finite differences with 3 threads on 4 maps (chunks of
     1, 1 and 2), so that two chunks sum their weight gradients into private arrays."""
-    torch.manual_seed(3)
     b, c, h, w, k = 4, 3, 3, 4, 4
-    r = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
-    qw = (0.5 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
-    kernel = (0.3 * torch.randn(c, 9, dtype=torch.float64)).requires_grad_()
-    l = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
-    g = torch.randn(b, h * w, dtype=torch.float64, requires_grad=True)
-    pad = torch.tensor([-2.0, -3.0, 0.5, -1.0], dtype=torch.float64, requires_grad=True)
+    r, qw, kernel, l, g, pad = loop_inputs(3, b, c, h, w, [-2.0, -3.0, 0.5, -1.0])
     code = vi_loop.BACKUPS["reach_avoid"]
 
     def f(r, qw, kernel, l, g, pad):
