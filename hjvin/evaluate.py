@@ -112,7 +112,9 @@ def ran_config(cfg: DictConfig, modules, k: int | None = None,
             elif OmegaConf.select(cfg, key) != own[arg]:
                 log.warning("%s=%s ignored: the checkpoint's network has %s=%r; recorded as that",
                             key, typed[key], arg, own[arg])
-        model |= own
+        # the first planner with a key records it, as the run's own model node has it (a
+        # robust HJ-VIN after HJ-VIN says its backup in planner.rhjvin.net, not model.backup)
+        model |= {arg: v for arg, v in own.items() if arg not in model}
         planners[name] = {"display": module.display, "role": "checkpoint", "net": net,
                           "checkpoint": path, "trained_k": trained_k}
     cfg.model = model  # only what the networks that ran have, as they ran
