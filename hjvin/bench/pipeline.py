@@ -385,7 +385,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="recipe: maps:lr:optimizer[:seed[:clip[:w_init[:reward_init]]]],...")
     sub = parser.add_subparsers(dest="which", required=True)
     for name, fn in BENCHES.items():
-        sub.add_parser(name, help=(fn.__doc__ or "").splitlines()[0])
+        sub.add_parser(name, help=(fn.__doc__ or "").splitlines()[0].replace("%", "%%"))
     sub.add_parser("all", help="every benchmark above but recipe, in turn")
     args = parser.parse_args(argv)
     quick = [name for name in BENCHES if name != "recipe"]  # recipe trains for minutes
