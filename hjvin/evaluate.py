@@ -87,7 +87,7 @@ def asked_k(cfg: DictConfig, modules) -> int | None:
 
 
 def ran_config(cfg: DictConfig, modules, k: int | None = None,
-               checkpoints: list[str] | None = None) -> DictConfig:
+               checkpoints: list[str] | None = None, run_model: dict | None = None) -> DictConfig:
     """The config to record: the evaluation data's, with the planners and the ``model.*`` keys
     of the checkpoints that ran, not the command line's, and ``k`` (when given) as the K they
     planned with. A ``model.*`` or planner override that a checkpoint contradicts is said in
@@ -117,9 +117,21 @@ def ran_config(cfg: DictConfig, modules, k: int | None = None,
         model |= {arg: v for arg, v in own.items() if arg not in model}
         planners[name] = {"display": module.display, "role": "checkpoint", "net": net,
                           "checkpoint": path, "trained_k": trained_k}
-    cfg.model = model  # only what the networks that ran have, as they ran
+    # what the networks that ran have, as they ran; with a training run's ``run_model``
+    # (:func:`training_only`) its keys that no network takes too, so that an evaluation's
+    # record groups with its run's in the tables
+    kept = {key: v for key, v in (run_model or {}).items() if key not in model}
+    cfg.model = kept | model
     cfg.planner = planners
     return cfg
+
+
+def training_only(config: dict) -> dict:
+    """The ``model.*`` keys of a training run's ``config`` that no planner's network takes
+    (model.calibration, model.transfer_vi: how stage 2 began, not what any network is)."""
+    nets = [set((p or {}).get("net") or {}) for p in (config.get("planner") or {}).values()]
+    return {k: v for k, v in (config.get("model") or {}).items()
+            if not any(k in net for net in nets)}
 
 
 def run_checkpoints(run: str | Path, record: dict | None = None) -> list[str]:
@@ -323,8 +335,9 @@ def evaluate_run(cfg: DictConfig) -> None:
     cfg = evaluation_config(cfg, trained)
     modules = [load_module(path) for path in checkpoints]
     k = asked_k(cfg, modules)
-    record = RunRecord(ran_config(cfg, modules, k, checkpoints), run_dir() / "metrics.json",
-                       kind=EVALUATION)
+    run_model = training_only((getattr(trained, "config", None) or {}))
+    record = RunRecord(ran_config(cfg, modules, k, checkpoints, run_model),
+                       run_dir() / "metrics.json", kind=EVALUATION)
     record.payload["evaluated"] = provenance(trained, cfg, checkpoints)
     if not trained.finished:
         log.warning("evaluating an unfinished run (status %s): eval.allow_unfinished=true",

@@ -68,6 +68,9 @@ def test_eval_run_alone_reproduces_the_runs_table_beside_the_run(run):
     assert ev["status"] == "ok" and ev["kind"] == "evaluation"
     assert ev["results"] == record["results"]  # every row, to the last digit
     assert (ev["seed"], ev["experiment"]) == (record["seed"], "smoke")
+    # the same model node as the training record's, its training-only keys included, so that
+    # the tables put the evaluation in its run's group (da7b257 left model.calibration out)
+    assert ev["config"]["model"] == record["config"]["model"]
     assert ev["evaluated"] == {"run": str(out), "run_status": "ok", "unfinished": False,
                                "checkpoints": [str(out / p / "checkpoints" / "best.ckpt")
                                                for p in ("vin", "hjvin")],
