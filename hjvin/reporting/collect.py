@@ -68,6 +68,11 @@ RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "preset", "seed", "fi
 # The keys a family's groups may differ in: a Dijkstra-trained sweep and a max_reach-trained
 # one of the same setting (under different names, tabulated with --merge) are one family.
 FAMILY_FREE = ("name", "data.expert", "data.expert_slip")
+# ... and provenance: an evaluation's record says which run and checkpoints it read, and holds
+# each planner as it ran (its net; role=checkpoint), where its training run's holds how it was
+# trained (role, source, transfer.*): the same networks either way, so only planner.*.net.*
+# counts
+PROVENANCE_FREE = ("paths", "eval.run", "eval.checkpoint", "eval.allow_unfinished")
 # `native`: the row ran at its run's own data.grid_size and model.k; `own_slip`: under its run's
 # own eval.slip (not one of eval.slips)
 RESULT_COLUMNS = ("model", "display", "rank", "split", *SETTING, "slip", "native", "own_slip",
@@ -433,6 +438,8 @@ def same_family(a: dict, b: dict) -> bool:
             continue
         if key.startswith("planner.") and key.split(".")[1] not in both:
             continue
+        if key.startswith("planner.") and ".net." not in key or has_prefix(key, PROVENANCE_FREE):
+            continue  # how a planner came to the run (trained here or a checkpoint evaluated)
         if a.get(key, "null") != b.get(key, "null"):
             return False
     return True
