@@ -112,7 +112,19 @@ def test_sweep_presets_are_found():
 
 
 @pytest.mark.parametrize("experiment", SWEEPS)
+def test_every_sweep_value_composes_and_validates(experiment):
+    """Every value of every sweep axis, in as many jobs as the longest axis has values (job i
+    takes each axis' value i, cycling): the fast suite's share of the product below."""
+    check_sweep(experiment, every_combination=False)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("experiment", SWEEPS)
 def test_every_sweep_combination_composes_and_validates(experiment):
+    check_sweep(experiment, every_combination=True)
+
+
+def check_sweep(experiment: str, every_combination: bool) -> None:
     parser = OverridesParser.create()
     axes = []
     for key, value in sweep_params(experiment).items():
@@ -126,6 +138,9 @@ def test_every_sweep_combination_composes_and_validates(experiment):
     assert axes, experiment
     combinations = list(itertools.product(*axes))
     assert len(combinations) == functools.reduce(lambda n, a: n * len(a), axes, 1)
+    if not every_combination:
+        combinations = [tuple(axis[i % len(axis)] for axis in axes)
+                        for i in range(max(len(axis) for axis in axes))]
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         for combo in combinations:
             overrides = [f"{key}={s}" for key, s, _ in combo]
