@@ -143,11 +143,15 @@ def safe_moves(value: torch.Tensor, corner_cutting: bool = True,
     return allowed
 
 
-def move_risk(value: torch.Tensor, corner_cutting: bool, slip: float) -> torch.Tensor:
+def move_risk(value: torch.Tensor, corner_cutting: bool, slip: float,
+              blocked: torch.Tensor | None = None) -> torch.Tensor:
     """``B x A x H x W``: the probability that action a, executed under slip ``slip`` (the
     world's model, :meth:`World.outcome_table`), makes a move onto a cell where ``value``
-    (``B x 1 x H x W``) is negative, off the grid, or (without corner cutting) past one."""
-    blocked = blocked_moves(value[:, 0] < 0, corner_cutting).to(value.dtype)
+    (``B x 1 x H x W``) is negative, off the grid, or (without corner cutting) past one
+    (``blocked``: those moves, :func:`blocked_moves`, when the caller has them)."""
+    if blocked is None:
+        blocked = blocked_moves(value[:, 0] < 0, corner_cutting)
+    blocked = blocked.to(value.dtype)
     table = World().outcome_table(slip)
     moves = torch.as_tensor(table.moves, device=value.device)  # A x K
     probs = torch.as_tensor(table.probs, dtype=value.dtype, device=value.device)  # K
@@ -160,11 +164,13 @@ def _landing(d: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def goal_costs(value: torch.Tensor, goal: torch.Tensor, corner_cutting: bool) -> torch.Tensor:
+def goal_costs(value: torch.Tensor, goal: torch.Tensor, corner_cutting: bool,
+               blocked: torch.Tensor | None = None) -> torch.Tensor:
     """``B x H x W``: the cost of the cheapest path to the goal (``goal``: ``B x H x W`` bool)
     over the cells where ``value`` >= 0, with the world's move costs and corner rule (inf where
     there is none): Bellman-Ford sweeps until nothing changes, at most H * W of them."""
-    blocked = blocked_moves(value[:, 0] < 0, corner_cutting)
+    if blocked is None:
+        blocked = blocked_moves(value[:, 0] < 0, corner_cutting)
     cost = torch.as_tensor(World().costs, dtype=torch.float32, device=value.device).view(1, -1, 1, 1)
     inf = float("inf")
     d = torch.where(goal, 0.0, inf).float()
@@ -182,9 +188,10 @@ def least_risk_moves(value: torch.Tensor, goal: torch.Tensor, corner_cutting: bo
                      slip: float) -> torch.Tensor:
     """``B x A x H x W`` bool: the ``risk`` filter's moves, those that land nearer the goal on
     the safe map (:func:`goal_costs`) and, among them, of least :func:`move_risk`."""
-    d = goal_costs(value, goal, corner_cutting)
-    progress = (_landing(d) < d[:, None] - 1e-6) & ~blocked_moves(value[:, 0] < 0, corner_cutting)
-    risk = torch.where(progress, move_risk(value, corner_cutting, slip), float("inf"))
+    blocked = blocked_moves(value[:, 0] < 0, corner_cutting)  # once, for all three
+    d = goal_costs(value, goal, corner_cutting, blocked)
+    progress = (_landing(d) < d[:, None] - 1e-6) & ~blocked
+    risk = torch.where(progress, move_risk(value, corner_cutting, slip, blocked), float("inf"))
     return progress & (risk <= risk.amin(1, keepdim=True) + RISK_TIE)
 
 
