@@ -1,6 +1,8 @@
 """The compiled value-iteration loop (hjvin/planners/vi_loop.py) against the plain autograd loop, which
-tests/test_modules.py checks against tabular value iteration and the tabular HJ backups."""
+tests/test_modules.py checks against tabular value iteration and the tabular HJ backups. Every
+test runs with each of the two compiled forwards (row by row and cell by cell)."""
 
+import numpy as np
 import pytest
 import torch
 import torch.nn.functional as F
@@ -17,6 +19,13 @@ CASES = [
     (HJVIN, {"failure_padding": False}),
     (HJVIN, {"backup": "reach_avoid"}),
 ]
+
+
+@pytest.fixture(autouse=True, params=["rows", "cells"])
+def forward_kind(request, monkeypatch):
+    """The row-by-row forward on every width, or the cell-by-cell one on every width."""
+    monkeypatch.setattr(vi_loop, "ROW_WIDTH", 0 if request.param == "rows" else 10**9)
+    return request.param
 
 
 def images(n: int, h: int, w: int, seed: int = 0) -> torch.Tensor:
@@ -131,3 +140,28 @@ def test_reward_conv_equals_conv2d(dtype):
     tol = {"rtol": 1e-5, "atol": 1e-5} if dtype == torch.float32 else {}
     for ours, reference in zip(*grads, strict=True):
         torch.testing.assert_close(ours, reference, **tol)
+
+
+@pytest.mark.parametrize("dtype", [np.float64, np.float32])
+def test_row_and_cell_forwards_agree_bitwise(dtype):
+    """The two forwards add the same taps in the same order: the same floats, ties (the shift
+    kernel's exact ties, and a coarse grid of values) broken towards the same channel."""
+    b, c, h, w, k = 3, 6, 7, 23, 9
+    rng = np.random.default_rng(0)
+    reward = np.round(rng.normal(size=(b, h * w)), 1).astype(dtype)
+    qw = np.round(rng.normal(size=(c, 9)), 1).astype(dtype)
+    kern = np.zeros((c, 9), dtype)
+    kern[np.arange(c), np.arange(c) % 9] = 1.0  # shifts: many exact ties in the channel max
+    l, g = (rng.normal(size=(b, h * w)).astype(dtype) for _ in range(2))
+    pad = np.array([0.0, -1.0, -2.5], dtype)
+    for kind in vi_loop.BACKUPS.values():
+        outs = []
+        for forward in (vi_loop._forward, vi_loop._forward_cells):
+            out = (np.zeros((k, b, h * w), dtype), np.zeros((k, b, h * w), dtype),
+                   np.zeros((k, b, h * w), np.uint8), np.zeros((b, c, h * w), dtype),
+                   np.zeros((b, h * w), dtype))
+            forward(reward, qw, kern, l, g, pad, 0.7, kind, h, w, k, *out, True)
+            outs.append(out)
+        for x, y in zip(*outs, strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert len(np.unique(outs[0][2])) > 1  # the max did pick different channels

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 import torch.nn.functional as F
 from lightning.pytorch.callbacks import TQDMProgressBar
@@ -45,6 +46,7 @@ class PlannerModule(L.LightningModule):
         self.eval_cfg = eval
         self.first_loss: float | None = None  # the blow-up reference; kept in checkpoints
         self.lr_key = "optim.lr"  # the learning rate's config key, that a blow-up names
+        self.val_policy: dict[int, Any] = {}  # this validation's greedy policy, map by map
 
     def on_save_checkpoint(self, checkpoint: dict) -> None:
         checkpoint["first_loss"] = self.first_loss
@@ -57,11 +59,21 @@ class PlannerModule(L.LightningModule):
         if schedule is not None:
             schedule(self.global_step)
 
-    def step(self, batch: MapBatch, stage: str) -> torch.Tensor:
+    def logits(self, batch: MapBatch, stage: str) -> torch.Tensor:
+        """The planner's logits at the batch's labelled states. In validation, from the same
+        plan, the greedy policy of the batch's maps is kept for the epoch's rollouts: one value
+        iteration a map instead of two (at 64x64 that second pass was 4 s an epoch)."""
         if getattr(self.net, "shield", "none") != "none":  # HJ-VIN's own filter: the label kept
-            logits = self.net(batch.images, batch.map_index, batch.rows, batch.cols, batch.actions)
-        else:
-            logits = self.net(batch.images, batch.map_index, batch.rows, batch.cols)
+            return self.net(batch.images, batch.map_index, batch.rows, batch.cols, batch.actions)
+        if stage != "val" or not hasattr(self.net, "logits_everywhere"):
+            return self.net(batch.images, batch.map_index, batch.rows, batch.cols)
+        plan = self.net.plan(batch.images)
+        policy = self.net.logits_everywhere(plan).argmax(1).cpu().numpy()
+        self.val_policy.update(zip(batch.maps.tolist(), policy, strict=True))
+        return self.net.logits_at(plan, batch.map_index, batch.rows, batch.cols)
+
+    def step(self, batch: MapBatch, stage: str) -> torch.Tensor:
+        logits = self.logits(batch, stage)
         loss = F.cross_entropy(logits, batch.actions)
         if stage == "train" and self.first_loss is None:
             self.first_loss = loss.item()
@@ -83,8 +95,19 @@ class PlannerModule(L.LightningModule):
     def training_step(self, batch: MapBatch, batch_idx: int) -> torch.Tensor:
         return self.step(batch, "train")
 
+    def on_validation_epoch_start(self) -> None:
+        self.val_policy = {}
+
     def validation_step(self, batch: MapBatch, batch_idx: int) -> None:
         self.step(batch, "val")
+
+    def greedy(self, data, split: str):
+        """The greedy policy on a split's maps: the validation steps' where they planned every
+        map of it (not under limit_val_batches, nor on one DDP rank's share), else planned here."""
+        n = data[split].n_maps
+        if split == "val" and len(self.val_policy) == n and n:
+            return np.stack([self.val_policy[i] for i in range(n)])
+        return greedy_policy(self.net, data[split])
 
     def on_validation_epoch_end(self) -> None:
         if self.trainer.sanity_checking or self.trainer.datamodule is None:
@@ -92,7 +115,7 @@ class PlannerModule(L.LightningModule):
         data = self.trainer.datamodule.data
 
         def rollouts(split: str) -> dict:  # judged by the split's own World
-            return evaluate_policy(greedy_policy(self.net, data[split]), data[split],
+            return evaluate_policy(self.greedy(data, split), data[split],
                                    self.eval_cfg["horizon_factor"])
 
         m = rollouts("val")

@@ -119,14 +119,23 @@ class GPPN(nn.Module):
         hidden = self.hidden(images)
         return {"logits": self.policy(hidden), "hidden": hidden}
 
+    def logits_at(self, plan: dict, map_index: torch.Tensor, rows: torch.Tensor,
+                  cols: torch.Tensor) -> torch.Tensor:
+        """The 1x1 policy conv at S states of a :meth:`plan`: ``S x 8``."""
+        return F.linear(plan["hidden"][map_index, :, rows, cols], self.policy.weight.flatten(1))
+
+    def logits_everywhere(self, plan: dict) -> torch.Tensor:
+        """A :meth:`plan`'s logits at every cell, ``B x 8 x H x W``."""
+        return plan["logits"]
+
     def forward(
         self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor
     ) -> torch.Tensor:
         """Action logits ``S x 8`` at S states; state s lies on map ``map_index[s]`` at
         (``rows[s]``, ``cols[s]``), all int64 of length S."""
-        hidden = self.hidden(images)
         # the 1x1 policy conv at the S labelled cells only, not at all B * H * W
-        return F.linear(hidden[map_index, :, rows, cols], self.policy.weight.flatten(1))
+        hidden = self.hidden(images)
+        return self.logits_at({"hidden": hidden}, map_index, rows, cols)
 
     def policy_logits(self, images: torch.Tensor) -> torch.Tensor:
         """Action logits at every cell, ``B x 8 x H x W``: the greedy policy of a whole map."""

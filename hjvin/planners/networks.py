@@ -283,17 +283,24 @@ class Planner(nn.Module):
         q, v = self.vi(reward, self.k, margins)
         return {"q": q, "value": v, "reward": reward, **margins}
 
+    def logits_at(self, plan: dict, map_index: torch.Tensor, rows: torch.Tensor,
+                  cols: torch.Tensor) -> torch.Tensor:
+        """The head on a :meth:`plan`'s Q at S states only: ``S x 8``."""
+        return self.fc(plan["q"][map_index, :, rows, cols])
+
+    def logits_everywhere(self, plan: dict) -> torch.Tensor:
+        """The head on a :meth:`plan`'s Q at every cell: ``B x 8 x H x W``."""
+        return torch.einsum("bchw,ac->bahw", plan["q"], self.fc.weight)
+
     def forward(
         self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor, cols: torch.Tensor
     ) -> torch.Tensor:
         """Action logits ``S x 8`` at S states; state s lies on map ``map_index[s]``."""
-        q = self.plan(images)["q"]
-        return self.fc(q[map_index, :, rows, cols])
+        return self.logits_at(self.plan(images), map_index, rows, cols)
 
     def policy_logits(self, images: torch.Tensor) -> torch.Tensor:
         """Action logits at every cell, ``B x 8 x H x W``: the greedy policy of a whole map."""
-        q = self.plan(images)["q"]
-        return torch.einsum("bchw,ac->bahw", q, self.fc.weight)
+        return self.logits_everywhere(self.plan(images))
 
 
 class VIN(Planner):

@@ -195,7 +195,81 @@ def _conv(q, kern, padded, h, w):
 def _forward(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out,
              save):
     """conv(R, q), the K iterations and the last Q, map by map (shapes in
-    :class:`FusedValueIteration`)."""
+    :class:`FusedValueIteration`).
+
+    Row by row: a row's Q (all channels, a few KB) is built, maxed and backed up while it sits
+    in the L1 cache, instead of the whole map's Q being written and read back each iteration;
+    the channel max is a select over the whole row, not a branch per cell, so it vectorises.
+    The taps are added in :func:`_conv`'s order, so the floats are the same. The loops stay in
+    this one function: the scratch rows are its own arrays, so the compiler knows they alias
+    nothing and vectorises them (the same loops as helper functions ran 1.3x slower)."""
+    n_maps, hw = reward.shape
+    n_ch = kern.shape[0]
+    padded = np.empty((h + 2, w + 2), reward.dtype)
+    rq = np.empty((n_ch, hw), reward.dtype)
+    row = np.empty((n_ch, w), reward.dtype)  # Q_i of one row, every channel
+    best = np.empty(w, reward.dtype)
+    first = np.empty(w, reward.dtype)  # a channel number, as a float: the select vectorises
+    v = np.empty(hw, reward.dtype)
+    for b in range(n_maps):
+        rq[:, :] = 0.0
+        _fill_padded(padded, reward[b], 0.0, h, w)
+        _conv(rq, qw, padded, h, w)
+        for i in range(k + 1):
+            if i:  # V_{i-1} is read through the padded copy: v itself is overwritten below
+                _fill_padded(padded, v, pad[b], h, w)
+            for r in range(h):
+                base = r * w
+                for ch in range(n_ch):  # Q_i[c, s] = rq[c, s] + sum_t w[c, t] V_{i-1}[s + t]
+                    if i == 0:  # Q_0 = rq (V_{-1} = 0)
+                        for c in range(w):
+                            row[ch, c] = rq[ch, base + c]
+                        continue
+                    k0, k1, k2 = kern[ch, 0], kern[ch, 1], kern[ch, 2]
+                    k3, k4, k5 = kern[ch, 3], kern[ch, 4], kern[ch, 5]
+                    k6, k7, k8 = kern[ch, 6], kern[ch, 7], kern[ch, 8]
+                    for c in range(w):
+                        acc = rq[ch, base + c]
+                        acc += k0 * padded[r, c]
+                        acc += k1 * padded[r, c + 1]
+                        acc += k2 * padded[r, c + 2]
+                        acc += k3 * padded[r + 1, c]
+                        acc += k4 * padded[r + 1, c + 1]
+                        acc += k5 * padded[r + 1, c + 2]
+                        acc += k6 * padded[r + 2, c]
+                        acc += k7 * padded[r + 2, c + 1]
+                        acc += k8 * padded[r + 2, c + 2]
+                        row[ch, c] = acc
+                if i == k:
+                    for ch in range(n_ch):
+                        for c in range(w):
+                            q_out[b, ch, base + c] = row[ch, c]
+                    continue
+                for c in range(w):  # m_i = max_c Q_i, and its first maximal channel
+                    best[c] = row[0, c]
+                    first[c] = 0.0
+                for ch in range(1, n_ch):
+                    for c in range(w):
+                        x = row[ch, c]
+                        above = x > best[c]  # strictly: a tie keeps the earlier channel
+                        best[c] = x if above else best[c]
+                        first[c] = ch if above else first[c]
+                for c in range(w):
+                    s = base + c
+                    v[s] = _backup(best[c], l[b, s], g[b, s], lam, kind)
+                if save:
+                    for c in range(w):
+                        s = base + c
+                        ms[i, b, s], vs[i, b, s] = best[c], v[s]
+                        firsts[i, b, s] = np.uint8(first[c])
+        v_out[b] = v
+
+
+@_jit
+def _forward_cells(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out,
+             save):
+    """:func:`_forward` cell by cell: the whole map's Q is built, then maxed. Faster on maps
+    narrower than :data:`ROW_WIDTH`, whose rows are too short for the row loops to vectorise."""
     n_maps, hw = reward.shape
     n_ch = kern.shape[0]
     padded = np.empty((h + 2, w + 2), reward.dtype)
@@ -343,6 +417,10 @@ class FusedValueIteration(torch.autograd.Function):
         return (*(torch.from_numpy(x) for x in grads), None, None, None, None)
 
 
+ROW_WIDTH = 20  # maps at least this wide run _forward, narrower ones _forward_cells (measured:
+                # 8 maps of 16x16 0.7 vs 0.9 ms, 20x20 1.8 vs 1.8, 28x28 4.4 vs 3.6, 64x64 44 vs 28)
+
+
 def _run(arrays, lam, kind, shape, k, save):
     """Q, V and, per chunk of maps, ``((start, stop), (m, V, first))`` saved for the backward."""
     reward, qw, kern, l, g, pad = arrays
@@ -354,8 +432,9 @@ def _run(arrays, lam, kind, shape, k, save):
     def chunk(a, z):
         saved = (np.empty((n, z - a, hw), reward.dtype), np.empty((n, z - a, hw), reward.dtype),
                  np.empty((n, z - a, hw), np.uint8))  # m, V and the first maximal channel
-        _forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], lam, kind, *shape, k, *saved,
-                 q[a:z], v[a:z], save)
+        forward = _forward if shape[1] >= ROW_WIDTH else _forward_cells
+        forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], lam, kind, *shape, k, *saved,
+                q[a:z], v[a:z], save)
         return (a, z), saved
 
     saved = _over_chunks(chunk, chunks(b))
