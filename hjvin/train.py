@@ -39,6 +39,7 @@ from hjvin.imitation.reuse import cached_stage1, remember_stage1, reusable, stag
 from hjvin.imitation.scoring import eval_options, evaluate_into
 from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import HEADLINE
+from hjvin.planners import vi_loop
 from hjvin.planners.networks import HJ_BACKUPS
 from hjvin.planners.registry import PlannerSpec, planner_specs
 from hjvin.planners.shield import NO_SHIELD, SHIELDS
@@ -281,6 +282,7 @@ def run(cfg: DictConfig) -> float:
         keep_hydra_files(out)  # what a refused rerun's Hydra overwrites is put back from here
         if cfg.trainer.num_threads:
             torch.set_num_threads(cfg.trainer.num_threads)
+        vi_loop.set_threads(cfg.trainer.vi_threads)
         extra = dict.fromkeys((*cfg.eval.splits, *C.monitor_splits(cfg)))  # ordered, no repeats
         dm = GridDataModule(cfg, splits=("train", "val", *extra))
         dm.setup()

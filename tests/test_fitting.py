@@ -95,6 +95,7 @@ def test_a_gpu_the_machine_lacks_is_one_line(tmp_path, capsys, monkeypatch, acce
     ("trainer.deterministic=maybe", "trainer.deterministic='maybe': must be true, false or warn"),
     ("trainer.enable_progress_bar=sometimes", "trainer.enable_progress_bar='sometimes'"),
     ("trainer.log_every_n_steps=0", "trainer.log_every_n_steps=0: must be an integer >= 1"),
+    ("trainer.vi_threads=-2", "trainer.vi_threads=-2: must be an integer >= 0"),
     ("trainer.gradient_clip_val=-1", "trainer.gradient_clip_val=-1: must be a number"),
     ("trainer._target_=torch.Nope", "trainer._target_='torch.Nope': no such class"),
     ("logger.name=???", "logger.name=???: must be set (filled in per planner: save_dir, version)"),

@@ -168,3 +168,20 @@ def test_every_chunk_flushes_subnormals_in_its_own_thread():
         flushed = vi_loop._over_chunks(lambda a, z: (tiny * 1.0).item(), vi_loop.chunks(3))
     assert flushed == [0.0, 0.0, 0.0]
     assert (tiny * 1.0).item() != 0.0  # and the default is back in this thread
+
+
+def test_the_loop_has_its_own_thread_count():
+    """``trainer.vi_threads`` (``vi_loop.set_threads``) splits the batch whatever torch's own
+    count is; 0 follows torch's."""
+    try:
+        with threads(1):
+            vi_loop.set_threads(3)
+            assert vi_loop.threads() == 3 and len(vi_loop.chunks(7)) == 3
+            vi_loop.set_threads(0)
+            assert vi_loop.threads() == 1 and vi_loop.chunks(7) == [(0, 7)]
+        with threads(2):
+            assert vi_loop.threads() == 2
+        with pytest.raises(ValueError, match="trainer.vi_threads=-1"):
+            vi_loop.set_threads(-1)
+    finally:
+        vi_loop.set_threads(0)

@@ -20,7 +20,8 @@ each round, the compiled VI loop alone (forward and backward of ``vi_loop.fused_
 d Q of the training loss) and the whole ``fused`` step, and prints the median ms per count and
 the speed-up over the first count: with more than one thread the compiled loop runs chunks of
 the batch's maps in parallel threads (hjvin/planners/vi_loop.py), and torch's own ops use the
-same count.
+same count. With ``--torch-threads 1`` torch stays on one thread and the counts are the loop's
+alone (``trainer.vi_threads``): how a job alone on the machine should run.
 """
 
 from __future__ import annotations
@@ -36,6 +37,7 @@ import torch.nn.functional as F
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import MapCollate
 from hjvin.planners.networks import VIN
+from hjvin.planners import vi_loop
 from hjvin.planners.vi_loop import BACKUPS, fused_loop
 
 SIZES = ((16, 20), (28, 36), (64, 80))  # (grid size, K) as the VIN literature pairs them
@@ -132,11 +134,13 @@ def loop_pass(size: int, k: int, maps: int, seed: int = 0):
     return run
 
 
-def measure_threads(size: int, k: int, maps: int, repeats: int,
-                    counts: list[int]) -> dict[tuple[str, int], tuple[float, float]]:
+def measure_threads(size: int, k: int, maps: int, repeats: int, counts: list[int],
+                    torch_threads: int | None = None) -> dict[tuple[str, int], tuple[float, float]]:
     """(median ms, median cores used: process CPU time over wall time) of the loop alone and
-    of the ``fused`` training step at each torch thread count, interleaved over ``repeats``
-    rounds; the thread count is set back after."""
+    of the ``fused`` training step at each thread count, interleaved over ``repeats`` rounds;
+    the thread counts are set back after. ``torch_threads``: torch's own count, fixed, while
+    each count is the loop's (``vi_loop.set_threads``); None: each count is torch's and the
+    loop follows it."""
     fns = {"loop": loop_pass(size, k, maps), "step": steps(size, k, maps)["fused"]}
     before = torch.get_num_threads()
     times: dict[tuple[str, int], list[tuple[float, float]]] = {
@@ -145,7 +149,8 @@ def measure_threads(size: int, k: int, maps: int, repeats: int,
         for rnd in range(repeats + 1):  # round 0: warm-up
             for name, fn in fns.items():
                 for n in counts:
-                    torch.set_num_threads(n)
+                    torch.set_num_threads(n if torch_threads is None else torch_threads)
+                    vi_loop.set_threads(0 if torch_threads is None else n)
                     start, cpu = time.perf_counter(), time.process_time()
                     fn()
                     if rnd:
@@ -153,20 +158,24 @@ def measure_threads(size: int, k: int, maps: int, repeats: int,
                         times[name, n].append((wall, (time.process_time() - cpu) / wall))
     finally:
         torch.set_num_threads(before)
+        vi_loop.set_threads(0)
     return {key: (statistics.median(w for w, _ in t) * 1000, statistics.median(c for _, c in t))
             for key, t in times.items()}
 
 
-def main_threads(sizes, maps: int, repeats: int, counts: list[int]) -> None:
-    print(f"VIN, {maps} maps per batch, median ms at each torch thread count (interleaved "
-          "rounds): the VI loop alone (forward + backward) and the whole fused training step; "
-          "cores: CPU time over wall time (on busy cores, the share the scheduler gave)")
+def main_threads(sizes, maps: int, repeats: int, counts: list[int],
+                 torch_threads: int | None = None) -> None:
+    what = ("torch thread count" if torch_threads is None else
+            f"VI-loop thread count (torch on {torch_threads})")
+    print(f"VIN, {maps} maps per batch, median ms at each {what} (interleaved rounds): the VI "
+          "loop alone (forward + backward) and the whole fused training step; cores: CPU time "
+          "over wall time (on busy cores, the share the scheduler gave)")
     head = "".join(f"{f'{n} thr':>10}" for n in counts)
     ratios = "".join(f"{f'{counts[0]}/{n}':>8}" for n in counts[1:])
     cores = "".join(f"{f'cores {n}':>9}" for n in counts)
     print(f"{'grid':>6}{'K':>5}{'':>6}{head}{ratios}{cores}")
     for size, k in sizes:
-        ms = measure_threads(size, k, maps, repeats or 5, counts)
+        ms = measure_threads(size, k, maps, repeats or 5, counts, torch_threads)
         for name in ("loop", "step"):
             print(f"{size:>6}{k:>5}{name:>6}"
                   + "".join(f"{ms[name, n][0]:>10.1f}" for n in counts)
@@ -180,6 +189,9 @@ def main(argv: list[str] | None = None) -> None:
                                      formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--threads", default="1",
                         help="torch threads; several (1,2): the fused step at each, side by side")
+    parser.add_argument("--torch-threads", type=int, default=None,
+                        help="with --threads: keep torch on this many threads and give the "
+                             "counts to the VI loop alone (trainer.vi_threads)")
     parser.add_argument("--maps", type=int, default=8, help="maps per batch")
     parser.add_argument("--repeats", type=int, default=0,
                         help="timed rounds per size (0: 40 / 20 / 6 for 16 / 28 / 64)")
@@ -194,7 +206,7 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--threads={args.threads!r}: counts must be at least 1")
     sizes = [tuple(int(x) for x in item.split(":")) for item in args.sizes.split(",")]
     if len(counts) > 1:
-        main_threads(sizes, args.maps, args.repeats, counts)
+        main_threads(sizes, args.maps, args.repeats, counts, args.torch_threads)
         return
     torch.set_num_threads(counts[0])
     print(f"VIN training step, {args.maps} maps per batch, {counts[0]} torch thread(s), "

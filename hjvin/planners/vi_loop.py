@@ -19,8 +19,8 @@ iteration and the tabular HJ backups in tests/test_modules.py.
 Backups are coded by number: 0 VIN (V = m), 1 HJ safety (eq. 3.7), 2 HJ reach-avoid (eq. 3.8).
 A module whose backup is not one of these runs the plain loop.
 
-Maps are independent, so with ``torch.get_num_threads() > 1`` the batch is cut into that many
-contiguous chunks and the compiled functions (which release the GIL) run on them in parallel
+Maps are independent, so with :func:`threads` > 1 (``trainer.vi_threads``; by default torch's own
+thread count) the batch is cut into that many contiguous chunks and the compiled functions (which release the GIL) run on them in parallel
 Python threads (:func:`_over_chunks`). Each chunk writes its own slice of the outputs; the
 weight gradients, summed over maps, are summed per chunk into private arrays and added after,
 so with several threads they differ from one thread's only in summation order. With one thread
@@ -81,10 +81,30 @@ def flush_subnormals():
         torch.set_flush_denormal(False)
 
 
+_THREADS = [0]  # set_threads's count; 0: torch.get_num_threads()
+
+
+def set_threads(n: int) -> None:
+    """Run the compiled loop on ``n`` threads (0: as many as torch's intra-op threads).
+
+    Its own count, apart from torch's: torch's idle OpenMP threads spin-wait for the next op,
+    and on a 2-core machine those spinning threads take the core that a chunk of the loop
+    needs. With torch on 1 thread and the loop on 2, a 64x64 training step ran 1.5-1.8x
+    faster than on 1 thread; with both on 2, 1.2-1.5x (docs/benchmarks.md)."""
+    if n < 0:
+        raise ValueError(f"trainer.vi_threads={n!r}: must be an integer >= 0")
+    _THREADS[0] = int(n)
+
+
+def threads() -> int:
+    """The number of threads the compiled loop splits a batch over."""
+    return _THREADS[0] or torch.get_num_threads()
+
+
 def chunks(n_maps: int) -> list[tuple[int, int]]:
-    """``[start, stop)`` of ``min(torch.get_num_threads(), n_maps)`` contiguous chunks of the
-    batch, sizes differing by at most one (one chunk for an empty batch)."""
-    n = max(1, min(torch.get_num_threads(), n_maps))
+    """``[start, stop)`` of ``min(threads(), n_maps)`` contiguous chunks of the batch, sizes
+    differing by at most one (one chunk for an empty batch)."""
+    n = max(1, min(threads(), n_maps))
     bounds = [n_maps * i // n for i in range(n + 1)]
     return list(zip(bounds[:-1], bounds[1:], strict=True))
 

@@ -44,7 +44,8 @@ from hjvin.reporting.provenance import (
 # in these (and the seed) are repeats of one experiment. Prefixes match whole dot-components.
 IGNORED_PREFIXES = (
     "seed", "data.seed", "data.dir", "hydra", "paths", "launcher", "trainer.devices",
-    "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "resume", "eval.splits",
+    "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "trainer.vi_threads",
+    "resume", "eval.splits",
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "eval.allow_unfinished",
     "stage2.vin_checkpoint", "stage2.reuse_vin", "stage2.vin_cache",
     "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
