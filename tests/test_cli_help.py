@@ -7,7 +7,8 @@ import pytest
 
 
 @pytest.mark.parametrize("module", ["hjvin.bench", "hjvin.tables", "hjvin.figures",
-                                    "hjvin.stage2_probe", "hjvin.bench.step_vi"])
+                                    "hjvin.stage2_probe", "hjvin.bench.step_vi",
+                                    "hjvin.bench.epoch"])
 def test_help_prints_usage(module):
     out = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
                          text=True, timeout=120)

@@ -21,6 +21,7 @@ from hjvin.metrics.rollout import (
     TIMEOUT,
     VIOLATION,
     Rollouts,
+    greedy_outcomes,
     greedy_policy,
     margin_table,
     rollout_split,
@@ -209,9 +210,13 @@ def every_cell(data: GridData) -> GridData:
 
 
 def every_cell_metrics(policy: np.ndarray, cells: GridData, horizon_factor: float) -> dict:
-    """%Opt and %Suc (``optimal_all``, ``success_all``) of a policy table on :func:`every_cell`."""
-    row = evaluate_policy(policy, cells, horizon_factor)
-    return {"optimal_all": row["optimal_accuracy"], "success_all": row["success_rate"]}
+    """%Opt and %Suc (``optimal_all``, ``success_all``) of a policy table on :func:`every_cell`:
+    the greedy action's optimality at each cell, and the rollouts' success from one walk
+    graph (:func:`hjvin.metrics.rollout.greedy_outcomes`) rather than a rollout per cell."""
+    chosen = policy[cells.pair_map, cells.pair_pos[:, 0], cells.pair_pos[:, 1]]
+    outcome = greedy_outcomes(policy, cells, horizon_factor)
+    return {"optimal_all": float(cells.optimal_mask[np.arange(len(chosen)), chosen].mean()),
+            "success_all": float((outcome == SUCCESS).mean()) if len(outcome) else 0.0}
 
 
 def expert_table(data: GridData) -> np.ndarray:

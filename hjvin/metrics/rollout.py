@@ -114,6 +114,85 @@ def rollout(
     return Rollouts(outcome, steps, cost, paths, changed=changed, fallback=fallback)
 
 
+def _jit(fn):
+    try:
+        import numba
+    except ImportError:  # the same loop in Python: slower, the same numbers
+        return fn
+    return numba.njit(cache=True)(fn)
+
+
+GOAL_END, VIOLATION_END, LOOP_END = 1, 2, 3
+
+
+@_jit
+def _path_ends(nxt, goal):
+    """Where a deterministic walk from every cell ends: ``end`` (GOAL_END, VIOLATION_END, or
+    LOOP_END for a cycle that never reaches either) and ``length``, the moves made before it
+    (to the goal; before the violating move). ``nxt[x]``: the cell a move from x leads to, -1
+    where it violates; ``goal[x]``: x is a goal. Each cell is walked once (memoised)."""
+    n = nxt.shape[0]
+    end = np.zeros(n, np.int8)
+    length = np.zeros(n, np.int64)
+    on_walk = np.zeros(n, np.bool_)
+    walk = np.empty(n, np.int64)
+    for s in range(n):
+        if end[s]:
+            continue
+        top, x = 0, s
+        while True:
+            if end[x]:
+                e, steps = end[x], length[x]
+                break
+            if goal[x]:
+                end[x], length[x] = GOAL_END, 0
+                e, steps = GOAL_END, 0
+                break
+            if on_walk[x]:  # a cycle: the walk and every cell on it loop
+                e, steps = LOOP_END, 0
+                break
+            if nxt[x] < 0:  # the first move from x violates
+                end[x], length[x] = VIOLATION_END, 0
+                e, steps = VIOLATION_END, 0
+                break
+            on_walk[x] = True
+            walk[top] = x
+            top += 1
+            x = nxt[x]
+        for j in range(top - 1, -1, -1):
+            z = walk[j]
+            on_walk[z] = False
+            steps += 1
+            end[z], length[z] = e, steps
+    return end, length
+
+
+def greedy_outcomes(policy: np.ndarray, data: GridData, horizon_factor: float) -> np.ndarray:
+    """The outcome of every start's rollout without slip (SUCCESS / VIOLATION / TIMEOUT), as
+    :func:`rollout` finds it, from one move per cell instead of one per start and step.
+
+    Without slip the move from a cell is the same whichever start the agent came from, so the
+    walks form a graph with one edge a cell (:meth:`World.step` of the cell's greedy action):
+    each cell's walk ends at the goal, in a violation or in a cycle, after a number of moves
+    found once for all cells (:func:`_path_ends`). A start then succeeds iff its walk reaches
+    the goal within the horizon, and violates iff its violating move comes before the horizon.
+    For the every-cell split (%Suc over all free cells, thousands of starts a map) this is
+    about 100x fewer steps than rolling each start out."""
+    n, h, w = data.obstacles.shape
+    m, r, c = (x.ravel() for x in np.indices((n, h, w)))
+    new, violated = data.world.step(data.obstacles, m, np.stack([r, c], 1), policy.ravel())
+    nxt = np.where(violated, -1, (m * h + new[:, 0]) * w + new[:, 1])
+    goal = np.zeros(n * h * w, bool)
+    goal[(np.arange(n) * h + data.goals[:, 0]) * w + data.goals[:, 1]] = True
+    end, length = _path_ends(nxt.astype(np.int64), goal)
+    start = (data.traj_map.astype(np.int64) * h + data.traj_start[:, 0]) * w + data.traj_start[:, 1]
+    e, steps, horizon = end[start], length[start], horizon_of(data, horizon_factor)
+    outcome = np.full(len(start), TIMEOUT)
+    outcome[(e == GOAL_END) & (steps <= horizon)] = SUCCESS
+    outcome[(e == VIOLATION_END) & (steps < horizon)] = VIOLATION
+    return outcome
+
+
 def horizon_of(data: GridData, horizon_factor: float) -> np.ndarray:
     """Rollout horizon: ``horizon_factor`` x the expert path length (public VIN: 2x)."""
     return np.ceil(horizon_factor * data.traj_steps.astype(float)).astype(np.int64)
