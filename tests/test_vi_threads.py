@@ -132,7 +132,7 @@ def test_chunks_run_at_the_same_time_on_different_threads():
     A call holding it would run to its end before the other thread could start (Python's forced
     switch of the GIL is put off for the test, so that it cannot interleave the two). Timed under
     load, so the bound is loose: a pool thread may wake some milliseconds late."""
-    b, c, h, w, k = 2, 10, 48, 48, 80  # ~20 ms of arithmetic a map
+    b, c, h, w, k = 2, 10, 48, 48, 600  # ~20 ms of arithmetic a map (the row forward: ~4 ms at K 80)
     gen = np.random.default_rng(0)
     reward, l, g = (gen.standard_normal((b, h * w)) for _ in range(3))
     qw, kern = 0.5 * gen.standard_normal((c, 9)), 0.3 * gen.standard_normal((c, 9))
