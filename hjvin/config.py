@@ -243,12 +243,22 @@ def check_overrides(argv: list[str]) -> DictConfig | None:
         for o, line in items:
             key = o.key_or_group
             if o.type.name != "ADD" or key in groups or key.split("@")[0] in groups \
-                    or key in OPTIONAL_KEYS or key.startswith(OPTIONAL_PREFIXES):
+                    or key in OPTIONAL_KEYS or key.startswith(OPTIONAL_PREFIXES) \
+                    or _planner_optim(key, cfg):
                 continue
             rest = [ln for other, ln in items if other is not o]
             raise ConfigError(f"{line}: no config file has {key}, so the run would ignore it"
                               f"{_near_key(rest, key, cfg)}")
     return cfg
+
+
+def _planner_optim(key: str, cfg: DictConfig) -> bool:
+    """``planner.<name>.optim.<k>``: one planner's own value of an ``optim`` key (its
+    ``optim: {}`` node, which training merges over ``optim``), for a key ``optim`` has."""
+    parts = key.split(".")
+    return (len(parts) == 4 and parts[0] == "planner" and parts[2] == "optim"
+            and OmegaConf.select(cfg, f"planner.{parts[1]}.net") is not None
+            and OmegaConf.select(cfg, f"optim.{parts[3]}") is not None)
 
 
 def _near_key(overrides: list[str], key: str, cfg: DictConfig | None = None) -> str:

@@ -24,6 +24,9 @@ ROOT = Path(__file__).resolve().parents[1]
     (["-m", "+experiment=paper", "seed=0,1", "model.lamm=0.5,0.9"], "model.lamm=0.5"),
     (["variant=reach_avoid"], "add it with +variant=reach_avoid"),
     (["name=a;b"], "not an override Hydra can read"),
+    (["+experiment=maze", "+planner.gppn.optim.lrr=0.001"], "no config file has "
+                                                            "planner.gppn.optim.lrr"),
+    (["+planner.gppn.optim.lr=0.001"], "no config file has planner.gppn.optim.lr"),  # no GPPN
 ])
 def test_unknown_keys_are_refused_with_a_hint(argv, said):
     with pytest.raises(ConfigError) as err:
@@ -38,6 +41,7 @@ def test_unknown_keys_are_refused_with_a_hint(argv, said):
     ["+variant=reach_avoid", "~export.split"],
     ["--help"],  # Hydra's own flags are Hydra's
     ["hydra.run.dir=/tmp/x", "hydra.job.chdir=false"],
+    ["+experiment=maze", "+planner.gppn.optim.lr=0.001"],  # GPPN's own lr, over optim.lr
 ])
 def test_known_keys_pass(argv):
     check_overrides(argv)
