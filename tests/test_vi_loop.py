@@ -165,3 +165,23 @@ def test_row_and_cell_forwards_agree_bitwise(dtype):
         for x, y in zip(*outs, strict=True):
             np.testing.assert_array_equal(x, y)
         assert len(np.unique(outs[0][2])) > 1  # the max did pick different channels
+
+
+def test_skipping_the_pad_gradient_changes_no_other_gradient():
+    """Where the pad needs no gradient (VIN's zero padding) its sum is skipped; every other
+    gradient is bit for bit the one computed with it."""
+    b, c, h, w, k = 2, 5, 6, 7, 6
+    r, qw, kernel, l, g, pad = (t.detach().numpy() for t in loop_inputs(2, b, c, h, w, [-1.0, 0.5]))
+    code = vi_loop.BACKUPS["safety"]
+    _, _, saved = vi_loop._run([r, qw, kernel, l, g, pad], 0.8, code, (h, w), k, True)
+    (_, (ms, vs, firsts)), = saved
+    d_q = np.random.default_rng(0).normal(size=(b, c, h * w))
+    out = []
+    for pad_grad in (True, False):
+        grads = [np.zeros_like(x) for x in (r, qw, kernel, l, g, pad)]
+        vi_loop._backward(d_q, np.zeros((b, h * w)), r, qw, kernel, l, g, pad, 0.8, code, h, w,
+                          ms, vs, firsts, *grads, pad_grad)
+        out.append(grads)
+    for with_pad, without in zip(out[0][:5], out[1][:5], strict=True):
+        np.testing.assert_array_equal(with_pad, without)
+    assert np.abs(out[0][5]).max() > 0 and not out[1][5].any()

@@ -352,7 +352,10 @@ def _through_max_taps(d_padded, d_kern, padded, kern, first, d_m, h, w):
 
 @_jit
 def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
-              d_reward, d_qw, d_kern, d_l, d_g, d_pad):
+              d_reward, d_qw, d_kern, d_l, d_g, d_pad, pad_grad=True):
+    """The K iterations in reverse, map by map. ``pad_grad`` False: d pad is not wanted (VIN's
+    zero padding is a constant) and its sum, a chain of additions that does not vectorise, is
+    skipped (about 15 % of a 64x64 backward); every other gradient is the same either way."""
     k, n_maps, hw = ms.shape
     padded = np.empty((h + 2, w + 2), d_q.dtype)
     d_padded = np.empty((h + 2, w + 2), d_q.dtype)
@@ -364,16 +367,21 @@ def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, fi
         _fill_padded(padded, vs[k - 1, b], pad[b], h, w)
         _through_taps(d_padded, d_kern, padded, kern, d_q[b], h, w)
         for i in range(k - 1, -1, -1):
-            total = 0.0
-            for r in range(h + 2):
-                for c in range(w + 2):
-                    total += d_padded[r, c]
-            for r in range(h):
-                for c in range(w):
-                    s = r * w + c
-                    dv[s] = d_padded[r + 1, c + 1]
-                    total -= dv[s]
-            d_pad[b] += total  # the off-grid taps read the pad value
+            if pad_grad:
+                total = 0.0
+                for r in range(h + 2):
+                    for c in range(w + 2):
+                        total += d_padded[r, c]
+                for r in range(h):
+                    for c in range(w):
+                        s = r * w + c
+                        dv[s] = d_padded[r + 1, c + 1]
+                        total -= dv[s]
+                d_pad[b] += total  # the off-grid taps read the pad value
+            else:
+                for r in range(h):
+                    for c in range(w):
+                        dv[r * w + c] = d_padded[r + 1, c + 1]
             if i == k - 1:
                 for s in range(hw):
                     dv[s] += d_v[b, s]
@@ -428,7 +436,7 @@ class FusedValueIteration(torch.autograd.Function):
                                                                np.zeros_like(kern))
             _backward(d_q[a:z], d_v[a:z], reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z],
                       ctx.lam, ctx.kind, *ctx.shape, *saved[a, z], d_reward[a:z], *dw,
-                      d_l[a:z], d_g[a:z], d_pad[a:z])
+                      d_l[a:z], d_g[a:z], d_pad[a:z], ctx.needs_input_grad[5])
             return dw
 
         for dw in _over_chunks(chunk, list(saved))[1:]:
