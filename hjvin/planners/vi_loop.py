@@ -354,8 +354,9 @@ def _through_max_taps(d_padded, d_kern, padded, kern, first, d_m, h, w):
 def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
               d_reward, d_qw, d_kern, d_l, d_g, d_pad, pad_grad=True):
     """The K iterations in reverse, map by map. ``pad_grad`` False: d pad is not wanted (VIN's
-    zero padding is a constant) and its sum, a chain of additions that does not vectorise, is
-    skipped (about 15 % of a 64x64 backward); every other gradient is the same either way."""
+    zero padding and HJ-VIN's failure padding are constants to autograd) and its sum, a chain
+    of additions that does not vectorise, is skipped (about 15 % of a 64x64 backward); every
+    other gradient is the same either way."""
     k, n_maps, hw = ms.shape
     padded = np.empty((h + 2, w + 2), d_q.dtype)
     d_padded = np.empty((h + 2, w + 2), d_q.dtype)
