@@ -146,6 +146,16 @@ def rollout_metrics(ro: Rollouts, traj_cost: np.ndarray) -> dict[str, float]:
     return out
 
 
+def chosen_actions(policy: np.ndarray, data: GridData) -> np.ndarray:
+    """The policy's action at each labelled state of a split."""
+    return policy[data.pair_map, data.pair_pos[:, 0], data.pair_pos[:, 1]]
+
+
+def optimal_share(chosen: np.ndarray, data: GridData) -> float:
+    """The share of a split's labelled states where ``chosen`` is an optimal action."""
+    return float(data.optimal_mask[np.arange(len(chosen)), chosen].mean())
+
+
 def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
                     slip: float = 0.0, slip_samples: int = SLIP_SAMPLES,
                     rng: np.random.Generator | None = None,
@@ -156,15 +166,14 @@ def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
     rollouts per start drawn from ``rng`` (default: seed 0); accuracies do not depend on it.
     ``marks``: a safety filter's (:func:`hjvin.metrics.rollout.shielded_policy`), adding its
     intervention and fallback rates."""
-    r, c = data.pair_pos[:, 0], data.pair_pos[:, 1]
-    chosen = policy[data.pair_map, r, c]
+    chosen = chosen_actions(policy, data)
     if slip > 0 and rng is None:
         rng = np.random.default_rng(0)
     ro = rollout_split(policy, data, horizon_factor, slip=slip, samples=slip_samples, rng=rng,
                        marks=marks)
     return {
         "accuracy": float((chosen == data.pair_action).mean()),
-        "optimal_accuracy": float(data.optimal_mask[np.arange(len(chosen)), chosen].mean()),
+        "optimal_accuracy": optimal_share(chosen, data),
         **rollout_metrics(ro, data.traj_cost),
         "slip": float(slip),
         "slip_samples": ro.samples,
@@ -213,9 +222,8 @@ def every_cell_metrics(policy: np.ndarray, cells: GridData, horizon_factor: floa
     """%Opt and %Suc (``optimal_all``, ``success_all``) of a policy table on :func:`every_cell`:
     the greedy action's optimality at each cell, and the rollouts' success from one walk
     graph (:func:`hjvin.metrics.rollout.greedy_outcomes`) rather than a rollout per cell."""
-    chosen = policy[cells.pair_map, cells.pair_pos[:, 0], cells.pair_pos[:, 1]]
     outcome = greedy_outcomes(policy, cells, horizon_factor)
-    return {"optimal_all": float(cells.optimal_mask[np.arange(len(chosen)), chosen].mean()),
+    return {"optimal_all": optimal_share(chosen_actions(policy, cells), cells),
             "success_all": float((outcome == SUCCESS).mean()) if len(outcome) else 0.0}
 
 
