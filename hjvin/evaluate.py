@@ -336,7 +336,7 @@ def evaluate_run(cfg: DictConfig) -> None:
     cfg = evaluation_config(cfg, trained)
     modules = [load_module(path) for path in checkpoints]
     k = asked_k(cfg, modules)
-    run_model = training_only((getattr(trained, "config", None) or {}))
+    run_model = training_only(getattr(trained, "config", None) or {})
     record = RunRecord(ran_config(cfg, modules, k, checkpoints, run_model),
                        run_dir() / "metrics.json", kind=EVALUATION)
     record.payload["evaluated"] = provenance(trained, cfg, checkpoints)

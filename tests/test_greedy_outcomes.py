@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from hjvin.data.splits import DataParams, generate_split
-from hjvin.metrics.protocol import every_cell, every_cell_metrics, evaluate_policy
+from hjvin.metrics.protocol import evaluate_policy, every_cell, every_cell_metrics
 from hjvin.metrics.rollout import (
     SUCCESS,
     TIMEOUT,

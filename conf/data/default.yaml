@@ -6,6 +6,9 @@ n_val: 500
 n_test: 1000
 n_detour: 1000
 paths_per_domain: 7       # random starts, one Dijkstra path each
+train_labels: paths       # the training states: the paths' cells (VIN's generator), or all_cells: every free cell
+                          # that reaches the goal (the GPPN authors' protocol; Dijkstra expert only):
+                          # docs/method.md#every-cell-labels
 max_obstacles: ${obstacles_for_grid:${data.grid_size}}  # 50 on 16x16 (public PyTorch VIN), same density elsewhere
 max_obstacle_size: 2
 corner_cutting: true      # diagonal moves between two blocked cells allowed (public VIN)

@@ -36,8 +36,8 @@ import torch.nn.functional as F
 
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import MapCollate
-from hjvin.planners.networks import VIN
 from hjvin.planners import vi_loop
+from hjvin.planners.networks import VIN
 from hjvin.planners.vi_loop import BACKUPS, fused_loop
 
 SIZES = ((16, 20), (28, 36), (64, 80))  # (grid size, K) as the VIN literature pairs them

@@ -11,11 +11,13 @@ from dataclasses import dataclass
 import lightning as L
 import numpy as np
 import torch
-from omegaconf import DictConfig
+from omegaconf import DictConfig, OmegaConf
 from torch.utils.data import DataLoader, Sampler
 
 from hjvin.config import check_int, data_params
+from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
+from hjvin.data.every_cell import TRAIN_LABELS, every_cell_labels
 from hjvin.data.splits import GridData
 from hjvin.worlds.gridworld import network_input
 
@@ -107,7 +109,9 @@ class GridDataModule(L.LightningDataModule):
     """Serves the ``train``/``val`` splits for fitting and ``test``/``detour`` for evaluation.
 
     Training maps are shuffled per epoch by :class:`EpochShuffle`: deterministic given ``seed``
-    and the epoch, whether or not the run was resumed.
+    and the epoch, whether or not the run was resumed. ``data.train_labels=all_cells`` labels
+    every free cell of the training maps instead of their paths (:mod:`hjvin.data.every_cell`);
+    a config from before the key trained on paths.
     """
 
     def __init__(self, cfg: DictConfig, splits: tuple[str, ...] = ("train", "val")):
@@ -117,11 +121,18 @@ class GridDataModule(L.LightningDataModule):
         self.data_dir = cfg.data.dir
         self.seed = self.params.seed
         self.wanted = splits
+        self.train_labels = OmegaConf.select(cfg, "data.train_labels", default="paths")
+        if self.train_labels not in TRAIN_LABELS:
+            raise ConfigError(f"data.train_labels={self.train_labels!r}: must be one of "
+                              f"{', '.join(TRAIN_LABELS)}")
         self.data: dict[str, GridData] = {}
 
     def setup(self, stage: str | None = None) -> None:
         if not self.data:
-            self.data = load_splits(self.params, self.wanted, self.data_dir)
+            data = load_splits(self.params, self.wanted, self.data_dir)
+            if self.train_labels == "all_cells" and "train" in data:
+                data["train"] = every_cell_labels(data["train"], self.params)
+            self.data = data
 
     def loader(self, split: str, shuffle: bool = False) -> DataLoader:
         self.setup()

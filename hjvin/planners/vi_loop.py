@@ -20,11 +20,12 @@ Backups are coded by number: 0 VIN (V = m), 1 HJ safety (eq. 3.7), 2 HJ reach-av
 A module whose backup is not one of these runs the plain loop.
 
 Maps are independent, so with :func:`threads` > 1 (``trainer.vi_threads``; by default torch's own
-thread count) the batch is cut into that many contiguous chunks and the compiled functions (which release the GIL) run on them in parallel
-Python threads (:func:`_over_chunks`). Each chunk writes its own slice of the outputs; the
-weight gradients, summed over maps, are summed per chunk into private arrays and added after,
-so with several threads they differ from one thread's only in summation order. With one thread
-every function is called once on the whole batch, as before the threads existed.
+thread count) the batch is cut into that many contiguous chunks and the compiled functions
+(which release the GIL) run on them in parallel Python threads (:func:`_over_chunks`). Each
+chunk writes its own slice of the outputs; the weight gradients, summed over maps, are summed
+per chunk into private arrays and added after, so with several threads they differ from one
+thread's only in summation order. With one thread every function is called once on the whole
+batch, as before the threads existed.
 tests/test_vi_threads.py checks 1 against 2 threads.
 """
 

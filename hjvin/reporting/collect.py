@@ -312,7 +312,7 @@ V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_sample
                   "trainer.enable_model_summary": False, "trainer.num_sanity_val_steps": 0}
 # Keys of the data node added since version 2, with the value every run before them ran at: a
 # record of any version whose config has a data node but not the key reads as that value
-DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0}
+DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0, "data.train_labels": "paths"}
 V1_NET_KEYS = {"vin": {"fc_init": "random"},
                "hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
                "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
