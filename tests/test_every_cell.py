@@ -10,12 +10,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 from hydra import compose, initialize_config_dir
-from omegaconf import open_dict
+from omegaconf import OmegaConf, open_dict
 from reference import optimal_sets
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
 from hjvin.config import ConfigError
-from hjvin.data.every_cell import every_cell_labels
+from hjvin.data.every_cell import every_cell_labels, train_labels
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import GridDataModule
 
@@ -108,3 +108,20 @@ def test_old_config_without_the_key_trains_on_paths(tmp_path):
     with open_dict(cfg):
         del cfg.data["train_labels"]
     assert GridDataModule(cfg).train_labels == "paths"
+    with pytest.raises(ConfigError, match="data.train_labels=.x.: must be one of"):
+        train_labels(OmegaConf.create({"data": {"train_labels": "x"}}))
+
+
+def test_data_cli_counts_the_labels_training_uses(tmp_path, capsys):
+    """`python -m hjvin.data data.train_labels=all_cells` shows the pairs training reads."""
+    from hjvin.data import cli
+
+    cfg = make_cfg(tmp_path, "data.grid_size=8", "data.max_obstacles=6", "data.train_labels=all_cells",
+                   "+data.splits=[train,val]")
+    data = cli.run(cfg)
+    pairs = next(line for line in capsys.readouterr().out.splitlines()
+                 if line.startswith("labelled pairs")).split()
+    module = GridDataModule(cfg)
+    module.setup()
+    assert int(pairs[2]) == len(data["train"].pair_map) == len(module.data["train"].pair_map)
+    assert (data["train"].pair_traj == -1).all()

@@ -20,6 +20,7 @@ from hjvin.config import CONF, check_bool, check_choice, data_params, one_line_e
 from hjvin.core.atomic import writable_dir
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
+from hjvin.data.every_cell import labelled, train_labels
 from hjvin.data.splits import SPLITS, GridData
 from hjvin.data.vin_format import export_bytes, export_vin
 
@@ -79,6 +80,7 @@ def stats_table(data: dict[str, GridData]) -> str:
 
 def run(cfg: DictConfig) -> dict[str, GridData]:
     params = data_params(cfg)
+    labels = train_labels(cfg)
     shown = check_splits(cfg)
     export_path = OmegaConf.select(cfg, "export.path", default=None)
     wanted = set(shown)
@@ -90,7 +92,8 @@ def run(cfg: DictConfig) -> dict[str, GridData]:
             {"train"} if with_train else set())
         wanted = (wanted if OmegaConf.select(cfg, "data.splits") is not None else set()) | halves
         shown = tuple(s for s in SPLITS if s in wanted)
-    data = load_splits(params, tuple(s for s in SPLITS if s in wanted), cfg.data.dir)
+    data = labelled(load_splits(params, tuple(s for s in SPLITS if s in wanted), cfg.data.dir),
+                    labels, params)
     print(stats_table({s: data[s] for s in shown}))
     if export_path is not None:
         train = data["train"] if "train" in halves else None

@@ -11,13 +11,12 @@ from dataclasses import dataclass
 import lightning as L
 import numpy as np
 import torch
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 from torch.utils.data import DataLoader, Sampler
 
 from hjvin.config import check_int, data_params
-from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
-from hjvin.data.every_cell import TRAIN_LABELS, every_cell_labels
+from hjvin.data.every_cell import labelled, train_labels
 from hjvin.data.splits import GridData
 from hjvin.worlds.gridworld import network_input
 
@@ -121,18 +120,13 @@ class GridDataModule(L.LightningDataModule):
         self.data_dir = cfg.data.dir
         self.seed = self.params.seed
         self.wanted = splits
-        self.train_labels = OmegaConf.select(cfg, "data.train_labels", default="paths")
-        if self.train_labels not in TRAIN_LABELS:
-            raise ConfigError(f"data.train_labels={self.train_labels!r}: must be one of "
-                              f"{', '.join(TRAIN_LABELS)}")
+        self.train_labels = train_labels(cfg)
         self.data: dict[str, GridData] = {}
 
     def setup(self, stage: str | None = None) -> None:
         if not self.data:
-            data = load_splits(self.params, self.wanted, self.data_dir)
-            if self.train_labels == "all_cells" and "train" in data:
-                data["train"] = every_cell_labels(data["train"], self.params)
-            self.data = data
+            self.data = labelled(load_splits(self.params, self.wanted, self.data_dir),
+                                 self.train_labels, self.params)
 
     def loader(self, split: str, shuffle: bool = False) -> DataLoader:
         self.setup()
