@@ -593,11 +593,11 @@ def test_a_source_recorded_under_its_key_shows_its_display_name(tmp_path):
 
 def test_a_planner_with_its_own_k_is_native_at_that_k(tmp_path):
     # 'planner=[gppn]' planner.gppn.net.k=30 beside model.k=90: GPPN's rows (k 30) are the run's
-    # own, in Tables 4.1/4.2, not a plan-size row
+    # own, in Tables 4.1/4.2, not a plan-size row; so are the expert's, which the evaluation
+    # gives the planners' common K (30), not model.k
     cfg = config(**{"model.k": 90})
     cfg["planner"] = {"gppn": {"net": {"_target_": "hjvin.planners.gppn.GPPN", "k": 30}}}
-    rows = [{**r, "model": "gppn" if r["model"] == "vin" else r["model"],
-             "k": 30 if r["model"] == "vin" else 90}
+    rows = [{**r, "model": "gppn" if r["model"] == "vin" else r["model"], "k": 30}
             for r in results(0) if r["model"] != "hjvin"]
     write_run(tmp_path, "run0", 0, cfg, rows)
     tables_ = built(tmp_path)

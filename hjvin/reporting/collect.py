@@ -275,6 +275,9 @@ def _with_marks(row: dict, config: dict) -> dict:
     row without a K, the reference rows beside planners of different K, at any), and
     `own_slip`: whether under its run's own slip (not one of eval.slips)."""
     own = own_setting(config, row["model"])
+    if row["model"] in REFERENCES:  # their K is the run's planners' one (None if they differ)
+        ks = {own_setting(config, name)["k"] for name in node(config, "planner") or {}}
+        own["k"] = ks.pop() if len(ks) == 1 else None
     native = all(row.get(f) is None or own[f] is None or row[f] == own[f] for f in SETTING)
     slip = own["slip"] if row.get("slip") is None else float(row["slip"])
     return {**row, "slip": slip, "native": native, "own_slip": slip == own["slip"]}
