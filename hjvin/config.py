@@ -16,6 +16,7 @@ from typing import Any
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
 from hjvin.core.errors import ConfigError
+from hjvin.data.every_cell import TRAIN_LABELS
 from hjvin.data.splits import EXPERTS, TIE_BREAKS, DataParams
 from hjvin.metrics.schema import check_splits
 from hjvin.worlds.gridworld import World
@@ -360,6 +361,15 @@ def check_expert(cfg: DictConfig) -> tuple[str, float]:
     if isinstance(slip, bool) or not isinstance(slip, int | float) or not 0 <= slip < 1:
         raise ConfigError(f"data.expert_slip={slip!r}: must be a number in [0, 1)")
     return expert, float(slip)
+
+
+def train_labels(cfg: DictConfig) -> str:
+    """``data.train_labels`` (:mod:`hjvin.data.every_cell`), checked; ``paths`` where the config
+    is from before the key."""
+    value = OmegaConf.select(cfg, "data.train_labels", default="paths")
+    if value not in TRAIN_LABELS:
+        raise ConfigError(f"data.train_labels={value!r}: must be one of {', '.join(TRAIN_LABELS)}")
+    return value
 
 
 def data_params(cfg: DictConfig) -> DataParams:

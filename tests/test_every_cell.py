@@ -14,8 +14,8 @@ from omegaconf import OmegaConf, open_dict
 from reference import optimal_sets
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
-from hjvin.config import ConfigError
-from hjvin.data.every_cell import every_cell_labels, train_labels
+from hjvin.config import ConfigError, train_labels
+from hjvin.data.every_cell import every_cell_labels
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import GridDataModule
 

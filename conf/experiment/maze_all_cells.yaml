@@ -10,7 +10,6 @@ defaults:
   - maze
 name: maze_all_cells
 data:
-  grid_size: 15
   n_train: 10000
   train_labels: all_cells
 planner:

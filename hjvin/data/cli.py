@@ -16,11 +16,11 @@ import hydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
-from hjvin.config import CONF, check_bool, check_choice, data_params, one_line_errors
+from hjvin.config import CONF, check_bool, check_choice, data_params, one_line_errors, train_labels
 from hjvin.core.atomic import writable_dir
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
-from hjvin.data.every_cell import labelled, train_labels
+from hjvin.data.every_cell import labelled
 from hjvin.data.splits import SPLITS, GridData
 from hjvin.data.vin_format import export_bytes, export_vin
 

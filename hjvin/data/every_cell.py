@@ -16,7 +16,6 @@ from __future__ import annotations
 from dataclasses import replace
 
 import numpy as np
-from omegaconf import DictConfig, OmegaConf
 
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import CHUNK_CELLS, DataParams, GridData
@@ -32,18 +31,9 @@ TRAIN_LABELS = ("paths", "all_cells")  # data.train_labels
 TIE_STREAM = 0x4A11  # the random tie rule's rng for these labels: (data seed, this)
 
 
-def train_labels(cfg: DictConfig) -> str:
-    """``data.train_labels``, checked (one line on a bad value); ``paths`` where the config is
-    from before the key."""
-    value = OmegaConf.select(cfg, "data.train_labels", default="paths")
-    if value not in TRAIN_LABELS:
-        raise ConfigError(f"data.train_labels={value!r}: must be one of {', '.join(TRAIN_LABELS)}")
-    return value
-
-
 def labelled(splits: dict[str, GridData], labels: str, params: DataParams) -> dict[str, GridData]:
-    """``splits`` with the training split's pairs as ``labels`` (:func:`train_labels`) says;
-    the other splits always keep their paths."""
+    """``splits`` with the training split's pairs as ``labels`` (``data.train_labels``, read by
+    :func:`hjvin.config.train_labels`) says; the other splits always keep their paths."""
     if labels == "all_cells" and "train" in splits:
         return {**splits, "train": every_cell_labels(splits["train"], params)}
     return splits

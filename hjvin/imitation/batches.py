@@ -14,9 +14,9 @@ import torch
 from omegaconf import DictConfig
 from torch.utils.data import DataLoader, Sampler
 
-from hjvin.config import check_int, data_params
+from hjvin.config import check_int, data_params, train_labels
 from hjvin.data.cache import load_splits
-from hjvin.data.every_cell import labelled, train_labels
+from hjvin.data.every_cell import labelled
 from hjvin.data.splits import GridData
 from hjvin.worlds.gridworld import network_input
 
