@@ -19,13 +19,7 @@ import numpy as np
 
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import CHUNK_CELLS, DataParams, GridData
-from hjvin.worlds.experts import (
-    expert_policy,
-    goal_distances,
-    mask_to_bits,
-    optimal_actions,
-    random_tie_policy,
-)
+from hjvin.worlds.experts import expert_cells
 
 TRAIN_LABELS = ("paths", "all_cells")  # data.train_labels
 TIE_STREAM = 0x4A11  # the random tie rule's rng for these labels: (data seed, this)
@@ -51,12 +45,10 @@ def every_cell_labels(data: GridData, params: DataParams) -> GridData:
     per = max(1, CHUNK_CELLS // (h * w))
     parts = []
     for lo in range(0, n, per):
-        obs, goals = data.obstacles[lo : lo + per], data.goals[lo : lo + per].astype(np.int64)
-        dist, allowed = goal_distances(obs, goals, data.world)
-        opt = optimal_actions(dist, allowed)
-        policy = expert_policy(opt) if rng is None else random_tie_policy(opt, rng)
-        m, r, c = np.nonzero(np.isfinite(dist) & (dist > 0))
-        parts.append((m + lo, np.stack([r, c], 1), policy[m, r, c], mask_to_bits(opt[m, :, r, c])))
+        goals = data.goals[lo : lo + per].astype(np.int64)
+        _, _, (m, r, c), action, opt = expert_cells(data.obstacles[lo : lo + per], goals,
+                                                    data.world, rng)
+        parts.append((m + lo, np.stack([r, c], 1), action, opt))
     pair_map, pair_pos, pair_action, pair_opt = (np.concatenate(p) for p in zip(*parts, strict=True))
     return replace(
         data,

@@ -39,9 +39,9 @@ from hjvin.metrics.schema import (
 )
 from hjvin.planners.shield import NO_SHIELD, RISK, SHIELDS, margin_errors
 from hjvin.worlds.experts import (
+    expert_cells,
     expert_policy,
     goal_distances,
-    mask_to_bits,
     optimal_actions,
     policy_steps,
 )
@@ -204,17 +204,15 @@ def every_cell(data: GridData) -> GridData:
     and as a labelled state, labelled with the expert's action and optimal set, its path the
     expert's. The GPPN paper's %Opt (the greedy action is optimal) and %Suc (the rollout reaches
     the goal) count all free cells: they are this split's optimal-action accuracy and success."""
-    dist, allowed = goal_distances(data.obstacles, data.goals.astype(np.int64), data.world)
-    opt = optimal_actions(dist, allowed)
-    policy = expert_policy(opt)
-    steps = policy_steps(policy, data.goals.astype(np.int64))
-    m, r, c = np.nonzero(steps > 0)
+    goals = data.goals.astype(np.int64)
+    dist, policy, (m, r, c), action, opt = expert_cells(data.obstacles, goals, data.world)
+    steps = policy_steps(policy, goals)
     pos = np.stack([r, c], 1).astype(np.int16)
     return GridData(
         obstacles=data.obstacles, goals=data.goals, traj_map=m.astype(np.int32), traj_start=pos,
         traj_steps=steps[m, r, c].astype(np.int32), traj_cost=dist[m, r, c].astype(np.float32),
-        pair_map=m.astype(np.int32), pair_pos=pos, pair_action=policy[m, r, c].astype(np.int8),
-        pair_opt=mask_to_bits(opt[m, :, r, c]), pair_traj=np.arange(len(m), dtype=np.int32),
+        pair_map=m.astype(np.int32), pair_pos=pos, pair_action=action.astype(np.int8),
+        pair_opt=opt, pair_traj=np.arange(len(m), dtype=np.int32),
         world=data.world)
 
 

@@ -137,6 +137,19 @@ def random_tie_policy(opt: np.ndarray, rng: np.random.Generator) -> np.ndarray:
     return np.where(n_opt > 0, chosen.argmax(1), -1)
 
 
+def expert_cells(obstacles: np.ndarray, goals: np.ndarray, world: World,
+                 rng: np.random.Generator | None = None):
+    """The expert at every cell of some maps: its distances and policy (``N x H x W``; ``rng``:
+    ties drawn by :func:`random_tie_policy`, else the first), and for every free cell that
+    reaches its goal, the goal aside, in map, row, column order: the cell ``(m, r, c)``, the
+    expert's action there and its optimal set as bits (:func:`mask_to_bits`)."""
+    dist, allowed = goal_distances(obstacles, goals, world)
+    opt = optimal_actions(dist, allowed)
+    policy = expert_policy(opt) if rng is None else random_tie_policy(opt, rng)
+    m, r, c = np.nonzero(np.isfinite(dist) & (dist > 0))
+    return dist, policy, (m, r, c), policy[m, r, c], mask_to_bits(opt[m, :, r, c])
+
+
 def policy_steps(policy: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """Number of moves the expert policy needs from each cell, ``N x H x W`` (-1: never)."""
     n, h, w = policy.shape
