@@ -605,6 +605,26 @@ def test_a_planner_with_its_own_k_is_native_at_that_k(tmp_path):
     assert "plan_sizes" not in tables_ or tables_["plan_sizes"].numbers.empty
 
 
+def test_runs_that_train_other_planners_are_labelled_by_the_planners(tmp_path):
+    # a VIN-only and a GPPN-only run of one setting, merged: the labels say planner=[vin] and
+    # planner=[gppn], not that the VIN run's GPPN display name is null; a planner's own keys
+    # still label runs that both train it and differ in them
+    vin = {"vin": {"display": "VIN", "net": {"k": 10}}}
+    gppn = {"gppn": {"display": "GPPN", "net": {"k": 20}}}
+    for seed in (0, 1):
+        write_run(tmp_path, f"vin{seed}", seed, {**config(name="a"), "planner": vin})
+        write_run(tmp_path, f"gppn{seed}", seed, {**config(name="b"), "planner": gppn})
+        wide = {"gppn": {"display": "GPPN", "net": {"k": 30}}}
+        write_run(tmp_path, f"wide{seed}", seed, {**config(name="c"), "planner": wide})
+    df, _ = tables.load_runs([tmp_path], merge=True)
+    labels = set(df["label"])
+    assert not any("display=null" in lab for lab in labels)
+    assert "name=a, planner=[vin]" in labels
+    assert {lab for lab in labels if "planner=[gppn]" in lab} == {
+        "name=b, planner=[gppn], planner.gppn.net.k=20", "name=c, planner=[gppn], planner.gppn.net.k=30"}
+    assert df["group"].nunique() == 3
+
+
 def test_safety_table_has_the_worst_seed_beside_the_mean(tmp_path):
     """Filtered rows (eval.shield) and margin errors: the safety table shows each mean with
     the worst seed (lowest success, highest violation and false-safe rates), counted by hand."""

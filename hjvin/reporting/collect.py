@@ -69,6 +69,9 @@ RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "preset", "seed", "fi
 # The keys a family's groups may differ in: a Dijkstra-trained sweep and a max_reach-trained
 # one of the same setting (under different names, tabulated with --merge) are one family.
 FAMILY_FREE = ("name", "data.expert", "data.expert_slip")
+# The planners a run trained, as the override that picks them reads (``planner=[vin,hjvin]``):
+# a flat key of its own, so that labels say which planners a run has where runs differ in them
+PLANNERS_KEY = "planner"
 # ... and provenance: an evaluation's record says which run and checkpoints it read, and holds
 # each planner as it ran (its net; role=checkpoint), where its training run's holds how it was
 # trained (role, source, transfer.*): the same networks either way, so only planner.*.net.*
@@ -139,11 +142,32 @@ def mirrors_model(key: str, configs: Sequence[dict]) -> bool:
     return all(text(c.get(key)) == text(c.get(f"model.{parts[3]}")) for c in configs)
 
 
+def planner_of(key: str) -> str | None:
+    """The planner a ``planner.<name>.*`` key belongs to (None for other keys)."""
+    parts = key.split(".")
+    return parts[1] if len(parts) >= 3 and parts[0] == "planner" else None
+
+
+def _planners_of(config: dict) -> set[str]:
+    """The planners whose ``planner.<name>.*`` keys `config` holds (a DataFrame row's absent
+    keys read as null)."""
+    return {planner_of(k) for k, v in config.items() if planner_of(k) and text(v) != "null"}
+
+
 def varying_keys(configs: Sequence[dict]) -> list[str]:
     """Non-ignored keys whose value differs across `configs` ("name" first, then sorted),
-    without planner arguments that mirror a model key."""
+    without planner arguments that mirror a model key. A planner's own keys are compared
+    among the configs that train it: that another run lacks the planner is what
+    PLANNERS_KEY (``planner=[vin]``) says, not ``planner.gppn.display=null``."""
     keys = {k for c in configs for k in c if not is_ignored(k)}
-    varying = [k for k in keys if len({text(c.get(k)) for c in configs}) > 1
+    present = [_planners_of(c) for c in configs]
+
+    def among(key: str) -> list[dict]:
+        if planner_of(key) is None:
+            return list(configs)
+        return [c for c, has in zip(configs, present, strict=True) if planner_of(key) in has]
+
+    varying = [k for k in keys if len({text(c.get(k)) for c in among(k)}) > 1
                and not mirrors_model(k, configs)]
     return sorted(varying, key=lambda k: (k != "name", k))
 
@@ -411,6 +435,8 @@ def _read_run(path: Path) -> dict:
     # data.expert absent (the Dijkstra expert), whose labels do not depend on data.expert_slip
     labels = labels_of(config)
     flat = {**flatten(config), "data.world": world_of(config), "data.expert": labels}
+    if isinstance(config.get("planner"), dict):
+        flat[PLANNERS_KEY] = f"[{','.join(config['planner'])}]"
     if labels == DEFAULT_LABELS:
         flat.pop("data.expert_slip", None)
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
@@ -428,19 +454,15 @@ def _read_run(path: Path) -> dict:
     }
 
 
-def _planners_in(kept: dict) -> set[str]:
-    return {k.split(".")[1] for k in kept if k.startswith("planner.") and k.count(".") >= 2}
-
-
 def same_family(a: dict, b: dict) -> bool:
     """True if two runs' kept config keys agree on every key but FAMILY_FREE ones and those of
     a planner only one of them has (a sweep of VIN and HJ-VIN beside one that adds the robust
     HJ-VIN); a key one lacks reads as null."""
-    both = _planners_in(a) & _planners_in(b)
+    both = _planners_of(a) & _planners_of(b)
     for key in set(a) | set(b):
-        if has_prefix(key, FAMILY_FREE):
+        if has_prefix(key, FAMILY_FREE) or key == PLANNERS_KEY:
             continue
-        if key.startswith("planner.") and key.split(".")[1] not in both:
+        if planner_of(key) is not None and planner_of(key) not in both:
             continue
         if key.startswith("planner.") and ".net." not in key or has_prefix(key, PROVENANCE_FREE):
             continue  # how a planner came to the run (trained here or a checkpoint evaluated)
@@ -581,8 +603,10 @@ def label_keys(configs: Sequence[dict]) -> list[str]:
 
 def label(values: dict, keys: Sequence[str], group: str, empty: str = "") -> str:
     """A group's label: ``key=value`` for each of ``keys``, cut to about LABEL_WIDTH characters
-    (then ending with the group's id, so that two cut labels never read the same)."""
-    pairs = [f"{k}={text(values.get(k))}" for k in keys]
+    (then ending with the group's id, so that two cut labels never read the same). The keys of
+    a planner the group does not train are left out: its ``planner=[...]`` says so."""
+    has = _planners_of(values)
+    pairs = [f"{k}={text(values.get(k))}" for k in keys if planner_of(k) in (None, *has)]
     whole = ", ".join(pairs)
     if len(whole) <= LABEL_WIDTH:
         return whole or empty
