@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 OUT    ?= outputs
 
 .DEFAULT_GOAL := help
-.PHONY: help install run test test-slow bench bench-recipe tables figures reproduce tensorboard lint clean
+.PHONY: help install run test test-slow bench bench-recipe gpu-pack tables figures reproduce tensorboard lint clean
 
 help: ## list the targets
 	@grep -E '^[a-z-]+:.*## ' $(MAKEFILE_LIST) | awk -F':.*## ' '{printf "  make %-12s %s\n", $$1, $$2}'
@@ -41,6 +41,12 @@ bench: $(STAMP) ## benchmarks: data generation, training step, rollouts, the VI 
 
 bench-recipe: $(STAMP) ## training recipes: maps per batch x lr x optimizer vs time to 95 % (~15 min)
 	$(PY) -m hjvin.bench --epochs 30 --settings 8:0.005:rmsprop,8:0.002:adam,8:0.005:adam,32:0.01:adam recipe
+
+gpu-pack: $(STAMP) ## copy Hydra and OmegaConf (pure Python) into .gpu/site for a GPU machine that has torch but no network (docs/benchmarks.md#on-a-gpu)
+	rm -rf .gpu && mkdir -p .gpu/site
+	cp -r $$($(PY) -c "import os, hydra, omegaconf, antlr4; print(' '.join(os.path.dirname(m.__file__) for m in (hydra, omegaconf, antlr4)))") .gpu/site/
+	find .gpu -name __pycache__ -prune -exec rm -rf {} +
+	@du -sh .gpu
 
 tables: $(STAMP) ## Tables 4.1/4.2 and the sweep tables (the worst seed beside the mean) from every metrics.json under OUT (default outputs/)
 	$(PY) -m hjvin.tables $(OUT)

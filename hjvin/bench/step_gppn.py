@@ -1,4 +1,5 @@
-"""`python -m hjvin.bench.step_gppn`: the time of a GPPN training step against VIN's, on one CPU thread.
+"""`python -m hjvin.bench.step_gppn`: the time of a GPPN training step against VIN's, on one CPU thread
+(or a GPU: ``--device cuda``).
 
 Random 16x16 maps, batches of 8 maps with 40 labelled states each, K = 20: the median time of
 forward + cross-entropy + backward + Adam step, and what it makes an epoch and a whole run.
@@ -18,8 +19,11 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from hjvin.bench import bench_device, sync
 from hjvin.planners.gppn import GPPN, fold_taps, lstm_step, lstm_weight, map_conv
 from hjvin.planners.networks import VIN
+
+CPU = torch.device("cpu")
 
 
 class RowsGPPN(GPPN):
@@ -68,17 +72,20 @@ def train_step(model: nn.Module, batch: tuple) -> Callable[[], None]:
     return step
 
 
-def time_in_turns(steps: dict[str, Callable[[], None]], rounds: int, warmup: int
-                  ) -> dict[str, list[float]]:
-    """Seconds of each call, ``rounds`` times each, the callables taking turns."""
+def time_in_turns(steps: dict[str, Callable[[], None]], rounds: int, warmup: int,
+                  device: torch.device = CPU) -> dict[str, list[float]]:
+    """Seconds of each call, ``rounds`` times each, the callables taking turns (each timed to
+    the end of its work on ``device``)."""
     for step in steps.values():
         for _ in range(warmup):
             step()
+    sync(device)
     times: dict[str, list[float]] = {name: [] for name in steps}
     for _ in range(rounds):
         for name, step in steps.items():
             start = time.perf_counter()
             step()
+            sync(device)
             times[name].append(time.perf_counter() - start)
     return times
 
@@ -146,25 +153,29 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--parts", action="store_true",
                         help="also time lstm_step and map_conv against torch's layers")
     parser.add_argument("--part-rounds", type=int, default=30)
+    parser.add_argument("--device", default="cpu", help="cpu, or cuda (the models and the batch "
+                        "on the GPU; --parts stays on the CPU)")
     args = parser.parse_args(argv)
+    device = bench_device(args.device)
     torch.set_num_threads(args.threads)
     torch.manual_seed(0)
 
-    batch = random_batch(args.maps, args.size, args.states,
-                         torch.Generator().manual_seed(0))
+    batch = tuple(t.to(device) for t in random_batch(args.maps, args.size, args.states,
+                                                     torch.Generator().manual_seed(0)))
     models: dict[str, nn.Module] = {"VIN l_h=150 l_q=10": VIN(k=args.k, l_h=150, l_q=10)}
     for l_h in args.l_h:
         for f in args.kernel:
             models[f"GPPN l_h={l_h} f={f}"] = GPPN(k=args.k, l_h=l_h, kernel=f)
     for l_h in args.rows:
         models[f"rows l_h={l_h} f={args.kernel[0]}"] = RowsGPPN(args.k, l_h, args.kernel[0])
-    steps = {name: train_step(model, batch) for name, model in models.items()}
+    steps = {name: train_step(model.to(device), batch) for name, model in models.items()}
     load = os.getloadavg()[0]
-    times = time_in_turns(steps, args.rounds, args.warmup)
+    times = time_in_turns(steps, args.rounds, args.warmup, device)
 
     per_epoch = -(-args.epoch_maps // args.maps)
     print(f"training step: {args.maps} maps of {args.size}x{args.size}, {len(batch[1])} labelled "
-          f"states, K={args.k}, Adam, {args.threads} torch thread(s); median of {args.rounds} "
+          f"states, K={args.k}, Adam, on {device_name(device, args.threads)}; median of "
+          f"{args.rounds} "
           f"steps per model, in turns (load average at start {load:.1f})")
     print(f"epoch = {args.epoch_maps} maps = {per_epoch} steps; run = {args.epochs} epochs, "
           f"training steps only; * = run fits in {args.budget_min:g} min")
@@ -178,6 +189,12 @@ def main(argv: list[str] | None = None) -> None:
               f"{med * per_epoch:>9.1f}{run_min:>9.1f}{mark}")
     if args.parts:
         parts(args)
+
+
+def device_name(device: torch.device, threads: int) -> str:
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    return f"{threads} CPU torch thread(s)" if device.type == "cpu" else str(device)
 
 
 if __name__ == "__main__":

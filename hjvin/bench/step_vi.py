@@ -11,6 +11,8 @@ and 64x64 K=80, three ways, interleaved in one run so that machine noise hits al
   what training runs.
 
 ``autograd`` and ``fused`` share the compiled reward convolution (``vi_loop.reward_conv``).
+``--device cuda`` times ``conv2d`` and ``autograd`` on the GPU (the compiled loop is CPU-only:
+there the network runs the plain loop, which is ``autograd``).
 
 Prints median milliseconds per step and the ratios to ``conv2d``; the target is ``fused`` at
 least 3x faster than ``conv2d`` at every size (5x the stretch). Not a test: nothing fails.
@@ -34,6 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from hjvin.bench import bench_device, sync
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import MapCollate
 from hjvin.planners import vi_loop
@@ -41,6 +44,7 @@ from hjvin.planners.networks import VIN
 from hjvin.planners.vi_loop import BACKUPS, fused_loop
 
 SIZES = ((16, 20), (28, 36), (64, 80))  # (grid size, K) as the VIN literature pairs them
+CPU = torch.device("cpu")
 TARGET, STRETCH = 3.0, 5.0
 
 
@@ -59,18 +63,19 @@ def conv2d_q(net: VIN, images: torch.Tensor) -> torch.Tensor:
     return F.conv2d(torch.cat([r, v], 1), kernel, padding=1)
 
 
-def batch_and_net(size: int, k: int, maps: int, seed: int = 0):
-    """A batch of ``maps`` generated maps and a VIN of K iterations."""
+def batch_and_net(size: int, k: int, maps: int, seed: int = 0, device=CPU):
+    """A batch of ``maps`` generated maps and a VIN of K iterations, on ``device``."""
     params = DataParams(seed=seed, grid_size=size, n_train=maps,
                         max_obstacles=max(1, round(50 * (size / 16) ** 2)))
     batch = MapCollate(generate_split(params, "train"))(np.arange(maps))
     torch.manual_seed(seed)
-    return batch, VIN(k)
+    return batch.to(device), VIN(k).to(device)
 
 
-def steps(size: int, k: int, maps: int, seed: int = 0) -> dict:
-    """The three training steps on the same batch of ``maps`` generated maps."""
-    batch, net = batch_and_net(size, k, maps, seed)
+def steps(size: int, k: int, maps: int, seed: int = 0, device=CPU) -> dict:
+    """The three training steps on the same batch of ``maps`` generated maps (on a device other
+    than the CPU, ``conv2d`` and ``autograd``: ``fused`` would run the plain loop there too)."""
+    batch, net = batch_and_net(size, k, maps, seed, device)
     opt = torch.optim.RMSprop(net.parameters(), lr=1e-3, eps=1e-6)
 
     def train(logits_of):
@@ -91,20 +96,23 @@ def steps(size: int, k: int, maps: int, seed: int = 0) -> dict:
         q = conv2d_q(net, batch.images)
         return net.fc(q[batch.map_index, :, batch.rows, batch.cols])
 
-    return {"conv2d": train(public), "autograd": train(ours(False)), "fused": train(ours(True))}
+    variants = {"conv2d": train(public), "autograd": train(ours(False))}
+    return variants | ({"fused": train(ours(True))} if device.type == "cpu" else {})
 
 
-def measure(size: int, k: int, maps: int, repeats: int) -> dict[str, float]:
+def measure(size: int, k: int, maps: int, repeats: int, device=CPU) -> dict[str, float]:
     """Median ms per step of each variant, interleaved over ``repeats`` rounds."""
-    fns = steps(size, k, maps)
+    fns = steps(size, k, maps, device=device)
     for fn in fns.values():  # warm-up
         fn()
         fn()
+    sync(device)
     times: dict[str, list[float]] = {name: [] for name in fns}
     for _ in range(repeats):
         for name, fn in fns.items():
             start = time.perf_counter()
             fn()
+            sync(device)
             times[name].append(time.perf_counter() - start)
     return {name: statistics.median(t) * 1000 for name, t in times.items()}
 
@@ -197,7 +205,10 @@ def main(argv: list[str] | None = None) -> None:
                         help="timed rounds per size (0: 40 / 20 / 6 for 16 / 28 / 64)")
     parser.add_argument("--sizes", default=",".join(f"{s}:{k}" for s, k in SIZES),
                         help="size:K,... to measure")
+    parser.add_argument("--device", default="cpu",
+                        help="cpu, or cuda: conv2d and the plain loop on the GPU")
     args = parser.parse_args(argv)
+    device = bench_device(args.device)
     try:
         counts = [int(n) for n in args.threads.split(",")]
     except ValueError:
@@ -206,9 +217,14 @@ def main(argv: list[str] | None = None) -> None:
         parser.error(f"--threads={args.threads!r}: counts must be at least 1")
     sizes = [tuple(int(x) for x in item.split(":")) for item in args.sizes.split(",")]
     if len(counts) > 1:
+        if device.type != "cpu":
+            parser.error("--threads with several counts times the CPU loop: leave --device out")
         main_threads(sizes, args.maps, args.repeats, counts, args.torch_threads)
         return
     torch.set_num_threads(counts[0])
+    if device.type != "cpu":
+        main_device(sizes, args.maps, args.repeats, device)
+        return
     print(f"VIN training step, {args.maps} maps per batch, {counts[0]} torch thread(s), "
           "median ms per step (interleaved rounds)")
     print(f"{'grid':>6}{'K':>5}{'conv2d':>10}{'autograd':>10}{'fused':>10}"
@@ -220,6 +236,17 @@ def main(argv: list[str] | None = None) -> None:
         verdict = "stretch" if ratio >= STRETCH else "ok" if ratio >= TARGET else "UNDER"
         print(f"{size:>6}{k:>5}{ms['conv2d']:>10.1f}{ms['autograd']:>10.1f}{ms['fused']:>10.1f}"
               f"{ratio:>13.1f}x{ms['autograd'] / ms['fused']:>15.1f}x  {verdict}")
+
+
+def main_device(sizes, maps: int, repeats: int, device: torch.device) -> None:
+    name = torch.cuda.get_device_name(device) if device.type == "cuda" else str(device)
+    print(f"VIN training step on {name}, {maps} maps per batch, median ms per step "
+          "(interleaved rounds; the compiled loop is CPU-only, so ours is the plain loop)")
+    print(f"{'grid':>6}{'K':>5}{'conv2d':>10}{'autograd':>10}{'conv2d/autograd':>17}")
+    for size, k in sizes:
+        ms = measure(size, k, maps, repeats or 20, device)
+        print(f"{size:>6}{k:>5}{ms['conv2d']:>10.2f}{ms['autograd']:>10.2f}"
+              f"{ms['conv2d'] / ms['autograd']:>16.2f}x")
 
 
 if __name__ == "__main__":
