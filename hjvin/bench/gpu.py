@@ -169,6 +169,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="steps: the step benchmarks; 28, 64: the seeds of that size")
     parser.add_argument("--device", default="cuda", help="cuda, or cpu (with --quick: a try)")
     parser.add_argument("--quick", action="store_true", help="every check small")
+    parser.add_argument("--commit", default=None, help="the commit to name on the page "
+                        "(default: git's HEAD; a copied tree without .git has none)")
     parser.add_argument("--runs", type=Path, default=None,
                         help="the training runs' output folder (default: a temporary folder)")
     args = parser.parse_args(argv)
@@ -177,7 +179,7 @@ def main(argv: list[str] | None = None) -> None:
     bench_device(args.device)
     args.out.mkdir(parents=True, exist_ok=True)
     runs = args.runs or Path(tempfile.mkdtemp(prefix="hjvin_gpu_"))
-    commit, done = commit_of(), []
+    commit, done = args.commit or commit_of(), []
     page = args.out / f"gpu_{args.part}.md"
     with open(page.with_suffix(".log"), "w") as log:
         for check in checks(args.device, args.quick, runs, args.part):
