@@ -45,6 +45,17 @@ THESIS = {
     "table_4_2": {"vin": (97.65, 69.31, 23.54), "hjvin": (94.42, 64.23, 0.23)},
 }
 THESIS_HEADERS = ("Thesis accuracy", "Thesis success", "Thesis violation")  # beside MAIN's
+# ... measured on 16x16 obstacle worlds, trained on the paths' cells of the Dijkstra expert,
+# without slip: a row at another setting (28x28, mazes, every-cell labels) gets no thesis cells
+THESIS_SETTING = {"data.world": "obstacles", "data.train_labels": "paths"}
+
+
+def at_thesis_setting(row: pd.Series) -> bool:
+    """True for a row measured where the thesis measured its numbers (THESIS_SETTING)."""
+    slip = row.get("slip")
+    return (row.get("grid_size") == 16 and (pd.isna(slip) or slip == 0)
+            and row.get("labels") in (None, "dijkstra")
+            and all(text(row.get(k, v)) == text(v) for k, v in THESIS_SETTING.items()))
 MAIN = tuple((METRIC[m].display, m) for m in HEADLINE)
 EXTRA = tuple((METRIC[m].display, m) for m in ("optimal_accuracy", "timeout_rate", "optimal_all",
                                                "success_all", "intervention_rate",
@@ -160,7 +171,7 @@ def _table(name: str, title: str, stats: pd.DataFrame, keys: Sequence[str],
     with_group, with_split = stats["context"].nunique() > 1, stats["split"].nunique() > 1
     shown, numbers = [], []
     for _, row in stats.iterrows():
-        paper = (thesis or {}).get(row["model"])
+        paper = (thesis or {}).get(row["model"]) if at_thesis_setting(row) else None
         cells = {"Group": row["context"]} if with_group else {}
         cells |= {key: text(row[key]) for key in keys}
         cells["Model"] = row["display"]
@@ -235,7 +246,7 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     varying = varying_keys(configs[config_keys].to_dict("records"))
     experiment = str(configs["experiment"].iloc[0])
     spec = spec_for(experiment, configs["preset"], configs, varying)
-    every = aggregate(ok, [*varying, *SETTING_KEYS.values()])
+    every = aggregate(ok, [*varying, *SETTING_KEYS.values(), *THESIS_SETTING])
     own = every[every["own_slip"]]  # rows under their run's own eval.slip
     stats = own[own["native"]]  # ... at their run's own grid size and K
     expected = {int(s) for s in runs["seed"].dropna()}

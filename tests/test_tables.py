@@ -80,8 +80,8 @@ def built(root: Path) -> dict[str, tables.Table]:
 
 def test_table_4_1_averages_two_seeds(tmp_path):
     inputs = [results(0), results(1)]
-    for seed, rows in enumerate(inputs):
-        write_run(tmp_path, f"run{seed}", seed, config(), rows)
+    for seed, rows in enumerate(inputs):  # at 16x16: the thesis' numbers sit beside the rows
+        write_run(tmp_path, f"run{seed}", seed, config(**{"data.grid_size": 16}), rows)
     table = built(tmp_path)["table_4_1"]
     assert list(table.shown["Model"]) == ["VIN", "HJ-VIN", "Expert"]
     assert "Group" not in table.shown  # one configuration: no group column
@@ -101,6 +101,19 @@ def test_table_4_1_averages_two_seeds(tmp_path):
     assert shown.loc["Expert", "Thesis success"] == ""
     detour = built(tmp_path)["table_4_2"].shown.set_index("Model")
     assert detour.loc["VIN", "Thesis success"] == "69.31"
+
+
+@pytest.mark.parametrize("change", [{"data.grid_size": 28}, {"data.train_labels": "all_cells"},
+                                    {"data.world": "maze"}, {"eval.slip": 0.1}])
+def test_the_thesis_numbers_sit_only_beside_rows_at_its_setting(tmp_path, change):
+    # the thesis measured 16x16 obstacle worlds, trained on the paths' cells, without slip
+    cfg = config(**{"data.grid_size": 16})
+    cfg["data"] = {**cfg["data"], **{k.split(".")[1]: v for k, v in change.items() if k[0] == "d"}}
+    cfg["eval"] = {**cfg["eval"], **{k.split(".")[1]: v for k, v in change.items() if k[0] == "e"}}
+    rows = [{**r, "slip": change.get("eval.slip", 0.0)} for r in results(0)]
+    write_run(tmp_path, "run0", 0, cfg, rows)
+    shown = built(tmp_path)["table_4_1"].shown.set_index("Model")
+    assert set(shown["Thesis accuracy"]) == {""}
 
 
 def test_single_seed_has_blank_std(tmp_path):
