@@ -6,3 +6,5 @@ defaults:
 accelerator: gpu
 devices: 1
 num_threads: 0   # torch's default threads for the data and the rollouts
+deterministic: warn   # a CUDA op without a deterministic kernel warns instead of stopping the run
+                      # (on the CPU every op here has one: default.yaml's true)
