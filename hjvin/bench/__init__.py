@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import torch
 
+CPU = torch.device("cpu")
+
 
 def bench_device(name: str) -> torch.device:
     """The device a benchmark's ``--device`` names, or a one-line SystemExit where torch cannot
@@ -16,6 +18,15 @@ def bench_device(name: str) -> torch.device:
         raise SystemExit(f"--device={name!r}: no GPU is visible (torch.cuda.is_available() is "
                          "false); use --device cpu")
     return device
+
+
+def device_name(device: torch.device, threads: int | None = None) -> str:
+    """What a benchmark ran on, for its header: the GPU's name, or the CPU's torch threads."""
+    if device.type == "cuda":
+        return torch.cuda.get_device_name(device)
+    if device.type == "cpu":
+        return f"{threads or torch.get_num_threads()} CPU torch thread(s)"
+    return str(device)
 
 
 def sync(device: torch.device) -> None:

@@ -140,8 +140,8 @@ def run(check: Check, log) -> None:
 
 
 def summary(done: list[Check], commit: str) -> str:
-    """The Markdown page of what ran: each check's status and time, the epoch medians of the
-    training runs, and each benchmark's own table."""
+    """The Markdown page of what ran: each check's status and time, each planner's last epoch
+    in the training runs, and each benchmark's own table."""
     lines = [f"# GPU checks at {commit}", "", "| check | status | wall s | last epoch s |",
              "|---|---|---|---|"]
     for c in done:

@@ -19,11 +19,9 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from hjvin.bench import bench_device, sync
+from hjvin.bench import CPU, bench_device, device_name, sync
 from hjvin.planners.gppn import GPPN, fold_taps, lstm_step, lstm_weight, map_conv
 from hjvin.planners.networks import VIN
-
-CPU = torch.device("cpu")
 
 
 class RowsGPPN(GPPN):
@@ -189,12 +187,6 @@ def main(argv: list[str] | None = None) -> None:
               f"{med * per_epoch:>9.1f}{run_min:>9.1f}{mark}")
     if args.parts:
         parts(args)
-
-
-def device_name(device: torch.device, threads: int) -> str:
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    return f"{threads} CPU torch thread(s)" if device.type == "cpu" else str(device)
 
 
 if __name__ == "__main__":

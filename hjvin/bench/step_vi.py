@@ -36,7 +36,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from hjvin.bench import bench_device, sync
+from hjvin.bench import CPU, bench_device, device_name, sync
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import MapCollate
 from hjvin.planners import vi_loop
@@ -44,7 +44,6 @@ from hjvin.planners.networks import VIN
 from hjvin.planners.vi_loop import BACKUPS, fused_loop
 
 SIZES = ((16, 20), (28, 36), (64, 80))  # (grid size, K) as the VIN literature pairs them
-CPU = torch.device("cpu")
 TARGET, STRETCH = 3.0, 5.0
 
 
@@ -239,8 +238,7 @@ def main(argv: list[str] | None = None) -> None:
 
 
 def main_device(sizes, maps: int, repeats: int, device: torch.device) -> None:
-    name = torch.cuda.get_device_name(device) if device.type == "cuda" else str(device)
-    print(f"VIN training step on {name}, {maps} maps per batch, median ms per step "
+    print(f"VIN training step on {device_name(device)}, {maps} maps per batch, median ms per step "
           "(interleaved rounds; the compiled loop is CPU-only, so ours is the plain loop)")
     print(f"{'grid':>6}{'K':>5}{'conv2d':>10}{'autograd':>10}{'conv2d/autograd':>17}")
     for size, k in sizes:

@@ -464,7 +464,7 @@ def same_family(a: dict, b: dict) -> bool:
             continue
         if planner_of(key) is not None and planner_of(key) not in both:
             continue
-        if key.startswith("planner.") and ".net." not in key or has_prefix(key, PROVENANCE_FREE):
+        if planner_of(key) is not None and ".net." not in key or has_prefix(key, PROVENANCE_FREE):
             continue  # how a planner came to the run (trained here or a checkpoint evaluated)
         if a.get(key, "null") != b.get(key, "null"):
             return False
