@@ -1,6 +1,10 @@
-"""Every argparse entry point answers --help (a '%' in a docstring once broke the bench's)."""
+"""Every argparse entry point answers --help (a '%' in a docstring once broke the bench's).
 
-import subprocess
+Each module runs as ``python -m`` runs it (``runpy`` with ``__name__ == "__main__"``), in this
+process: the interpreter and torch are already loaded, so a module costs milliseconds, not the
+few seconds of a fresh interpreter."""
+
+import runpy
 import sys
 
 import pytest
@@ -8,9 +12,12 @@ import pytest
 
 @pytest.mark.parametrize("module", ["hjvin.bench", "hjvin.tables", "hjvin.figures",
                                     "hjvin.stage2_probe", "hjvin.bench.step_vi",
-                                    "hjvin.bench.epoch"])
-def test_help_prints_usage(module):
-    out = subprocess.run([sys.executable, "-m", module, "--help"], capture_output=True,
-                         text=True, timeout=120)
-    assert out.returncode == 0, out.stderr[-500:]
-    assert "usage:" in out.stdout and "Traceback" not in out.stderr
+                                    "hjvin.bench.step_gppn", "hjvin.bench.epoch",
+                                    "hjvin.bench.gpu"])
+def test_help_prints_usage(module, monkeypatch, capsys):
+    monkeypatch.setattr(sys, "argv", [module, "--help"])
+    with pytest.raises(SystemExit) as stopped:
+        runpy.run_module(module, run_name="__main__", alter_sys=True)
+    out, err = capsys.readouterr()
+    assert stopped.value.code in (0, None), err[-500:]
+    assert "usage:" in out
