@@ -16,6 +16,7 @@ import pytest
                                     "hjvin.bench.gpu"])
 def test_help_prints_usage(module, monkeypatch, capsys):
     monkeypatch.setattr(sys, "argv", [module, "--help"])
+    monkeypatch.delitem(sys.modules, module, raising=False)  # as in a fresh interpreter
     with pytest.raises(SystemExit) as stopped:
         runpy.run_module(module, run_name="__main__", alter_sys=True)
     out, err = capsys.readouterr()

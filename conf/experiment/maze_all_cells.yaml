@@ -6,6 +6,8 @@
 # (docs/results/mazes.md#gppn-on-the-authors-protocol).
 # python -m hjvin.train -m +experiment=maze_all_cells; make tables OUT=outputs/maze_all_cells
 # (about 40 minutes a GPPN seed at 10 000 mazes on one CPU core, 95 at 25 000)
+# At 25 000 mazes VIN's lr 0.005 blows up on seed 1 (deterministically; clipping only moves it):
+# add +planner.vin.optim.lr=0.002 there, which finished on all 3 seeds (docs/results/mazes.md).
 defaults:
   - maze
 name: maze_all_cells
