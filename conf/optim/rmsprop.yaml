@@ -4,3 +4,4 @@ name: rmsprop
 lr: 0.002
 eps: 1.0e-06
 scheduler: none
+highway: 0.0          # weight of the highway loss on every intermediate Q_n (hjvin/imitation/highway.py; DT-VIN): 0 off

@@ -20,6 +20,7 @@ from tqdm import tqdm
 
 from hjvin.core.errors import ConfigError
 from hjvin.imitation.batches import MapBatch
+from hjvin.imitation.highway import highway_loss, hop_distances
 from hjvin.metrics.protocol import evaluate_policy
 from hjvin.metrics.rollout import greedy_policy, margin_table
 from hjvin.metrics.schema import HEADLINE
@@ -72,8 +73,22 @@ class PlannerModule(L.LightningModule):
         self.val_policy.update(zip(batch.maps.tolist(), policy, strict=True))
         return self.net.logits_at(plan, batch.map_index, batch.rows, batch.cols)
 
+    def highway_weight(self) -> float:
+        """``optim.highway``: the weight of the highway loss (:mod:`hjvin.imitation.highway`)."""
+        return float(self.hparams.optim.get("highway", 0.0) or 0.0)
+
     def step(self, batch: MapBatch, stage: str) -> torch.Tensor:
-        logits = self.logits(batch, stage)
+        highway = self.highway_weight() if stage == "train" else 0.0
+        if highway:
+            plan = self.net.plan(batch.images, iterates=True)
+            logits = self.net.logits_at(plan, batch.map_index, batch.rows, batch.cols)
+            extra = highway_loss(self.net.fc, plan["q_iterates"], batch.map_index, batch.rows,
+                                 batch.cols, batch.actions,
+                                 hop_distances(batch.images)[batch.map_index, batch.rows,
+                                                             batch.cols])
+            self.log("train/highway", extra, batch_size=len(batch))
+        else:
+            logits = self.logits(batch, stage)
         loss = F.cross_entropy(logits, batch.actions)
         if stage == "train" and self.first_loss is None:
             self.first_loss = loss.item()
@@ -85,6 +100,8 @@ class PlannerModule(L.LightningModule):
                 f"{self.display}: {stage} loss {what} at step {self.global_step} (epoch "
                 f"{self.current_epoch + 1}); lower {self.lr_key} (or model.k) or check the data"
             )
+        if highway:
+            loss = loss + highway * extra
         acc = (logits.argmax(1) == batch.actions).float().mean()
         n = len(batch)
         sync = stage == "val"  # epoch-level: averaged over DDP ranks (no-op on one device)

@@ -83,15 +83,21 @@ class ValueIteration(nn.Module):
         return taps(v, self.off_grid(margins))
 
     def forward(
-        self, reward: torch.Tensor, k: int, margins: dict | None = None
+        self, reward: torch.Tensor, k: int, margins: dict | None = None,
+        iterates: list | None = None,
     ) -> tuple[torch.Tensor, torch.Tensor]:
         """reward ``B x 1 x H x W`` -> (Q ``B x l_q x H x W``, V ``B x 1 x H x W``).
 
-        Maps are kept flat (``B x C x (H * W)``) inside the loop; margins arrive flat too."""
+        Maps are kept flat (``B x C x (H * W)``) inside the loop; margins arrive flat too.
+        ``iterates``: a list that receives Q_1 .. Q_K (each ``B x l_q x (H * W)``; Q_K is the
+        head's Q), for the highway loss; the plain loop then runs, since the compiled one
+        keeps no intermediate Q."""
         b, _, h, w = reward.shape
         flat = {key: m.flatten(2) for key, m in (margins or {}).items()}
         code = self.backup_code()
-        if self.fused and code is not None and available(reward):
+        if iterates is not None:
+            q, v = self.loop(self.q(reward).flatten(2), k, (h, w), flat, iterates)
+        elif self.fused and code is not None and available(reward):
             zeros = reward.new_zeros(b, h * w)
             l, g = (flat[key].reshape(b, -1) if key in flat else zeros for key in ("l", "g"))
             pad = self.off_grid(flat)
@@ -103,12 +109,15 @@ class ValueIteration(nn.Module):
             q, v = self.loop(self.q(reward).flatten(2), k, (h, w), flat)  # conv(R, q) first
         return q.view(b, -1, h, w), v.view(b, 1, h, w)
 
-    def loop(self, rq: torch.Tensor, k: int, shape: tuple[int, int], flat: dict):
+    def loop(self, rq: torch.Tensor, k: int, shape: tuple[int, int], flat: dict,
+             iterates: list | None = None):
         """The K updates of V and the last Q on flat maps, recorded by autograd op by op.
 
         ``conv(R, q)`` (``rq``) does not change across iterations, so it is computed once. The
         first update sees V = 0 (conv(V, w) = 0), as in the public VIN, so K updates of V
-        precede the last Q."""
+        precede the last Q. Q_n (n = 1 .. K, the last one the head's) goes into ``iterates``
+        when given: Q_n has seen the goal from cells up to n moves away."""
+        keep = iterates.append if iterates is not None else (lambda q: None)
         (b, _, _), (h, w) = rq.shape, shape
         kernel = self.w.view(1, -1, 9).expand(b, -1, -1)  # conv(V, w) = kernel @ taps
         if torch.is_grad_enabled():
@@ -119,9 +128,11 @@ class ValueIteration(nn.Module):
                 return q.amax(1, keepdim=True)
         v = self.backup(best(self.combine(rq)), flat)
         for _ in range(k - 1):
-            q = self.combine(torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat)))
-            v = self.backup(best(q), flat)
+            q = torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat))
+            keep(q)
+            v = self.backup(best(self.combine(q)), flat)
         q = torch.baddbmm(rq, kernel, self.taps(v.view(b, 1, h, w), flat))  # the head's Q
+        keep(q)
         return q, v
 
 
@@ -275,13 +286,18 @@ class Planner(nn.Module):
         """Scalars the LightningModule logs after each validation (none for VIN)."""
         return {}
 
-    def plan(self, images: torch.Tensor) -> dict[str, torch.Tensor]:
+    def plan(self, images: torch.Tensor, iterates: bool = False) -> dict[str, torch.Tensor]:
         """Run the VI module once per map: Q ``B x l_q x H x W``, V and R ``B x 1 x H x W``
-        (and, for HJ-VIN, the margin l)."""
+        (and, for HJ-VIN, the margin l). ``iterates``: also ``q_iterates``, Q_1 .. Q_K stacked
+        ``K x B x l_q x H x W`` (the plain loop; for the highway loss)."""
         reward = self.reward(images)
         margins = self.margins(images, reward)
-        q, v = self.vi(reward, self.k, margins)
-        return {"q": q, "value": v, "reward": reward, **margins}
+        kept = [] if iterates else None
+        q, v = self.vi(reward, self.k, margins, kept)
+        out = {"q": q, "value": v, "reward": reward, **margins}
+        if iterates:
+            out["q_iterates"] = torch.stack(kept).view(len(kept), *q.shape)
+        return out
 
     def logits_at(self, plan: dict, map_index: torch.Tensor, rows: torch.Tensor,
                   cols: torch.Tensor) -> torch.Tensor:
