@@ -43,6 +43,7 @@ stage2:
   vin_cache: ${data.dir}/stage1  # the stage-1 cache: <key>.json names the run and checkpoint (hjvin/imitation/reuse.py)
 eval:
   splits: [test]        # which of test, detour to evaluate on after training
+  untrained: true       # also evaluate every planner as its training starts (rows <planner>@init, "VIN, untrained")
   monitor_splits: []    # test / detour evaluated after every epoch too (TensorBoard monitor/*; not used to pick checkpoints)
   plan_sizes: []        # after training, also evaluate eval.splits at other sizes / K: [{grid_size: 28, k: 36, max_maps: 200}, ...]
                         # (k: default the size's K; max_maps: caps data.n_test / n_detour there; rows record grid_size and k)

@@ -37,10 +37,11 @@ from hjvin.imitation.fitting import (
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.imitation.reuse import cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.imitation.scoring import eval_options, evaluate_into
+from hjvin.imitation.untrained import untrained_nets
 from hjvin.metrics.protocol import headline
-from hjvin.metrics.schema import HEADLINE
+from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
 from hjvin.planners import vi_loop
-from hjvin.planners.networks import HJ_BACKUPS
+from hjvin.planners.networks import HJ_BACKUPS, W_FORMS
 from hjvin.planners.registry import PlannerSpec, planner_specs
 from hjvin.planners.shield import NO_SHIELD, SHIELDS
 from hjvin.reporting.run_folder import TRAINING, claim, hold, keep_hydra_files, restore_hydra_files
@@ -68,6 +69,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_int(cfg, "model.l_h", 1)
     C.check_int(cfg, "model.l_q", 1)
     C.check_choice(cfg, "model.w_init", ("shift", "zeros", "default"))
+    C.check_choice(cfg, "model.w_form", W_FORMS)
     C.check_choice(cfg, "model.reward_init", ("obstacle", "default"))
     C.check_choice(cfg, "model.margin", ("calibrated", "thesis"))
     C.check_choice(cfg, "model.zero_level", ("fixed", "learned"))
@@ -317,6 +319,12 @@ def run(cfg: DictConfig) -> float:
                        if not p.own)  # each size's maps made when its turn comes
         evaluate_into(record, eval_options(cfg, list(nets)), nets,
                       {s: dm.data[s] for s in cfg.eval.splits}, other_sizes=other_sizes)
+        if cfg.eval.get("untrained", False):  # what the init (and transfer) alone achieve
+            external = {n: nets[n] for n in nets if n not in displays}
+            start = untrained_nets(cfg, specs, dm.data["train"], external)
+            record.planners |= {n + UNTRAINED_SUFFIX: f"{d} (untrained)" for n, d in displays.items()}
+            evaluate_into(record, eval_options(cfg, list(start)), start,
+                          {s: dm.data[s] for s in cfg.eval.splits})
         record.finish()
         logs = logger_folder(cfg, out)
         if writes_tensorboard(cfg):

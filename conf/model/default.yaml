@@ -7,6 +7,7 @@ l_h: 150                 # channels of the hidden conv h
 # and rooms maps, 4 in a maze without corner cutting (hjvin/config.py q_channels)
 l_q: ${q_channels:${oc.select:data.world,obstacles},${data.corner_cutting}}
 w_init: shift            # init of q, w: shift (VI module starts as exact value iteration) | zeros (public PyTorch VIN) | default
+w_form: free             # the value kernel w: free (any 3x3 weights, as in VIN) | simplex (each channel a distribution over its 9 taps, gain 1)
 fc_init: identity      # init of the policy head fc: identity (move a's logit is Q channel a: with w_init=shift the
                         # untrained VIN is value iteration's greedy policy; docs/method.md#initialisation) | random (the public VIN's)
 reward_init: obstacle    # init of h, r: obstacle (R starts as the per-cell reward cell_reward) | default (random)

@@ -8,6 +8,7 @@ vin:
     l_h: ${model.l_h}
     l_q: ${model.l_q}
     w_init: ${model.w_init}
+    w_form: ${model.w_form}
     reward_init: ${model.reward_init}
     cell_reward: ${model.cell_reward}
     fc_init: ${model.fc_init}

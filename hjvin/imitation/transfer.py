@@ -22,7 +22,7 @@ from hjvin.worlds.gridworld import network_input
 log = logging.getLogger(__name__)
 
 FROZEN = ("h", "r")  # the layers that map the input image to the reward R
-VI_PARTS = ("vi.q", "vi.w", "fc")  # optionally initialised from the VIN, left trainable
+VI_PARTS = ("vi.q", "vi.w", "vi.w_logits", "fc")  # optionally initialised from the VIN, left trainable
 
 
 def load_source(path: str | Path) -> VIN:

@@ -69,6 +69,7 @@ RECORD_SCHEMA = 2
 STANDARD_ERRORS = ("success_se", "violation_se", "timeout_se")
 EXTRAS = ("slip", "slip_samples", *STANDARD_ERRORS, "robust_start_fraction")
 SLIP_SAMPLES = 32  # eval.slip_samples' default
+UNTRAINED_SUFFIX = "@init"  # a planner as its training starts (eval.untrained): name + this
 SHIELD_SUFFIX = "+shield"  # a planner under eval.shield: its result rows' model key is name + this
 
 

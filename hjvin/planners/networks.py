@@ -40,9 +40,21 @@ class ValueIteration(nn.Module):
     (:func:`hjvin.config.q_channels`: 10 where all 8 are usable, 4 in a maze).
     """
 
-    def __init__(self, l_q: int = 10, w_init: str = "zeros"):
+    def __init__(self, l_q: int = 10, w_init: str = "zeros", w_form: str = "free"):
         super().__init__()
         self.q = nn.Conv2d(1, l_q, 3, padding=1, bias=False)
+        if w_form not in W_FORMS:
+            raise ValueError(f"model.w_form={w_form!r}: must be {' or '.join(W_FORMS)}")
+        self.w_form = w_form
+        if w_form == "simplex":
+            # each channel's kernel a distribution over the 9 taps (a transition kernel P(s'|s, a)
+            # of the VIN paper's reading, gain exactly 1): softmax of free logits. Zero logits
+            # (w_init=zeros) are the uniform kernel, which prefers no move
+            if w_init != "zeros":
+                raise ValueError(f"model.w_init={w_init!r}: model.w_form=simplex starts from "
+                                 "zeros (the uniform kernel)")
+            self.w_logits = nn.Parameter(torch.zeros(l_q, 1, 3, 3))
+            return
         self.w = nn.Parameter(torch.zeros(l_q, 1, 3, 3))
         if w_init == "default":
             nn.init.kaiming_uniform_(self.w, a=5**0.5)
@@ -58,6 +70,13 @@ class ValueIteration(nn.Module):
             raise ValueError(f"model.w_init={w_init!r}: must be zeros, default or shift")
 
     fused = True  # run the loop compiled as one autograd node (hjvin/planners/vi_loop.py); False: plain
+
+    def kernel(self) -> torch.Tensor:
+        """The value kernel w, ``l_q x 1 x 3 x 3``: the parameter itself (``w_form=free``) or
+        the softmax of its logits over the 9 taps (``simplex``)."""
+        if self.w_form == "free":
+            return self.w
+        return torch.softmax(self.w_logits.flatten(1), 1).view_as(self.w_logits)
 
     def backup(self, best: torch.Tensor, margins: dict) -> torch.Tensor:
         """V from max_a Q; VIN: V = max_a Q (eq. 2.3 with the max over channels)."""
@@ -103,7 +122,7 @@ class ValueIteration(nn.Module):
             pad = self.off_grid(flat)
             pad = reward.new_zeros(b) if pad is None else pad.reshape(b)
             lam = float(getattr(self, "lam", 0.0))
-            q, v = fused_loop(reward.reshape(b, -1), self.q.weight.view(-1, 9), self.w.view(-1, 9),
+            q, v = fused_loop(reward.reshape(b, -1), self.q.weight.view(-1, 9), self.kernel().view(-1, 9),
                               l, g, pad, lam, code, (h, w), k)
         else:
             q, v = self.loop(self.q(reward).flatten(2), k, (h, w), flat)  # conv(R, q) first
@@ -119,7 +138,7 @@ class ValueIteration(nn.Module):
         when given: Q_n has seen the goal from cells up to n moves away."""
         keep = iterates.append if iterates is not None else (lambda q: None)
         (b, _, _), (h, w) = rq.shape, shape
-        kernel = self.w.view(1, -1, 9).expand(b, -1, -1)  # conv(V, w) = kernel @ taps
+        kernel = self.kernel().view(1, -1, 9).expand(b, -1, -1)  # conv(V, w) = kernel @ taps
         if torch.is_grad_enabled():
             def best(q):  # the max's gradient goes to the first maximal channel
                 return q.max(1, keepdim=True).values
@@ -136,6 +155,7 @@ class ValueIteration(nn.Module):
         return q, v
 
 
+W_FORMS = ("free", "simplex")
 HJ_BACKUPS = ("safety", "reach_avoid", "robust", "expected")
 SLIP_BACKUPS = ("robust", "expected")  # the backups that model the slip: plain loop only
 
@@ -159,8 +179,9 @@ class HJValueIteration(ValueIteration):
     backup is almost-sure."""
 
     def __init__(self, l_q: int = 10, w_init: str = "zeros", backup: str = "safety",
-                 failure_padding: bool = True, lam: float = 0.99, slip: float = ASSUMED_SLIP):
-        super().__init__(l_q, w_init)
+                 failure_padding: bool = True, lam: float = 0.99, slip: float = ASSUMED_SLIP,
+                 w_form: str = "free"):
+        super().__init__(l_q, w_init, w_form)
         if backup not in HJ_BACKUPS:
             raise ValueError(f"model.backup={backup!r}: must be {', '.join(HJ_BACKUPS)}")
         if backup in SLIP_BACKUPS and l_q < N_ACTIONS:
@@ -325,9 +346,9 @@ class VIN(Planner):
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "shift",
                  reward_init: str = "obstacle",
                  cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
-                 fc_init: str = "identity"):
-        super().__init__(ValueIteration(l_q, w_init), k, l_h, l_q, reward_init, cell_reward,
-                         fc_init)
+                 fc_init: str = "identity", w_form: str = "free"):
+        super().__init__(ValueIteration(l_q, w_init, w_form), k, l_h, l_q, reward_init,
+                         cell_reward, fc_init)
 
 
 class HJVIN(Planner):
@@ -356,7 +377,7 @@ class HJVIN(Planner):
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
                  lam_halving_steps: int = 2000, margin_reward: str = "full",
                  backup_slip: float = ASSUMED_SLIP, shield: str = NO_SHIELD,
-                 corner_cutting: bool = True):
+                 corner_cutting: bool = True, w_form: str = "free"):
         if shield not in (NO_SHIELD, *SHIELDS):
             raise ValueError(f"model.shield={shield!r}: must be {NO_SHIELD}, {', '.join(SHIELDS)}")
         if margin not in ("calibrated", "thesis"):
@@ -369,7 +390,7 @@ class HJVIN(Planner):
             raise ValueError(f"model.margin_reward={margin_reward!r}: must be full or no_goal")
         first_lam = lam if lam_schedule == "fixed" else min(lam_start, lam)
         super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, first_lam,
-                                          backup_slip), k, l_h,
+                                          backup_slip, w_form), k, l_h,
                          l_q, reward_init, cell_reward)
         self.failure_gap = float(failure_gap)
         self.shield = shield
