@@ -6,3 +6,4 @@ lr: 0.005
 eps: 1.0e-06
 scheduler: cosine     # cosine (per step, to 0 at the end) | none
 highway: 0.0          # weight of the highway loss on every intermediate Q_n (hjvin/imitation/highway.py; DT-VIN): 0 off
+curriculum: 0          # epochs over which training states enter by hop distance to the goal, near ones first (0: all from the start)

@@ -5,3 +5,4 @@ lr: 0.002
 eps: 1.0e-06
 scheduler: none
 highway: 0.0          # weight of the highway loss on every intermediate Q_n (hjvin/imitation/highway.py; DT-VIN): 0 off
+curriculum: 0          # epochs over which training states enter by hop distance to the goal, near ones first (0: all from the start)

@@ -77,7 +77,29 @@ class PlannerModule(L.LightningModule):
         """``optim.highway``: the weight of the highway loss (:mod:`hjvin.imitation.highway`)."""
         return float(self.hparams.optim.get("highway", 0.0) or 0.0)
 
+    def curriculum_reach(self, images: torch.Tensor) -> float | None:
+        """``optim.curriculum`` (E epochs): the hop distance up to which training states count,
+        growing linearly from 2 at the start to the map's width plus height after E epochs
+        (None: every state counts). Near the goal an action needs one step of planning, so the
+        value kernel's moves are learned there first."""
+        epochs = float(self.hparams.optim.get("curriculum", 0) or 0)
+        if not epochs:
+            return None
+        batches = max(1, int(self.trainer.num_training_batches or 1))
+        progress = (self.global_step / batches) / epochs
+        if progress >= 1:
+            return None
+        return 2 + progress * sum(images.shape[-2:])
+
     def step(self, batch: MapBatch, stage: str) -> torch.Tensor:
+        reach = self.curriculum_reach(batch.images) if stage == "train" else None
+        near = None
+        if reach is not None:  # the states beyond the curriculum's reach drop out of this step
+            near = hop_distances(batch.images)[batch.map_index, batch.rows, batch.cols] <= reach
+        if near is not None and bool(near.any()):
+            batch = MapBatch(batch.images, batch.map_index[near], batch.rows[near],
+                             batch.cols[near], batch.actions[near], batch.optimal[near],
+                             batch.maps)
         highway = self.highway_weight() if stage == "train" else 0.0
         if highway:
             plan = self.net.plan(batch.images, iterates=True)

@@ -1,0 +1,132 @@
+"""Learning from the papers' random init: the highway loss, the simplex value kernel and the
+untrained row, each against an independent computation."""
+
+from __future__ import annotations
+
+from collections import deque
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from hjvin.imitation.highway import highway_loss, hop_distances
+from hjvin.planners.networks import VIN
+from hjvin.worlds import experts
+from hjvin.worlds.gridworld import network_input
+from tests.reference import ref_graph
+from tests.test_train import run_in
+
+
+def random_maps(n=6, size=9, seed=0):
+    rng = np.random.default_rng(seed)
+    obstacles = rng.random((n, size, size)) < 0.3
+    goals = np.stack([rng.integers(0, size, n), rng.integers(0, size, n)], 1)
+    obstacles[np.arange(n), goals[:, 0], goals[:, 1]] = False
+    return obstacles, goals
+
+
+def bfs_hops(obstacles, goal):
+    """Fewest moves to the goal, by a textbook BFS over the 8-connected free graph."""
+    graph = ref_graph(obstacles, corner_cutting=True)
+    reverse = {cell: [] for cell in graph}
+    for u, edges in graph.items():
+        for v, _, _ in edges:
+            reverse[v].append(u)
+    dist = np.full(obstacles.shape, -1)
+    dist[goal] = 0
+    todo = deque([goal])
+    while todo:
+        v = todo.popleft()
+        for u in reverse[v]:
+            if dist[u] < 0:
+                dist[u] = dist[v] + 1
+                todo.append(u)
+    return dist
+
+
+def test_hop_distances_are_a_breadth_first_search():
+    obstacles, goals = random_maps()
+    images = torch.from_numpy(network_input(obstacles, goals))
+    by_pooling = hop_distances(images).numpy()
+    by_shifts = experts.hop_distances(obstacles, goals)
+    for i in range(len(obstacles)):
+        expected = bfs_hops(obstacles[i], tuple(goals[i]))
+        np.testing.assert_array_equal(by_pooling[i], expected)
+        np.testing.assert_array_equal(by_shifts[i], expected)
+
+
+def unrolled_q(net: VIN, images: torch.Tensor, k: int) -> list[torch.Tensor]:
+    """Q_1 .. Q_K of a free-kernel VIN by F.conv2d, written out (zero padding off the grid)."""
+    reward = net.reward(images)
+    rq = F.conv2d(reward, net.vi.q.weight, padding=1)
+    v = rq.amax(1, keepdim=True)
+    out = []
+    for _ in range(k):
+        q = rq + F.conv2d(v, net.vi.w, padding=1)
+        out.append(q)
+        v = q.amax(1, keepdim=True)
+    return out
+
+
+def test_highway_loss_is_the_mean_cross_entropy_over_reached_depths():
+    torch.manual_seed(0)
+    obstacles, goals = random_maps(n=3, size=8, seed=1)
+    images = torch.from_numpy(network_input(obstacles, goals))
+    net = VIN(k=6, l_h=5, w_init="default", reward_init="default", fc_init="random")
+    plan = net.plan(images, iterates=True)
+    assert plan["q_iterates"].shape == (6, 3, 10, 8, 8)
+    qs = unrolled_q(net, images, 6)
+    for n in range(6):
+        torch.testing.assert_close(plan["q_iterates"][n], qs[n], rtol=1e-4, atol=1e-4)
+    torch.testing.assert_close(plan["q"], qs[-1], rtol=1e-4, atol=1e-4)
+    free = np.argwhere(~obstacles)
+    m, r, c = (torch.from_numpy(free[:, i]) for i in range(3))
+    actions = torch.randint(0, 8, (len(m),))
+    hops = torch.from_numpy(experts.hop_distances(obstacles, goals))[m, r, c]
+    got = highway_loss(net.fc, plan["q_iterates"], m, r, c, actions, hops)
+    terms = []
+    for s in range(len(m)):  # state by state, depth by depth
+        for n in range(6):
+            if n + 1 >= int(hops[s]):
+                logp = torch.log_softmax(net.fc(qs[n][m[s], :, r[s], c[s]]), 0)
+                terms.append(-logp[actions[s]])
+    torch.testing.assert_close(got, torch.stack(terms).mean(), rtol=1e-4, atol=1e-5)
+    got.backward()  # it trains the VI module and the head
+    assert net.vi.w.grad.abs().sum() > 0 and net.fc.weight.grad.abs().sum() > 0
+
+
+def test_the_simplex_kernel_is_a_distribution_and_starts_uniform():
+    torch.manual_seed(0)
+    obstacles, goals = random_maps(n=2, size=7, seed=2)
+    images = torch.from_numpy(network_input(obstacles, goals))
+    net = VIN(k=5, l_h=4, w_init="zeros", reward_init="default", fc_init="random",
+              w_form="simplex")
+    kernel = net.vi.kernel()
+    torch.testing.assert_close(kernel.flatten(1).sum(1), torch.ones(10))
+    assert (kernel >= 0).all()
+    # uniform at the start: one value-iteration step averages V over the 3x3 neighbourhood
+    reward = net.reward(images)
+    rq = F.conv2d(reward, net.vi.q.weight, padding=1)
+    v = rq.amax(1, keepdim=True)
+    for _ in range(5):
+        q = rq + F.conv2d(v, torch.full((10, 1, 3, 3), 1 / 9), padding=1)
+        v = q.amax(1, keepdim=True)
+    torch.testing.assert_close(net.plan(images)["q"], q, rtol=1e-4, atol=1e-4)
+    with torch.no_grad():
+        net.vi.w_logits.normal_()
+    torch.testing.assert_close(net.vi.kernel().flatten(1).sum(1), torch.ones(10))
+    assert not hasattr(net.vi, "w")  # the logits are the only value-kernel parameter
+
+
+def test_the_untrained_rows_are_what_a_run_without_learning_scores(tmp_path):
+    """A run whose every step moves the weights by 1e-12 scores what its untrained rows say."""
+    record = run_in(tmp_path / "run", "trainer.max_epochs=1", "trainer.limit_train_batches=1",
+                    "optim.lr=1e-12", "stage2.lr=1e-12", "optim.scheduler=none",
+                    "eval.untrained=true", "model.w_init=zeros", "model.reward_init=default",
+                    "model.fc_init=random")
+    rows = {r["model"]: r for r in record["results"] if r["split"] == "test"}
+    assert {"vin@init", "hjvin@init"} <= set(rows)
+    assert record["planners"]["vin@init"] == "VIN (untrained)"
+    for name in ("vin", "hjvin"):
+        for metric in ("accuracy", "success_rate", "violation_rate"):
+            assert rows[name][metric] == rows[name + "@init"][metric], (name, metric)
