@@ -11,6 +11,7 @@ defaults:
   - optim: adam
   - launcher: basic
   - _self_
+  - recipe: prior           # prior (hand-set start: obstacle map and moves in the initial weights) | thesis (the papers' random init): conf/recipe/
 
 seed: 0           # seeds everything (data streams, initialisation, shuffling); 0 is a seed too
 name: default     # the run's name; part of its output folder
@@ -37,7 +38,7 @@ hydra:
 
 stage2:
   max_epochs: ${trainer.max_epochs}
-  lr: 1.0e-4            # a fresh Adam at the stage-1 lr throws the transferred HJ-VIN far from its VIN (docs/method.md#two-stage-training)
+  lr: 1.0e-4            # stage 2's learning rate; the recipes set it (conf/recipe/)
   vin_checkpoint: null  # reuse a stage-1 VIN checkpoint instead of training one
   reuse_vin: true       # reuse the VIN an earlier run trained under the same stage-1 config and data (the index below)
   vin_cache: ${data.dir}/stage1  # the stage-1 cache: <key>.json names the run and checkpoint (hjvin/imitation/reuse.py)

@@ -37,6 +37,7 @@ from hjvin.imitation.fitting import (
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.imitation.reuse import cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.imitation.scoring import eval_options, evaluate_into
+from hjvin.imitation.transfer import SOURCES
 from hjvin.imitation.untrained import untrained_nets
 from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
@@ -82,6 +83,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_int(cfg, "model.lam_halving_steps", 1)
     C.check_float(cfg, "model.failure_gap", 0.0, 1e6, lo_open=True)
     C.check_int(cfg, "model.calibration.maps", 1)
+    C.check_choice(cfg, "model.calibration.source", SOURCES)
     C.check_float(cfg, "model.calibration.headroom", 0.0, 1e6, lo_open=True)
     C.check_float(cfg, "model.calibration.obstacle_level", 0.0, 1e6, lo_open=True)
     C.check_float(cfg, "model.calibration.value_quantile", 0.0, 1.0)

@@ -19,6 +19,8 @@ margin_reward: full      # the margin from R (full) | from R of the map without 
 theta_init: 1.0          # theta of the thesis margin
 calibration:
   maps: 256              # training maps used to measure stage-1 reward / value statistics
+  source: obstacles      # which cells are failures there: obstacles (the input's obstacle channel, the failure set HJ
+                         # analysis assumes known) | reward (those the VIN's own reward and value mark: no label read)
   headroom: 1.25         # l on free cells >= headroom * (value_quantile of non-obstacle V)
   value_quantile: 1.0    # 1.0: the largest value (cells next to the goal must not be clamped)
   obstacle_level: 0.05   # l on obstacles <= -obstacle_level * that level (1.0: symmetric margin)

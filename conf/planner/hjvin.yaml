@@ -36,3 +36,4 @@ transfer:
   value_quantile: ${model.calibration.value_quantile}
   reward_quantile: ${model.calibration.reward_quantile}
   floor: ${model.calibration.floor}
+  source: ${model.calibration.source}

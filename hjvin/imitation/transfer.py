@@ -40,21 +40,66 @@ def _quantile(x: torch.Tensor, q: float) -> float:
     return float(np.quantile(x.double().numpy(), q))
 
 
+SOURCES = ("obstacles", "reward")  # model.calibration.source
+
+
+def otsu_threshold(x: torch.Tensor, bins: int = 256) -> float:
+    """The threshold that splits the values ``x`` into two groups of least within-group
+    variance (Otsu's method on a ``bins``-bin histogram)."""
+    x = x.double().flatten()
+    lo, hi = float(x.min()), float(x.max())
+    if hi <= lo:
+        return lo
+    counts = torch.histc(x, bins, lo, hi)
+    centres = lo + (torch.arange(bins, dtype=torch.float64) + 0.5) * (hi - lo) / bins
+    w0 = counts.cumsum(0)[:-1]
+    w1 = counts.sum() - w0
+    m0 = (counts * centres).cumsum(0)[:-1] / w0.clamp(min=1)
+    m1 = ((counts * centres).sum() - (counts * centres).cumsum(0)[:-1]) / w1.clamp(min=1)
+    between = w0 * w1 * (m0 - m1) ** 2
+    i = int(between.argmax())
+    return float(lo + (i + 1) * (hi - lo) / bins)
+
+
+def learned_failure_set(reward: torch.Tensor, value: torch.Tensor, goal: torch.Tensor) -> torch.Tensor:
+    """The cells a VIN's own reward and value mark as failures, with no label read: R split in
+    two by :func:`otsu_threshold`, and the failure side is the group of lower mean value V
+    (whichever sign the VIN gave its reward, it plans away from what it values least)."""
+    cells = ~goal
+    t = otsu_threshold(reward[cells])
+    high = reward >= t
+    v_high, v_low = value[high & cells], value[~high & cells]
+    if not len(v_high) or not len(v_low):
+        return torch.zeros_like(high)
+    return ~high if float(v_low.mean()) <= float(v_high.mean()) else high
+
+
 @torch.no_grad()
 def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: float = 1.25,
                      obstacle_level: float = 0.05, value_quantile: float = 1.0,
-                     floor: bool = True, reward_quantile: float = 0.05) -> dict:
+                     floor: bool = True, reward_quantile: float = 0.05,
+                     source: str = "obstacles") -> dict:
     """Set l = theta * R + b from the stage-1 VIN's reward R and value V on ``images``.
 
     Free cells (from the ``reward_quantile`` of their R up) get l >= ``level`` = headroom x the
     ``value_quantile`` of V on non-obstacle cells, so that min(l, max_a Q) leaves value
     iteration alone there; obstacles (up to the 1 - ``reward_quantile`` of their R) get
     l <= -obstacle_level x level. Why these levels: docs/method.md#the-margin.
+
+    ``source``: which cells count as obstacles here. ``obstacles``: the input's obstacle
+    channel, the failure set HJ analysis assumes known (a declared variant: the calibration
+    reads the training maps' obstacles). ``reward``: the cells the VIN's own reward and value
+    mark (:func:`learned_failure_set`), so the margin comes from the learned reward alone, as
+    the thesis claims. At test time either margin reads R only.
     """
+    if source not in SOURCES:
+        raise ConfigError(f"model.calibration.source={source!r}: must be {' or '.join(SOURCES)}")
     out = vin.plan(images)
     reward, value = hjvin.margin_source(images, out["reward"]), out["value"]  # h, r are the VIN's
-    obstacle = images[:, 0:1] > 0.5
-    free = ~obstacle & ~(images[:, 1:2] > 0)
+    goal = images[:, 1:2] > 0
+    obstacle = images[:, 0:1] > 0.5 if source == "obstacles" else \
+        learned_failure_set(reward, value, goal)
+    free = ~obstacle & ~goal
     r_obs, r_free = reward[obstacle], reward[free]
     # a VIN may reward obstacles above free cells (its w is free to flip the sign): take the
     # percentiles on the sides that face each other (sign -1: 5th of obstacles, 95th of free)
@@ -68,7 +113,10 @@ def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: flo
     gap = r_free_lo - r_obs_hi  # negative theta when obstacles are rewarded above free cells
     theta = level * (1 + obstacle_level) / (gap if abs(gap) > 1e-6 else 1e-6)
     b = level - theta * r_free_lo
+    truth = images[:, 0:1] > 0.5  # reported, not used, where the source is the reward
     stats = {
+        "source": source,
+        "failure_set_agreement": float((obstacle == truth).float().mean()),
         "reward_obstacle_mean": float(r_obs.mean()),
         "reward_free_mean": float(r_free.mean()),
         "value_level": level,
@@ -134,5 +182,6 @@ class RewardTransfer(L.Callback):
         log.info("stage 2 transfer from %s: %s", self.source_checkpoint, self.report)
         if trainer.logger is not None and "calibration" in self.report:  # any logger (tb, csv)
             trainer.logger.log_metrics({f"calibration/{key}": value for key, value
-                                        in self.report["calibration"].items() if value is not None},
+                                        in self.report["calibration"].items()
+                                        if isinstance(value, int | float)},
                                        step=0)
