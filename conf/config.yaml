@@ -39,6 +39,7 @@ hydra:
 stage2:
   max_epochs: ${trainer.max_epochs}
   lr: 1.0e-4            # stage 2's learning rate; the recipes set it (conf/recipe/)
+  curriculum: 0         # stage 2's optim.curriculum (0: every state from the start: HJ-VIN starts from a trained VIN)
   vin_checkpoint: null  # reuse a stage-1 VIN checkpoint instead of training one
   reuse_vin: true       # reuse the VIN an earlier run trained under the same stage-1 config and data (the index below)
   vin_cache: ${data.dir}/stage1  # the stage-1 cache: <key>.json names the run and checkpoint (hjvin/imitation/reuse.py)

@@ -21,7 +21,7 @@ from pathlib import Path
 import pandas as pd
 
 from hjvin.core.atomic import write_text_atomic
-from hjvin.metrics.schema import HEADLINE, METRIC, REFERENCES
+from hjvin.metrics.schema import HEADLINE, METRIC, REFERENCES, SHIELD_SUFFIX, UNTRAINED_SUFFIX
 from hjvin.reporting.collect import (
     METRICS,
     RESULT_COLUMNS,
@@ -264,7 +264,8 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     for name, split, title in (("table_4_1", "test", "Table 4.1: general case (test split)"),
                                ("table_4_2", "detour", "Table 4.2: detour case (detour split)")):
         rows = stats[stats["split"] == split].assign(context=lambda s: s["label"])
-        tables[name] = _table(name, title, rows, [], MAIN + EXTRA, notes(rows), THESIS[name])
+        tables[name] = _table(name, title, rows, [], MAIN + EXTRA,
+                              training_gains(rows) + notes(rows), THESIS[name])
     for key, follow in table_sweeps(spec, stats, varying):  # a grid sweep: a row group per size
         rows = context(stats, [key, *follow])
         rows = rows.assign(_v=pd.to_numeric(rows[key], errors="coerce"))
@@ -293,6 +294,28 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     if not slipped.empty:
         tables["slip"] = slip_table(slipped, notes(slipped) + twice)
     return tables
+
+
+def training_gains(rows: pd.DataFrame) -> list[str]:
+    """One line per row group: what training added to each planner over its untrained row
+    (``<planner>@init``, eval.untrained), in points of success and of violations (means)."""
+    lines = []
+    for group, part in rows.groupby("label", sort=False):
+        by_model = {r["model"]: r for _, r in part.iterrows()}
+        gains = []
+        for model, row in by_model.items():
+            start = by_model.get(model.replace(SHIELD_SUFFIX, "") + UNTRAINED_SUFFIX
+                                 + (SHIELD_SUFFIX if model.endswith(SHIELD_SUFFIX) else ""))
+            if UNTRAINED_SUFFIX in model or start is None:
+                continue
+            s0, s1 = 100 * start["success_rate_mean"], 100 * row["success_rate_mean"]
+            v0, v1 = 100 * start["violation_rate_mean"], 100 * row["violation_rate_mean"]
+            gains.append(f"{row['display']} success {s1 - s0:+.2f} points ({s0:.2f} to "
+                         f"{s1:.2f}), violations {v1 - v0:+.2f} ({v0:.2f} to {v1:.2f})")
+        if gains:
+            where = f" ({group})" if rows["label"].nunique() > 1 and group else ""
+            lines.append(f"gained by training{where}: " + "; ".join(gains))
+    return lines
 
 
 def _without_name(label: str) -> str:

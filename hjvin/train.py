@@ -165,6 +165,7 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     callbacks, max_epochs = [], cfg.trainer.max_epochs
     if spec.role == "transfer":
         optim["lr"] = spec.optim.get("lr", cfg.stage2.lr)
+        optim["curriculum"] = spec.optim.get("curriculum", cfg.stage2.get("curriculum", 0))
         max_epochs = cfg.stage2.max_epochs
         source = checkpoints[spec.source]
         load_module(source, "stage2.vin_checkpoint")  # a bad checkpoint fails here, before training

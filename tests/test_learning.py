@@ -130,3 +130,32 @@ def test_the_untrained_rows_are_what_a_run_without_learning_scores(tmp_path):
     for name in ("vin", "hjvin"):
         for metric in ("accuracy", "success_rate", "violation_rate"):
             assert rows[name][metric] == rows[name + "@init"][metric], (name, metric)
+
+
+def test_otsu_threshold_minimises_the_within_group_variance():
+    from hjvin.imitation.transfer import otsu_threshold
+
+    rng = np.random.default_rng(3)
+    x = np.concatenate([rng.normal(-8, 1.0, 300), rng.normal(2, 0.7, 900)])
+    t = otsu_threshold(torch.from_numpy(x))
+
+    def within(c):  # brute force over the sorted values
+        a, b = x[x < c], x[x >= c]
+        return len(a) * a.var() + len(b) * b.var() if len(a) and len(b) else np.inf
+
+    best = min(np.sort(x)[1:], key=within)
+    assert within(t) <= within(best) * 1.01
+    assert -6 < t < 0  # between the two groups
+
+
+def test_the_learned_failure_set_is_the_low_value_side_of_the_reward():
+    from hjvin.imitation.transfer import learned_failure_set
+
+    reward = torch.tensor([[[[5.0, 5.1, -1.0, -1.1], [5.2, -0.9, -1.0, 9.0]]]])
+    goal = torch.zeros_like(reward, dtype=torch.bool)
+    goal[..., 1, 3] = True  # the goal's own reward is left out of the split
+    high_is_bad = torch.tensor([[[[0.0, 0.1, 3.0, 3.1], [0.2, 2.9, 3.0, 9.0]]]])
+    marked = learned_failure_set(reward, high_is_bad, goal)
+    assert marked[0, 0].tolist() == [[True, True, False, False], [True, False, False, True]]
+    marked = learned_failure_set(reward, -high_is_bad, goal)  # the other sign: the other side
+    assert marked[0, 0, 0].tolist() == [False, False, True, True]

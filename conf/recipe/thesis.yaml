@@ -11,6 +11,7 @@ model:
   w_init: zeros
   reward_init: default
   fc_init: random
+  margin_reward: no_goal  # the margin from R of the map without its goal: an obstacle by the goal cannot inherit its reward
   calibration:
     source: reward    # HJ-VIN's margin from the VIN's own reward and value, no obstacle label read
 optim:

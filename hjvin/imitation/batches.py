@@ -18,6 +18,7 @@ from hjvin.config import check_int, data_params, train_labels
 from hjvin.data.cache import load_splits
 from hjvin.data.every_cell import labelled
 from hjvin.data.splits import GridData
+from hjvin.worlds.experts import hop_distances
 from hjvin.worlds.gridworld import network_input
 
 
@@ -31,6 +32,8 @@ class MapBatch:
     - ``actions``  S int64: the expert action (N S E W NE NW SE SW = 0..7)
     - ``optimal``  S x 8 bool: all optimal actions of the state
     - ``maps``     B int64: indices of the maps in their split
+    - ``hops``     S int64: the fewest moves from the state to the goal through free cells
+      (:func:`hjvin.worlds.experts.hop_distances`), which the curriculum and the highway loss read
     """
 
     images: torch.Tensor
@@ -40,9 +43,11 @@ class MapBatch:
     actions: torch.Tensor
     optimal: torch.Tensor
     maps: torch.Tensor
+    hops: torch.Tensor | None = None
 
     def to(self, device) -> MapBatch:
-        return MapBatch(*(getattr(self, f).to(device) for f in self.__dataclass_fields__))
+        return MapBatch(*(None if getattr(self, f) is None else getattr(self, f).to(device)
+                          for f in self.__dataclass_fields__))
 
     def __len__(self) -> int:
         return len(self.actions)
@@ -60,6 +65,16 @@ class MapCollate:
         self.pos = torch.from_numpy(data.pair_pos.astype(np.int64))
         self.action = torch.from_numpy(data.pair_action.astype(np.int64))
         self.optimal = torch.from_numpy(data.optimal_mask)
+        self.data = data
+        self._hops: torch.Tensor | None = None  # every pair's hop distance, made on first use
+
+    def pair_hops(self) -> torch.Tensor:
+        """The hop distance of every labelled pair of the split, computed once for all maps."""
+        if self._hops is None:
+            d = self.data
+            every = hop_distances(d.obstacles, d.goals)
+            self._hops = torch.from_numpy(every[d.pair_map, d.pair_pos[:, 0], d.pair_pos[:, 1]])
+        return self._hops
 
     def __call__(self, maps: list[int]) -> MapBatch:
         maps = np.asarray(maps, dtype=np.int64)
@@ -74,6 +89,7 @@ class MapCollate:
             actions=self.action[pairs],
             optimal=self.optimal[pairs],
             maps=torch.from_numpy(maps),
+            hops=self.pair_hops()[pairs],
         )
 
 

@@ -77,6 +77,13 @@ class PlannerModule(L.LightningModule):
         """``optim.highway``: the weight of the highway loss (:mod:`hjvin.imitation.highway`)."""
         return float(self.hparams.optim.get("highway", 0.0) or 0.0)
 
+    @staticmethod
+    def hops(batch: MapBatch) -> torch.Tensor:
+        """``S``: each labelled state's hop distance to the goal (the collate's, else computed)."""
+        if batch.hops is not None:
+            return batch.hops
+        return hop_distances(batch.images)[batch.map_index, batch.rows, batch.cols]
+
     def curriculum_reach(self, images: torch.Tensor) -> float | None:
         """``optim.curriculum`` (E epochs): the hop distance up to which training states count,
         growing linearly from 2 at the start to the map's width plus height after E epochs
@@ -95,19 +102,17 @@ class PlannerModule(L.LightningModule):
         reach = self.curriculum_reach(batch.images) if stage == "train" else None
         near = None
         if reach is not None:  # the states beyond the curriculum's reach drop out of this step
-            near = hop_distances(batch.images)[batch.map_index, batch.rows, batch.cols] <= reach
+            near = self.hops(batch) <= reach
         if near is not None and bool(near.any()):
             batch = MapBatch(batch.images, batch.map_index[near], batch.rows[near],
                              batch.cols[near], batch.actions[near], batch.optimal[near],
-                             batch.maps)
+                             batch.maps, self.hops(batch)[near])
         highway = self.highway_weight() if stage == "train" else 0.0
         if highway:
             plan = self.net.plan(batch.images, iterates=True)
             logits = self.net.logits_at(plan, batch.map_index, batch.rows, batch.cols)
             extra = highway_loss(self.net.fc, plan["q_iterates"], batch.map_index, batch.rows,
-                                 batch.cols, batch.actions,
-                                 hop_distances(batch.images)[batch.map_index, batch.rows,
-                                                             batch.cols])
+                                 batch.cols, batch.actions, self.hops(batch))
             self.log("train/highway", extra, batch_size=len(batch))
         else:
             logits = self.logits(batch, stage)

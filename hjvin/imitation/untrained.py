@@ -26,7 +26,7 @@ TRANSFER_KEYS = ("transfer_vi", "calibration_maps")  # start_stage2's own argume
 def initial_module(cfg: DictConfig, spec: PlannerSpec) -> PlannerModule:
     """``spec``'s LightningModule as :func:`hjvin.train.fit_planner` makes it before fitting."""
     L.seed_everything(cfg.seed, workers=True, verbose=False)
-    optim = OmegaConf.to_container(cfg.optim, resolve=True) | spec.optim
+    optim = OmegaConf.to_container(cfg.optim, resolve=True) | spec.optim  # (no step is taken)
     return PlannerModule(spec.name, spec.net, optim,
                          OmegaConf.to_container(cfg.eval, resolve=True), spec.display)
 
