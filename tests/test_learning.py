@@ -159,3 +159,47 @@ def test_the_learned_failure_set_is_the_low_value_side_of_the_reward():
     assert marked[0, 0].tolist() == [[True, True, False, False], [True, False, False, True]]
     marked = learned_failure_set(reward, -high_is_bad, goal)  # the other sign: the other side
     assert marked[0, 0, 0].tolist() == [False, False, True, True]
+
+
+def test_the_curriculum_counts_near_states_first_then_every_state():
+    from types import SimpleNamespace
+
+    from hjvin.data.splits import GridData  # noqa: F401  (the collate's input type)
+    from hjvin.imitation.batches import MapCollate
+    from hjvin.imitation.lit import PlannerModule
+
+    obstacles, goals = random_maps(n=4, size=8, seed=4)
+    free = [np.argwhere(~o) for o in obstacles]
+    data = SimpleNamespace(
+        obstacles=obstacles, goals=goals, n_maps=4,
+        pair_map=np.concatenate([np.full(len(f), i) for i, f in enumerate(free)]),
+        pair_pos=np.concatenate(free).astype(np.int16),
+        pair_action=np.zeros(sum(map(len, free)), dtype=np.int64),
+        optimal_mask=np.ones((sum(map(len, free)), 8), dtype=bool))
+    batch = MapCollate(data)(list(range(4)))
+    expected = torch.from_numpy(experts.hop_distances(obstacles, goals))
+    np.testing.assert_array_equal(batch.hops, expected[batch.map_index, batch.rows, batch.cols])
+
+    node = {"_target_": "hjvin.planners.networks.VIN", "k": 4, "l_h": 4, "w_init": "zeros",
+            "reward_init": "default", "fc_init": "random"}
+    optim = {"name": "adam", "lr": 0.01, "eps": 1e-6, "scheduler": "none", "curriculum": 2}
+    module = PlannerModule("vin", node, optim, {"horizon_factor": 2.0})
+    module.log = lambda *a, **k: None
+    steps = {"now": 0}
+    module._trainer = SimpleNamespace(num_training_batches=10)
+    type(module).global_step = property(lambda self: steps["now"])  # noqa: B010
+    try:
+        assert module.curriculum_reach(batch.images) == 2.0  # the start: 2 moves
+        assert module.curriculum_reach(batch.images) < 16
+        near = batch.hops <= 2
+        logits = module.net(batch.images, batch.map_index, batch.rows, batch.cols)
+        want = F.cross_entropy(logits[near], batch.actions[near])
+        torch.testing.assert_close(module.step(batch, "train"), want)
+        steps["now"] = 10  # one epoch of two: half way to width + height
+        assert module.curriculum_reach(batch.images) == 2 + 0.5 * 16
+        steps["now"] = 20  # done: every state counts
+        assert module.curriculum_reach(batch.images) is None
+        torch.testing.assert_close(module.step(batch, "train"),
+                                   F.cross_entropy(logits, batch.actions))
+    finally:
+        del type(module).global_step
