@@ -21,7 +21,7 @@ $(STAMP): pyproject.toml constraints.txt
 
 install: $(STAMP) ## create .venv and install hjvin with its pinned dependencies
 
-run: $(STAMP) ## the main job: VIN then HJ-VIN on 16x16 with a detour split (under a minute on 2 cores)
+run: $(STAMP) ## the main job: VIN then HJ-VIN on 16x16 with a detour split (1-3 minutes on 2 cores)
 	$(PY) -m hjvin.train +experiment=quickstart paths.output_dir=$(OUT)
 	@$(PY) -m hjvin.figures $(OUT)/quickstart --out $(OUT)/quickstart/figures > /dev/null \
 		&& echo "figures: $(OUT)/quickstart/figures (fig_3_1_reward.png, fig_4_1_general.png, fig_4_2_detour.png)"

@@ -237,7 +237,8 @@ def keyword_defaults(fn) -> dict[str, object]:
 
 
 # planner files that are variants of another: the net arguments they set on purpose
-VARIANT_ARGS = {"rhjvin": {"backup": "robust"}, "ehjvin": {"backup": "expected"}}
+VARIANT_ARGS = {"rhjvin": {"backup": "robust"}, "ehjvin": {"backup": "expected"},
+                "hjvin_lit": {"margin": "thesis"}}
 
 
 @pytest.mark.parametrize("planner", PLANNERS)

@@ -6,6 +6,7 @@ from __future__ import annotations
 from collections import deque
 
 import numpy as np
+import pytest
 import torch
 import torch.nn.functional as F
 
@@ -203,3 +204,72 @@ def test_the_curriculum_counts_near_states_first_then_every_state():
                                    F.cross_entropy(logits, batch.actions))
     finally:
         del type(module).global_step
+
+
+def test_recipe_thesis_sets_no_weight_by_hand():
+    """Under recipe=thesis every parameter of VIN and HJ-VIN is PyTorch's own init (drawn in the
+    constructor's order) or zero (w, the public VIN's), and the prior's inits are not applied."""
+    from hydra import compose, initialize_config_dir
+    from torch import nn
+
+    import hjvin.config  # noqa: F401  (resolvers)
+    from hjvin.planners.registry import planner_specs
+    from tests.test_train import CONF
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config", overrides=["recipe=thesis"])
+    assert cfg.recipe == "thesis" and cfg.optim.curriculum > 0
+    for spec in planner_specs(cfg):
+        torch.manual_seed(0)
+        net = spec.build()
+        torch.manual_seed(0)  # the same layers, PyTorch's init, in the order VIN makes them
+        l_q, l_h = net.vi.q.out_channels, net.h.out_channels
+        q = nn.Conv2d(1, l_q, 3, padding=1, bias=False)
+        h = nn.Conv2d(2, l_h, 3, padding=1)
+        r = nn.Conv2d(l_h, 1, 1, bias=False)
+        fc = nn.Linear(l_q, 8, bias=False)
+        for mine, plain in ((net.vi.q, q), (net.h, h), (net.r, r), (net.fc, fc)):
+            for (name, a), (_, b) in zip(mine.named_parameters(), plain.named_parameters(),
+                                         strict=True):
+                assert torch.equal(a, b), (spec.name, name)
+        assert torch.count_nonzero(net.vi.w) == 0, spec.name
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        prior = compose("config")
+    assert prior.recipe == "prior" and prior.model.w_init == "shift"
+
+
+@pytest.mark.parametrize("recipe", ["prior", "thesis", "random_head"])
+def test_every_recipe_runs_with_every_margin(recipe, tmp_path):
+    record = run_in(tmp_path / "run", f"recipe={recipe}", "trainer.max_epochs=1",
+                    "stage2.max_epochs=1", "planner=[vin,hjvin,hjvin_obs,hjvin_lit]",
+                    "trainer.limit_train_batches=2")
+    assert record["status"] == "ok", record["error"]
+    assert record["config"]["recipe"] == recipe
+    names = {r["model"] for r in record["results"]}
+    for planner in ("vin", "hjvin", "hjvin_obs", "hjvin_lit"):
+        assert {planner, planner + "@init"} <= names
+    assert record["planners"]["hjvin_obs"] == "HJ-VIN (margin fitted to obstacles)"
+
+
+def test_the_fitted_margin_undoes_a_reward_that_marks_obstacles_a_cell_off():
+    """A VIN's R may mark each obstacle on its neighbour (R is a 3x3 convolution, and q can read
+    it back); the fitted kernel reads R one cell over and so recovers the obstacles."""
+    from hjvin.imitation.transfer import fit_kernel
+    from hjvin.planners.networks import FIT, HJVIN
+
+    obstacles, goals = random_maps(n=40, size=10, seed=5)
+    obs = torch.from_numpy(obstacles)[:, None]
+    shifted = torch.zeros_like(obs)
+    shifted[..., :, 1:] = obs[..., :, :-1]  # R at (r, c) marks the obstacle at (r, c - 1)
+    reward = torch.where(shifted, -35.0, 0.3) + 0.01 * torch.randn(obs.shape)
+    interior = torch.zeros_like(obs)
+    interior[..., 1:-1, 1:-2] = True  # where R holds the cell's information at all
+    kernel = fit_kernel(reward, obs, interior)
+    centre = FIT // 2
+    peak = divmod(int(kernel.abs().flatten().argmax()), FIT)
+    assert peak == (centre, centre + 1)  # it reads R one cell east: where that cell is marked
+    net = HJVIN(k=3, w_init="zeros", reward_init="default", fc_init="random")
+    net.l_kernel.copy_(kernel)
+    net.l_fitted.fill_(True)
+    aligned = net.aligned(reward)
+    assert (aligned[obs & interior] < 0).all() and (aligned[~obs & interior] > 0).all()

@@ -13,6 +13,7 @@ net:
   w_form: ${model.w_form}
   reward_init: ${model.reward_init}
   cell_reward: ${model.cell_reward}
+  fc_init: ${model.fc_init}
   margin: ${model.margin}
   margin_reward: ${model.margin_reward}
   zero_level: ${model.zero_level}

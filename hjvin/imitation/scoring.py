@@ -59,7 +59,7 @@ def evaluate_into(record: RunRecord, options: EvalOptions, nets: Mapping[str, to
                              **options.arguments())
     for size_k, data in other_sizes:  # the same weights, other maps
         rows += evaluate_planners(nets, data, options.horizon_factor, size_k, **options.arguments())
-    record.planners = shield_displays(record.planners, rows)
+    record.planners = shield_displays(record.planners, rows, options.shield)
     for row in rows:
         record.add(row)
     return rows

@@ -16,7 +16,7 @@ import torch
 
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import GridData
-from hjvin.planners.networks import HJVIN, VIN
+from hjvin.planners.networks import FIT, HJVIN, VIN
 from hjvin.worlds.gridworld import network_input
 
 log = logging.getLogger(__name__)
@@ -40,7 +40,21 @@ def _quantile(x: torch.Tensor, q: float) -> float:
     return float(np.quantile(x.double().numpy(), q))
 
 
-SOURCES = ("obstacles", "reward")  # model.calibration.source
+SOURCES = ("obstacles", "fitted", "reward")  # model.calibration.source
+
+
+def fit_kernel(reward: torch.Tensor, obstacle: torch.Tensor, cells: torch.Tensor) -> torch.Tensor:
+    """The FIT x FIT kernel k (``1 x 1 x FIT x FIT``) whose conv(R, k) + beta best predicts -1 on
+    obstacles and +1 on free cells among ``cells`` (least squares over the calibration maps;
+    replicate padding as :meth:`hjvin.planners.networks.HJVIN.aligned`)."""
+    n, half = FIT * FIT, FIT // 2
+    padded = torch.nn.functional.pad(reward, (half,) * 4, mode="replicate")
+    taps = torch.nn.functional.unfold(padded, FIT).transpose(1, 2)  # B x HW x n
+    x = taps.reshape(-1, n)[cells.flatten()].double()
+    x = torch.cat([x, torch.ones(len(x), 1, dtype=x.dtype)], 1)
+    y = torch.where(obstacle.flatten()[cells.flatten()], -1.0, 1.0).double()[:, None]
+    solution = torch.linalg.lstsq(x, y).solution
+    return solution[:n, 0].to(reward.dtype).view(1, 1, FIT, FIT)
 
 
 def otsu_threshold(x: torch.Tensor, bins: int = 256) -> float:
@@ -88,16 +102,22 @@ def calibrate_margin(hjvin: HJVIN, vin: VIN, images: torch.Tensor, headroom: flo
 
     ``source``: which cells count as obstacles here. ``obstacles``: the input's obstacle
     channel, the failure set HJ analysis assumes known (a declared variant: the calibration
-    reads the training maps' obstacles). ``reward``: the cells the VIN's own reward and value
+    reads the training maps' obstacles). ``fitted``: the same, with the margin read from
+    conv(R, k), k a 3x3 kernel fitted to that channel (:func:`fit_kernel`), for a VIN whose R
+    marks obstacles one cell off. ``reward``: the cells the VIN's own reward and value
     mark (:func:`learned_failure_set`), so the margin comes from the learned reward alone, as
-    the thesis claims. At test time either margin reads R only.
+    the thesis claims. At test time every margin reads R only.
     """
     if source not in SOURCES:
         raise ConfigError(f"model.calibration.source={source!r}: must be {' or '.join(SOURCES)}")
     out = vin.plan(images)
     reward, value = hjvin.margin_source(images, out["reward"]), out["value"]  # h, r are the VIN's
     goal = images[:, 1:2] > 0
-    obstacle = images[:, 0:1] > 0.5 if source == "obstacles" else \
+    if source == "fitted":
+        hjvin.l_kernel.copy_(fit_kernel(reward, images[:, 0:1] > 0.5, ~goal))
+        hjvin.l_fitted.fill_(True)
+        reward = hjvin.aligned(reward)
+    obstacle = images[:, 0:1] > 0.5 if source != "reward" else \
         learned_failure_set(reward, value, goal)
     free = ~obstacle & ~goal
     r_obs, r_free = reward[obstacle], reward[free]

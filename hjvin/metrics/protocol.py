@@ -95,14 +95,18 @@ def check_shield(eval_cfg: Mapping, names: Sequence[str] = ()) -> dict:
     return {"shield": kind, "shield_from": source}
 
 
-def shield_displays(planners: Mapping[str, str], rows: Iterable[Mapping]) -> dict[str, str]:
-    """Display names of the planners and of their filtered rows (``VIN + filter``)."""
+def shield_displays(planners: Mapping[str, str], rows: Iterable[Mapping],
+                    kind: str | None = None) -> dict[str, str]:
+    """Display names of the planners and of their filtered rows (``VIN + filter``). The risk
+    filter's rows say that they are a planner of their own: it plans least-risk moves on the
+    safe map and is told the world's slip (privileged: not a measure of the network)."""
     out = dict(planners)
+    what = "risk filter (plans on the safe map, knows the slip)" if kind == RISK else "filter"
     for row in rows:
         name = row["model"]
         if name.endswith(SHIELD_SUFFIX) and name not in out:
             base = name[: -len(SHIELD_SUFFIX)]
-            out[name] = f"{planners.get(base, base)} + filter"
+            out[name] = f"{planners.get(base, base)} + {what}"
     return out
 
 

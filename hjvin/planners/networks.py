@@ -156,6 +156,7 @@ class ValueIteration(nn.Module):
 
 
 W_FORMS = ("free", "simplex")
+FIT = 5  # the side of the kernel a fitted margin reads R through (model.calibration.source=fitted)
 HJ_BACKUPS = ("safety", "reach_avoid", "robust", "expected")
 SLIP_BACKUPS = ("robust", "expected")  # the backups that model the slip: plain loop only
 
@@ -377,7 +378,7 @@ class HJVIN(Planner):
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
                  lam_halving_steps: int = 2000, margin_reward: str = "full",
                  backup_slip: float = ASSUMED_SLIP, shield: str = NO_SHIELD,
-                 corner_cutting: bool = True, w_form: str = "free"):
+                 corner_cutting: bool = True, w_form: str = "free", fc_init: str = "identity"):
         if shield not in (NO_SHIELD, *SHIELDS):
             raise ValueError(f"model.shield={shield!r}: must be {NO_SHIELD}, {', '.join(SHIELDS)}")
         if margin not in ("calibrated", "thesis"):
@@ -391,7 +392,7 @@ class HJVIN(Planner):
         first_lam = lam if lam_schedule == "fixed" else min(lam_start, lam)
         super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, first_lam,
                                           backup_slip, w_form), k, l_h,
-                         l_q, reward_init, cell_reward)
+                         l_q, reward_init, cell_reward, fc_init)
         self.failure_gap = float(failure_gap)
         self.shield = shield
         self.corner_cutting = bool(corner_cutting)  # the world's rule the filter judges moves by
@@ -407,6 +408,12 @@ class HJVIN(Planner):
         self.register_buffer("r_zero", torch.tensor(0.0))
         # calibrated margin only: l >= l_floor (< 0), set by the calibration; -inf: no floor
         self.register_buffer("l_floor", torch.tensor(float("-inf")))
+        # calibration.source=fitted only: the margin reads conv(R, l_kernel), a FIT x FIT kernel
+        # fitted to the obstacle channel, since a VIN's R need not sit on the cells it marks (R is
+        # a 3x3 convolution of the input and its 3x3 q can read it a cell away); l_fitted False:
+        # R itself
+        self.register_buffer("l_kernel", torch.zeros(1, 1, FIT, FIT))
+        self.register_buffer("l_fitted", torch.tensor(False))
 
     def lam_at(self, step: int) -> float:
         """lam after ``step`` training steps under the schedule."""
@@ -425,6 +432,9 @@ class HJVIN(Planner):
                 "margin/bias": self.margin_bias().detach()}
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
+        for name, value in (("l_kernel", torch.zeros(1, 1, FIT, FIT)),
+                            ("l_fitted", torch.tensor(False))):
+            state_dict.setdefault(prefix + name, value)  # checkpoints from before the fitted margin
         # checkpoints from before the fixed zero level have no c: theirs is -b / theta
         key = prefix + "r_zero"
         if key not in state_dict and prefix + "b" in state_dict:
@@ -449,8 +459,19 @@ class HJVIN(Planner):
             return reward
         return self.reward(without_goal(images))
 
+    def aligned(self, reward: torch.Tensor) -> torch.Tensor:
+        """The reward the margin reads: R, or conv(R, l_kernel) where the calibration fitted one
+        (replicate padding: the grid's edge reads its own border ring). R is a 3x3 convolution of
+        the input, so undoing it takes a kernel a little wider than 3x3."""
+        if not bool(self.l_fitted):
+            return reward
+        half = FIT // 2
+        padded = torch.nn.functional.pad(reward, (half,) * 4, mode="replicate")
+        return torch.nn.functional.conv2d(padded, self.l_kernel)
+
     def margin_of(self, reward: torch.Tensor) -> torch.Tensor:
         """The margin l (thesis eq. 3.6) of a reward image, in the configured form."""
+        reward = self.aligned(reward)
         if self.margin == "calibrated" and self.zero_level == "fixed":
             return torch.clamp(self.theta * (reward - self.r_zero), min=self.l_floor)
         if self.margin == "calibrated":
