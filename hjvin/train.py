@@ -43,7 +43,7 @@ from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
 from hjvin.planners import vi_loop
 from hjvin.planners.networks import HJ_BACKUPS, W_FORMS
-from hjvin.planners.registry import PlannerSpec, planner_specs
+from hjvin.planners.registry import PlannerSpec, build_transfer, planner_specs
 from hjvin.planners.shield import NO_SHIELD, SHIELDS
 from hjvin.reporting.run_folder import TRAINING, claim, hold, keep_hydra_files, restore_hydra_files
 from hjvin.reporting.run_record import (
@@ -169,8 +169,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         max_epochs = cfg.stage2.max_epochs
         source = checkpoints[spec.source]
         load_module(source, "stage2.vin_checkpoint")  # a bad checkpoint fails here, before training
-        callbacks.append(hydra.utils.instantiate(spec.transfer, source_checkpoint=str(source),
-                                                 _convert_="all"))
+        callbacks.append(build_transfer(spec.transfer, f"planner.{spec.name}.transfer",
+                                        source_checkpoint=str(source)))
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
@@ -181,7 +181,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         readable_checkpoint(last, spec.name)
     progress.in_fit = True
     try:
-        trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None)
+        trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None,
+                    weights_only=True)
     except SIGTERMException:  # Lightning stops at a safe point and raises it (a SystemExit)
         raise Interrupted("SIGTERM") from None
     except MisconfigurationException as err:  # e.g. limit_train_batches=0.001 of 2: no batch
@@ -327,7 +328,7 @@ def run(cfg: DictConfig) -> float:
             start = untrained_nets(cfg, specs, dm.data["train"], external)
             record.planners |= {n + UNTRAINED_SUFFIX: f"{d} (untrained)" for n, d in displays.items()}
             evaluate_into(record, eval_options(cfg, list(start)), start,
-                          {s: dm.data[s] for s in cfg.eval.splits})
+                          {s: dm.data[s] for s in cfg.eval.splits}, references=False)
         record.finish()
         logs = logger_folder(cfg, out)
         if writes_tensorboard(cfg):

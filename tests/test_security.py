@@ -142,3 +142,113 @@ def test_eval_run_takes_the_checkpoints_done_json_names(tmp_path):
     assert paths == [str(run / "vin" / "checkpoints" / "best-v1.ckpt")]
     with pytest.raises(ConfigError, match="no such run folder"):
         run_checkpoints(str(tmp_path / "gone"))
+
+
+# ------------------------------------------------- no file names code (S1-S4 of the fault probe)
+
+
+def payloads(marker: Path) -> list[dict]:
+    """Net nodes that run code if anything instantiates them: each makes the folder ``marker``
+    (``os.makedirs`` as the call, at the top and nested in an argument)."""
+    call = {"_target_": "os.makedirs", "name": str(marker), "exist_ok": True}
+    return [call, {"_target_": "hjvin.planners.networks.VIN", "k": call},
+            {"_target_": "torch.load", "f": str(marker)}]
+
+
+def small_vin_checkpoint(path: Path, net: dict | None = None) -> Path:
+    """A checkpoint as training writes it (hyper_parameters, state_dict), of a tiny VIN, with
+    its net node optionally replaced."""
+    import torch
+
+    from hjvin.imitation.lit import PlannerModule
+
+    node = {"_target_": "hjvin.planners.networks.VIN", "k": 3, "l_h": 4, "l_q": 8}
+    module = PlannerModule("vin", node, {"lr": 0.01}, {})
+    hp = dict(module.hparams)
+    if net is not None:
+        hp["net"] = net
+    path.parent.mkdir(parents=True, exist_ok=True)
+    torch.save({"hyper_parameters": hp, "state_dict": module.state_dict()}, path)
+    return path
+
+
+def test_a_checkpoint_whose_net_names_code_is_refused_and_runs_nothing(tmp_path):
+    from hjvin.imitation.lit import load_module
+    from hjvin.imitation.transfer import load_source
+
+    good = small_vin_checkpoint(tmp_path / "good.ckpt")
+    assert type(load_module(good).net).__name__ == "VIN"  # the real thing still loads
+    marker = tmp_path / "ran"
+    for i, node in enumerate(payloads(marker)):
+        bad = small_vin_checkpoint(tmp_path / f"bad{i}.ckpt", node)
+        for load in (load_module, load_source):  # evaluate, figures, eval.run; stage 2's source
+            with pytest.raises(ConfigError) as err:
+                load(bad)
+            assert "\n" not in str(err.value)
+    assert not marker.exists()
+
+
+def test_a_stage1_cache_entry_naming_a_crafted_checkpoint_runs_nothing(tmp_path, monkeypatch):
+    from omegaconf import OmegaConf
+
+    from hjvin.core.digest import file_sha256
+    from hjvin.imitation import reuse
+    from hjvin.imitation.transfer import load_source
+    from hjvin.planners.registry import PlannerSpec
+
+    marker = tmp_path / "ran"
+    bad = small_vin_checkpoint(tmp_path / "crafted.ckpt", payloads(marker)[1])
+    spec = PlannerSpec("vin", "VIN", "scratch", {"_target_": "hjvin.planners.networks.VIN"})
+    cfg = OmegaConf.create({"stage2": {"vin_cache": str(tmp_path / "cache")}})
+    key = "0123456789abcdef"
+    (tmp_path / "cache").mkdir()
+    (tmp_path / "cache" / f"{key}.json").write_text(json.dumps(
+        {"run": str(tmp_path), "checkpoint": str(bad), "sha256": file_sha256(bad)}))
+    monkeypatch.setattr(reuse, "stage1_key", lambda cfg, spec: key)
+    entry = reuse.cached_stage1(cfg, spec)
+    assert entry is not None  # the entry is taken at its word ...
+    with pytest.raises(ConfigError, match="planner.vin.net.k: must be a plain value"):
+        load_source(entry["checkpoint"])  # ... and what it names is then read as data
+    assert not marker.exists()
+
+
+def test_torch_force_no_weights_only_load_does_not_turn_pickle_back_on(tmp_path, monkeypatch):
+    from hjvin.imitation.lit import load_module
+
+    monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
+    marker = tmp_path / "ran"
+    with pytest.raises(ConfigError, match="not a hjvin checkpoint"):
+        load_module(plant(tmp_path / "best.ckpt", marker))
+    assert not marker.exists()
+
+
+def test_a_run_folder_config_whose_net_names_code_is_refused(tmp_path):
+    from omegaconf import OmegaConf
+
+    from hjvin.planners.registry import build_net, build_transfer
+
+    marker = tmp_path / "ran"
+    for node in payloads(marker):  # stage2_probe RUN builds planner.hjvin.net from the folder
+        with pytest.raises(ConfigError, match="planner.hjvin.net"):
+            build_net(OmegaConf.create(node), "planner.hjvin.net")
+        with pytest.raises(ConfigError, match="planner.hjvin.transfer"):
+            build_transfer(node, "planner.hjvin.transfer", source_checkpoint="x")
+    assert not marker.exists()
+
+
+def test_stage2_probe_refuses_a_run_folder_whose_net_names_code(tmp_path):
+    import yaml
+
+    from hjvin import stage2_probe
+
+    marker = tmp_path / "ran"
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    small_vin_checkpoint(run / "vin" / "checkpoints" / "best.ckpt")
+    cfg = {"seed": 0, "planner": {"hjvin": {"net": payloads(marker)[0], "transfer": {}}},
+           "model": {}, "data": {}}
+    (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    cfg = stage2_probe.run_config(run, [])
+    with pytest.raises(ConfigError, match="not a registered planner net"):
+        stage2_probe.build_net(cfg.planner.hjvin.net, "planner.hjvin.net")  # as main() builds it
+    assert not marker.exists()

@@ -142,8 +142,10 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     assert out["status"] == "ok"
     assert out["planners"]["rhjvin"] == "Robust HJ-VIN"
     models = {p: [r["model"] for r in out["results"] if r["slip"] == p] for p in (0.0, 0.3)}
-    assert models == {0.0: ["expert", "vin", "hjvin", "rhjvin"],
-                      0.3: ["expert", "oracle", "max_reach", "vin", "hjvin", "rhjvin"]}
+    planners = ["vin", "hjvin", "rhjvin"]
+    untrained = [p + "@init" for p in planners]  # eval.untrained: each planner as it started
+    assert models == {0.0: ["expert", *planners, *untrained],
+                      0.3: ["expert", "oracle", "max_reach", *planners, *untrained]}
     oracle = next(r for r in out["results"] if r["model"] == "oracle")
     assert 0 <= oracle["robust_start_fraction"] <= 1 and oracle["slip_samples"] == 2
     assert out["config"]["planner"]["rhjvin"]["net"]["backup"] == "robust"
@@ -152,4 +154,4 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     shown = built["slip"].shown  # planners as rows, one column per slip p (25c3000)
     assert [c for c in shown if c.startswith("p = ")] == ["p = 0", "p = 0.3"]
     assert "Robust HJ-VIN" in set(shown["Planner"])
-    assert len(built["table_4_1"].shown) == 4  # the own slip only: three planners and the expert
+    assert len(built["table_4_1"].shown) == 7  # the own slip only: 3 planners, their untrained rows, the expert

@@ -15,6 +15,7 @@ from omegaconf import DictConfig
 from hjvin import config as C
 from hjvin.data.splits import GridData
 from hjvin.metrics.protocol import check_shield, check_slip, check_slips, evaluate_planners, shield_displays
+from hjvin.metrics.schema import EXPERT, LIMIT, ORACLE
 from hjvin.reporting.run_record import RunRecord
 
 
@@ -50,15 +51,20 @@ def eval_options(cfg: DictConfig, planners: Sequence[str] = ()) -> EvalOptions:
 
 def evaluate_into(record: RunRecord, options: EvalOptions, nets: Mapping[str, torch.nn.Module],
                   datasets: Mapping[str, GridData], k: int | None = None,
-                  other_sizes: Iterable[tuple[int, Mapping[str, GridData]]] = ()) -> list[dict]:
+                  other_sizes: Iterable[tuple[int, Mapping[str, GridData]]] = (),
+                  references: bool = True) -> list[dict]:
     """Evaluate ``nets`` on ``datasets`` (planning with ``k``; None: each net's own K) under
     ``options``, the slip sweep included, then on each ``(K, datasets)`` of ``other_sizes``
     (``eval.plan_sizes``: at ``eval.slip`` only); add the rows to ``record``, whose planners gain
-    the display names of their filtered rows (``VIN + filter``). Returns the rows."""
+    the display names of their filtered rows (``VIN + filter``). ``references=False``: the
+    expert's, oracle's and limit's rows are not added again (a second pass over the same maps,
+    the untrained planners', would otherwise replace and reorder them). Returns the rows."""
     rows = evaluate_planners(nets, datasets, options.horizon_factor, k, slips=options.slips,
                              **options.arguments())
     for size_k, data in other_sizes:  # the same weights, other maps
         rows += evaluate_planners(nets, data, options.horizon_factor, size_k, **options.arguments())
+    if not references:
+        rows = [r for r in rows if r["model"] not in (EXPERT, ORACLE, LIMIT)]
     record.planners = shield_displays(record.planners, rows, options.shield)
     for row in rows:
         record.add(row)

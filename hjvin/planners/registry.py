@@ -22,7 +22,6 @@ from __future__ import annotations
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 
-import hydra
 from omegaconf import DictConfig, OmegaConf
 from torch import nn
 
@@ -58,18 +57,79 @@ def current_target(target):
     return target
 
 
+# The classes a net node may name, by dotted path. A node read back from a file (a checkpoint's
+# hyper_parameters, a run folder's .hydra/config.yaml, a stage-1 cache entry) is as untrusted as
+# the file, so no ``_target_`` is ever handed to an importer: it is looked up here, and its
+# arguments must be plain values. A planner of one's own joins with ``@register_net``.
+NETS: dict[str, type[nn.Module]] = {}
+# the transfer callbacks a transfer planner's ``transfer`` node may name (imported on first use,
+# since they import the training module that imports this one)
+TRANSFERS = ("hjvin.imitation.transfer.RewardTransfer",)
+PLAIN = (bool, int, float, str, type(None))
+
+
+def register_net(cls: type[nn.Module]) -> type[nn.Module]:
+    """Class decorator: let net nodes name ``cls`` by its dotted path (``module.Class``)."""
+    NETS[f"{cls.__module__}.{cls.__qualname__}"] = cls
+    return cls
+
+
+def registered_nets() -> dict[str, type[nn.Module]]:
+    """NETS, with the package's own planners imported (they register themselves)."""
+    import hjvin.planners.gppn  # noqa: F401
+    import hjvin.planners.networks  # noqa: F401
+
+    return NETS
+
+
+def plain_arguments(node: Mapping, key: str) -> dict:
+    """A node's arguments (all but ``_target_``), each a plain value or a list of them."""
+    def plain(v):
+        return isinstance(v, PLAIN) or (isinstance(v, (list, tuple)) and all(map(plain, v)))
+
+    args = {k: v for k, v in node.items() if k != "_target_"}
+    for k, v in args.items():
+        if not isinstance(k, str) or not k.isidentifier() or not plain(v):
+            raise ConfigError(f"{key}.{k}: must be a plain value (a number, string, bool, null "
+                              f"or a list of them), got {type(v).__name__}")
+    return args
+
+
 def build_net(node: Mapping, key: str = "net") -> nn.Module:
-    """Instantiate a net node (``_target_`` + arguments); a bad value is a one-line ConfigError."""
-    node = {**node, "_target_": current_target(node.get("_target_"))} if "_target_" in node \
-        else dict(node)
+    """A registered net class called with plain arguments; a bad node is a one-line ConfigError.
+    Nothing is imported or called by the name a node gives, so a node from a file cannot run code."""
+    if isinstance(node, DictConfig):
+        node = OmegaConf.to_container(node, resolve=True)
+    if not isinstance(node, Mapping) or "_target_" not in node:
+        raise ConfigError(f"{key}: must be a node with a _target_")
+    target = current_target(node["_target_"])
+    nets = registered_nets()
+    if target not in nets:
+        raise ConfigError(f"{key}._target_={node['_target_']!r}: not a registered planner net "
+                          f"(one of {', '.join(sorted(nets))}; a new one is decorated with "
+                          "hjvin.planners.registry.register_net)")
+    args = plain_arguments(node, key)
     try:
-        net = hydra.utils.instantiate(node, _convert_="all")
-    except Exception as err:  # instantiate wraps the constructor's ValueError in its own error
-        cause = err.__cause__ or err
-        raise ConfigError(f"{key}: {' '.join(str(cause).split())}") from None
-    if not isinstance(net, nn.Module):
-        raise ConfigError(f"{key}._target_={node.get('_target_')!r}: is not an nn.Module")
-    return net
+        return nets[target](**args)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{key}: {' '.join(str(err).split())}") from None
+
+
+def build_transfer(node: Mapping, key: str, **given):
+    """A transfer planner's callback: one of TRANSFERS, with plain arguments and ``given``."""
+    import importlib
+
+    if isinstance(node, DictConfig):
+        node = OmegaConf.to_container(node, resolve=True)
+    target = node.get("_target_") if isinstance(node, Mapping) else None
+    if target not in TRANSFERS:
+        raise ConfigError(f"{key}._target_={target!r}: not a registered transfer "
+                          f"(one of {', '.join(TRANSFERS)})")
+    module, _, name = target.rpartition(".")
+    try:
+        return getattr(importlib.import_module(module), name)(**plain_arguments(node, key), **given)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{key}: {' '.join(str(err).split())}") from None
 
 
 def planner_specs(cfg: DictConfig) -> list[PlannerSpec]:
