@@ -4,6 +4,8 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= outputs
+# OUT reaches recipes through the environment, quoted ("$$OUT"): a folder name is never shell
+export OUT
 
 .DEFAULT_GOAL := help
 .PHONY: help install run test test-slow bench bench-recipe gpu-pack tables figures reproduce tensorboard lint clean
@@ -22,9 +24,9 @@ $(STAMP): pyproject.toml constraints.txt
 install: $(STAMP) ## create .venv and install hjvin with its pinned dependencies
 
 run: $(STAMP) ## the main job: VIN then HJ-VIN on 16x16 with a detour split (1-3 minutes on 2 cores)
-	$(PY) -m hjvin.train +experiment=quickstart paths.output_dir=$(OUT)
-	@$(PY) -m hjvin.figures $(OUT)/quickstart --out $(OUT)/quickstart/figures > /dev/null \
-		&& echo "figures: $(OUT)/quickstart/figures (fig_3_1_reward.png, fig_4_1_general.png, fig_4_2_detour.png)"
+	$(PY) -m hjvin.train +experiment=quickstart "paths.output_dir=$$OUT"
+	@$(PY) -m hjvin.figures "$$OUT/quickstart" --out "$$OUT/quickstart/figures" > /dev/null \
+		&& echo "figures: $$OUT/quickstart/figures (fig_3_1_reward.png, fig_4_1_general.png, fig_4_2_detour.png)"
 	@echo ""
 	@echo "Paper scale, one seed (Table 4.1, ~7 min): $(PY) -m hjvin.train +experiment=case1"
 	@echo "Tables 4.1 + 4.2 over 3 seeds, tables and figures (~15 min on 2 cores): make reproduce"
@@ -49,17 +51,17 @@ gpu-pack: $(STAMP) ## copy Hydra and OmegaConf (pure Python) into .gpu/site for 
 	@du -sh .gpu
 
 tables: $(STAMP) ## Tables 4.1/4.2 and the sweep tables (the worst seed beside the mean) from every metrics.json under OUT (default outputs/)
-	$(PY) -m hjvin.tables $(OUT)
+	$(PY) -m hjvin.tables "$$OUT"
 
 figures: $(STAMP) ## figures 3.1, 4.1, 4.2 and the sweep plots under OUT/figures
-	$(PY) -m hjvin.figures $(OUT)
+	$(PY) -m hjvin.figures "$$OUT"
 
 reproduce: $(STAMP) ## the paper sweep (case1 + case2, 3 seeds), then tables and figures
 	$(PY) -m hjvin.train -m +experiment=paper
 	$(MAKE) tables figures OUT=outputs/paper
 
-tensorboard: $(STAMP) ## serve TensorBoard on OUT (default outputs/)
-	$(VENV)/bin/tensorboard --logdir $(OUT) --bind_all
+tensorboard: $(STAMP) ## serve TensorBoard on OUT (default outputs/) at localhost; TB_FLAGS=--bind_all serves every interface
+	$(VENV)/bin/tensorboard --logdir "$$OUT" $(TB_FLAGS)
 
 lint: $(STAMP) ## ruff
 	$(VENV)/bin/ruff check hjvin tests

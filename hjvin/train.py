@@ -224,6 +224,11 @@ def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
     return at_size.data
 
 
+def tensorboard_command(logs: Path) -> str:
+    """The command that serves a run's logs, quoted for a shell (a name may hold $(...))."""
+    return shlex.join([".venv/bin/tensorboard", "--logdir", str(logs)])
+
+
 def log_hparams(cfg: DictConfig, folder: Path, record: RunRecord) -> None:
     """Hyperparameters with final metrics, for TensorBoard's HParams tab: one session a run, in
     one event file (``folder``/hparams), with every evaluated split's metrics (hp/<planner>/
@@ -336,8 +341,8 @@ def run(cfg: DictConfig) -> float:
         if not multirun:  # a sweep's jobs log, the tables summarise
             print(f"\n{headline(record.display_rows())}\n\nresults: {record.path}")
             if logs is not None:
-                print(f"TensorBoard: .venv/bin/tensorboard --logdir {logs}"
-                      if writes_tensorboard(cfg) else f"logs: {logs}")
+                print(f"TensorBoard: {tensorboard_command(logs)}" if writes_tensorboard(cfg)
+                      else f"logs: {logs}")
     except (Interrupted, KeyboardInterrupt) as err:
         name = err.signal_name if isinstance(err, Interrupted) else "SIGINT"
         where = progress.where()

@@ -252,3 +252,54 @@ def test_stage2_probe_refuses_a_run_folder_whose_net_names_code(tmp_path):
     with pytest.raises(ConfigError, match="not a registered planner net"):
         stage2_probe.build_net(cfg.planner.hjvin.net, "planner.hjvin.net")  # as main() builds it
     assert not marker.exists()
+
+
+# ------------------------------------------------ no shell from a name (S5-S7 of the fault probe)
+
+ODD = "a b;touch MARK;$(touch MARK2)`touch MARK3`$HOME'\""
+
+
+def echo_program(folder: Path, name: str) -> None:
+    """``folder/name``: a program that prints its words, one a line (stands for tensorboard)."""
+    path = folder / name
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text("#!/bin/sh\nfor w in \"$@\"; do printf '%s\\n' \"$w\"; done\n")
+    path.chmod(0o755)
+
+
+def no_marks(folder: Path) -> bool:
+    return not any(folder.glob("MARK*")) and not any(Path.cwd().glob("MARK*"))
+
+
+def test_the_printed_tensorboard_command_runs_no_shell_from_a_name(tmp_path):
+    from hjvin.train import tensorboard_command
+
+    logs = tmp_path / ODD / "tb"
+    echo_program(tmp_path, ".venv/bin/tensorboard")
+    done = subprocess.run(["bash", "-c", tensorboard_command(logs)], cwd=tmp_path,
+                          capture_output=True, text=True, check=True)
+    assert done.stdout.splitlines() == ["--logdir", str(logs)]
+    assert no_marks(tmp_path)
+
+
+def test_the_sweep_summarys_make_command_passes_the_folder_as_one_word(tmp_path):
+    from hjvin.reporting.sweep_summary import SweepJob, summary
+
+    sweep = tmp_path / ODD
+    job = SweepJob("0", sweep / "0", ["seed=0"], "ok", {})
+    command = summary(sweep, [job]).splitlines()[-1].removeprefix("next: ")
+    assert command.startswith("make tables ")
+    # the real Makefile, with its python standing for a program that prints its words
+    echo_program(tmp_path, "bin/python")
+    words = shlex.split(command)
+    done = subprocess.run(["make", "-s", "-C", str(ROOT), *words[1:], f"PY={tmp_path}/bin/python",
+                           f"STAMP={ROOT / 'Makefile'}"],
+                          cwd=tmp_path, capture_output=True, text=True, check=True)
+    assert done.stdout.splitlines() == ["-m", "hjvin.tables", str(sweep)]
+    assert no_marks(tmp_path) and no_marks(ROOT)
+
+
+def test_make_tensorboard_binds_to_localhost_by_default():
+    target = (ROOT / "Makefile").read_text().split("\ntensorboard:", 1)[1].split("\n\n")[0]
+    recipe = target.split("\n", 1)[1]  # below the help line, which names the opt-in
+    assert "--bind_all" not in recipe and '--logdir "$$OUT"' in recipe

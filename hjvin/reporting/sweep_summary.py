@@ -95,7 +95,8 @@ def summary(sweep: Path, jobs: Sequence[SweepJob]) -> str:
 
     ok = sum(job.status == "ok" for job in jobs)
     inside = all(job.folder.parent == sweep for job in jobs)
-    then = (f"make tables OUT={shlex.quote(str(sweep))}" if inside else
+    # make expands $ in a command-line variable, so a folder's $ is written $$ for it
+    then = (shlex.join(["make", "tables", "OUT=" + str(sweep).replace("$", "$$")]) if inside else
             shlex.join(["python", "-m", "hjvin.tables", *(str(j.folder) for j in jobs)]))
     return "\n".join([f"sweep {sweep}: {len(jobs)} jobs, {ok} ok", show(header),
                       *(show(line) for line in lines), f"next: {then}"])
