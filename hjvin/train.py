@@ -146,8 +146,8 @@ def readable_checkpoint(path: Path, planner: str) -> None:
     except Exception as err:
         raise C.ConfigError(
             f"{path}: cannot resume {planner} from it ({type(err).__name__}: "
-            f"{' '.join(str(err).split())[:120]}); delete it to train {planner} again from its "
-            "last good state, or delete the run folder to start fresh") from None
+            f"{' '.join(str(err).split())[:120]}); delete it to train {planner} again from epoch "
+            "1 in this folder, or delete the run folder to start fresh") from None
 
 
 def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec,
@@ -179,6 +179,9 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     last = out / spec.name / "checkpoints" / "last.ckpt"
     if last.exists():
         readable_checkpoint(last, spec.name)
+    else:  # a planner that starts over: no best of an earlier start may stand for this one
+        for stale in (out / spec.name / "checkpoints").glob("best*.ckpt"):
+            stale.unlink()
     progress.in_fit = True
     try:
         trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None,

@@ -45,9 +45,20 @@ def test_a_stage2_only_sweep_reuses_the_identical_vin(tmp_path):
     assert second["results"] == fresh["results"]  # VIN's rows and HJ-VIN's, to the last digit
     ev = main_in(evaluate.main, tmp_path / "ev", f"data.dir={tmp_path / 'data'}",
                  f"eval.run={tmp_path / 'b'}")  # its evaluation finds the VIN it reused
-    assert ev["results"] == second["results"]
+    trained = [r for r in second["results"] if not r["model"].endswith("@init")]
+    assert ev["results"] == trained  # (evaluate scores the checkpoints, not their inits)
     # the checkpoint replaced since: not that VIN any more, so it is trained afresh
     best = tmp_path / "a" / "vin" / "checkpoints" / "best.ckpt"
     best.write_bytes(Path(tmp_path / "c" / "hjvin" / "checkpoints" / "best.ckpt").read_bytes())
     third = run_in(tmp_path / "d", *REUSE, "model.lam=0.95")
     assert "reused" not in third and (tmp_path / "d" / "vin" / "done.json").exists()
+
+
+def test_an_uncommitted_change_to_the_code_is_another_key(monkeypatch):
+    # the commit alone would reuse a VIN that code edited since (not yet committed) trained
+    from hjvin.imitation import reuse
+
+    base = vin_key()
+    monkeypatch.setattr(reuse, "source_sha256", lambda: "0" * 64)
+    assert vin_key() != base
+

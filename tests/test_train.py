@@ -155,3 +155,20 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     assert [c for c in shown if c.startswith("p = ")] == ["p = 0", "p = 0.3"]
     assert "Robust HJ-VIN" in set(shown["Planner"])
     assert len(built["table_4_1"].shown) == 7  # the own slip only: 3 planners, their untrained rows, the expert
+
+
+def test_a_planner_that_starts_over_leaves_one_best_checkpoint_its_own(tmp_path):
+    # the advice for a truncated last.ckpt is to delete it: the planner then trains again from
+    # epoch 1, and a best.ckpt of the earlier start must not stand for it (nor a best-v1 appear)
+    from hjvin.imitation.lit import load_module
+
+    out = tmp_path / "run"
+    first = run_in(out, "trainer.max_epochs=1", "planner=[vin]")
+    folder = out / "vin" / "checkpoints"
+    (out / "vin" / "done.json").unlink()
+    (folder / "last.ckpt").unlink()
+    (folder / "best.ckpt").write_bytes(b"a best of an earlier start")
+    again = run_in(out, "trainer.max_epochs=1", "planner=[vin]")
+    assert sorted(p.name for p in folder.iterdir()) == ["best.ckpt", "last.ckpt"]
+    load_module(folder / "best.ckpt")  # the new one
+    assert again["results"] == first["results"]

@@ -7,6 +7,7 @@ best_checkpoint:   # best.ckpt: the epoch of the highest validation accuracy, wh
   filename: best
   monitor: val/acc
   mode: max
+  enable_version_counter: false   # one name: a restarted planner overwrites it, never best-v1
 last_checkpoint:   # last.ckpt after every epoch, what a resume starts from (Lightning's save_last
                    # writes only when val/acc improves: a resume would repeat epochs)
   _target_: lightning.pytorch.callbacks.ModelCheckpoint

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin.config import check_bool
 from hjvin.core.atomic import write_json_atomic
-from hjvin.core.digest import file_sha256
+from hjvin.core.digest import file_sha256, source_sha256
 from hjvin.planners.registry import PlannerSpec
 from hjvin.reporting.collect import has_prefix
 from hjvin.reporting.run_record import DONE, git_commit, training_config
@@ -31,14 +31,15 @@ STAGE1_EXTRA = ("callbacks", "eval.horizon_factor")
 def stage1_key(cfg: DictConfig, spec: PlannerSpec) -> str:
     """16 hex digits of SHA-256 over what trains scratch planner ``spec``: the training keys
     (data, seed, optim, trainer, ...) less the other planners' nodes, stage 2's and the
-    ``model.*`` keys (the planner's own node holds those it reads), with STAGE1_EXTRA and the
-    code's commit."""
+    ``model.*`` keys (the planner's own node holds those it reads), with STAGE1_EXTRA, the
+    code's commit and the SHA-256 of its source."""
     keys = {k: v for k, v in training_config(cfg).items()
             if not has_prefix(k, ("model", "stage2", "planner")) or has_prefix(k, [f"planner.{spec.name}"])}
     for key in STAGE1_EXTRA:
         keys[key] = json.dumps(OmegaConf.to_container(OmegaConf.create(
             {"v": OmegaConf.select(cfg, key)}), resolve=True)["v"], sort_keys=True, default=str)
     keys["code"] = git_commit()
+    keys["source"] = source_sha256()  # an uncommitted change to the code is another key
     return hashlib.sha256(json.dumps(keys, sort_keys=True).encode()).hexdigest()[:16]
 
 
