@@ -248,7 +248,7 @@ def test_every_recipe_runs_with_every_margin(recipe, tmp_path):
     names = {r["model"] for r in record["results"]}
     for planner in ("vin", "hjvin", "hjvin_obs", "hjvin_lit"):
         assert {planner, planner + "@init"} <= names
-    assert record["planners"]["hjvin_obs"] == "HJ-VIN (margin fitted to obstacles)"
+    assert record["planners"]["hjvin_obs"] == "HJ-VIN (privileged: margin fitted to the obstacle map)"
 
 
 def test_the_fitted_margin_undoes_a_reward_that_marks_obstacles_a_cell_off():

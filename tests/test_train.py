@@ -138,7 +138,7 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     from hjvin import tables
 
     out = run_in(tmp_path / "s", "trainer.max_epochs=1", "planner=[vin,hjvin,rhjvin]",
-                 "eval.slips=[0,0.3]", "eval.slip_samples=2")
+                 "eval.slips=[0,0.3]", "eval.slip_samples=2", "eval.untrained=true")
     assert out["status"] == "ok"
     assert out["planners"]["rhjvin"] == "Robust HJ-VIN"
     models = {p: [r["model"] for r in out["results"] if r["slip"] == p] for p in (0.0, 0.3)}

@@ -15,3 +15,4 @@ trainer:
 eval:
   splits: [test, detour]
   image_maps: 2
+  untrained: false      # the tests that read untrained rows ask for them (eval.untrained=true)

@@ -8,7 +8,6 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from hjvin.planners.registry import register_net
 from hjvin.planners.shield import (
     ASSUMED_SLIP,
     NO_SHIELD,
@@ -342,7 +341,6 @@ class Planner(nn.Module):
         return self.logits_everywhere(self.plan(images))
 
 
-@register_net
 class VIN(Planner):
     """VIN (thesis 3.1, Tamar et al. 2016): h, r -> R; value iteration (eq. 2.3); fc on Q."""
 
@@ -354,7 +352,6 @@ class VIN(Planner):
                          cell_reward, fc_init)
 
 
-@register_net
 class HJVIN(Planner):
     """HJ-VIN (thesis 3.3): the safety margin l is built from VIN's reward R.
 
@@ -466,11 +463,10 @@ class HJVIN(Planner):
         """The reward the margin reads: R, or conv(R, l_kernel) where the calibration fitted one
         (replicate padding: the grid's edge reads its own border ring). R is a 3x3 convolution of
         the input, so undoing it takes a kernel a little wider than 3x3."""
-        if not bool(self.l_fitted):
-            return reward
         half = FIT // 2
         padded = torch.nn.functional.pad(reward, (half,) * 4, mode="replicate")
-        return torch.nn.functional.conv2d(padded, self.l_kernel)
+        # a select, not an `if`: reading the flag would sync a device (and fails on meta tensors)
+        return torch.where(self.l_fitted, torch.nn.functional.conv2d(padded, self.l_kernel), reward)
 
     def margin_of(self, reward: torch.Tensor) -> torch.Tensor:
         """The margin l (thesis eq. 3.6) of a reward image, in the configured form."""

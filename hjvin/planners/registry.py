@@ -60,7 +60,8 @@ def current_target(target):
 # The classes a net node may name, by dotted path. A node read back from a file (a checkpoint's
 # hyper_parameters, a run folder's .hydra/config.yaml, a stage-1 cache entry) is as untrusted as
 # the file, so no ``_target_`` is ever handed to an importer: it is looked up here, and its
-# arguments must be plain values. A planner of one's own joins with ``@register_net``.
+# arguments must be plain values. A planner of one's own joins with ``@register_net`` (its
+# module imported before the run or the checkpoint that names it).
 NETS: dict[str, type[nn.Module]] = {}
 # the transfer callbacks a transfer planner's ``transfer`` node may name (imported on first use,
 # since they import the training module that imports this one)
@@ -75,10 +76,12 @@ def register_net(cls: type[nn.Module]) -> type[nn.Module]:
 
 
 def registered_nets() -> dict[str, type[nn.Module]]:
-    """NETS, with the package's own planners imported (they register themselves)."""
-    import hjvin.planners.gppn  # noqa: F401
-    import hjvin.planners.networks  # noqa: F401
+    """NETS, the package's own planners first (imported here, on first use)."""
+    from hjvin.planners.gppn import GPPN
+    from hjvin.planners.networks import HJVIN, VIN
 
+    for cls in (VIN, HJVIN, GPPN):
+        NETS.setdefault(f"{cls.__module__}.{cls.__qualname__}", cls)
     return NETS
 
 
