@@ -242,7 +242,7 @@ def test_recipe_thesis_sets_no_weight_by_hand():
 def test_every_recipe_runs_with_every_margin(recipe, tmp_path):
     record = run_in(tmp_path / "run", f"recipe={recipe}", "trainer.max_epochs=1",
                     "stage2.max_epochs=1", "planner=[vin,hjvin,hjvin_obs,hjvin_lit]",
-                    "trainer.limit_train_batches=2")
+                    "trainer.limit_train_batches=2", "eval.untrained=true")
     assert record["status"] == "ok", record["error"]
     assert record["config"]["recipe"] == recipe
     names = {r["model"] for r in record["results"]}
