@@ -39,7 +39,7 @@ from hjvin.imitation.reuse import cached_stage1, remember_stage1, reusable, stag
 from hjvin.imitation.scoring import eval_options, evaluate_into
 from hjvin.imitation.transfer import SOURCES
 from hjvin.imitation.untrained import untrained_nets
-from hjvin.metrics.protocol import headline
+from hjvin.metrics.protocol import headline, shield_guard
 from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
 from hjvin.planners import vi_loop
 from hjvin.planners.networks import HJ_BACKUPS, W_FORMS
@@ -96,7 +96,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     check_logger(cfg)
     check_callbacks(cfg)
     C.check_int(cfg, "stage2.max_epochs", 1)
-    eval_options(cfg, [s.name for s in planner_specs(cfg)])
+    options = eval_options(cfg, [s.name for s in planner_specs(cfg)])
     C.eval_splits(cfg)
     C.monitor_splits(cfg)
     C.plan_sizes(cfg)
@@ -104,8 +104,9 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     if ckpt is not None and not Path(ckpt).is_file():
         raise C.ConfigError(f"stage2.vin_checkpoint={ckpt!r}: no such checkpoint file")
     specs = planner_specs(cfg)
-    for spec in specs:  # a bad planner argument fails here, before any data is made
-        spec.build()
+    nets = {spec.name: spec.build() for spec in specs}  # a bad planner argument fails here
+    if options.shield is not None:  # eval.shield=margin on a VIN-only run: before training
+        shield_guard(nets, options.shield, options.shield_from)
     return specs
 
 

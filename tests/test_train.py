@@ -172,3 +172,12 @@ def test_a_planner_that_starts_over_leaves_one_best_checkpoint_its_own(tmp_path)
     assert sorted(p.name for p in folder.iterdir()) == ["best.ckpt", "last.ckpt"]
     load_module(folder / "best.ckpt")  # the new one
     assert again["results"] == first["results"]
+
+
+def test_eval_shield_on_a_vin_only_run_is_refused_before_training(tmp_path, capsys):
+    with pytest.raises(SystemExit) as stopped:
+        run_in(tmp_path / "run", "planner=[vin]", "eval.shield=margin")
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "eval.shield='margin': needs an HJ-VIN" in err[-1]
+    assert not (tmp_path / "run" / "vin").exists()  # nothing trained

@@ -265,7 +265,7 @@ def planning_with(nets: Mapping[str, torch.nn.Module], k: int | None) -> Iterato
             net.k = before[name]
 
 
-def _guard(nets: Mapping[str, torch.nn.Module], shield: str | None,
+def shield_guard(nets: Mapping[str, torch.nn.Module], shield: str | None,
            shield_from: str | None) -> torch.nn.Module | None:
     """The planner whose safety value filters under ``eval.shield`` (None: no filter)."""
     if shield is None:
@@ -304,7 +304,7 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     (:data:`SHIELD_SUFFIX`), with the filter's intervention rate and its safety value's
     classification errors. A planner with a filter of its own (HJ-VIN's ``shield``) is always
     rolled out under it, with its interventions. Planners with a margin add its errors."""
-    guard = _guard(nets, shield, shield_from)
+    guard = shield_guard(nets, shield, shield_from)
     rows = []
     with planning_with(nets, k):
         ks = {name: planning_k(net) for name, net in nets.items()}
