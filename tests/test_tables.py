@@ -230,6 +230,15 @@ def test_unreadable_metrics_is_reported(tmp_path, capsys):
     assert "unreadable:" in (tmp_path / "t" / "table_4_1.md").read_text()
 
 
+def test_a_record_nested_too_deep_is_reported_and_the_others_tabulated(tmp_path, capsys):
+    write_run(tmp_path, "good", 0, config())
+    (tmp_path / "deep").mkdir()
+    (tmp_path / "deep" / "metrics.json").write_text("[" * 100_000 + "]" * 100_000)
+    assert tables.main([str(tmp_path), "--out", str(tmp_path / "t")]) == 0
+    assert "nested too deep" in capsys.readouterr().out
+    assert (tmp_path / "t" / "table_4_1.md").is_file()
+
+
 def test_no_results_exits_1_with_hint(tmp_path, capsys):
     assert tables.main([str(tmp_path)]) == 1
     printed = capsys.readouterr().out.strip()

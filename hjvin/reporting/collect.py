@@ -422,6 +422,8 @@ def _read_run(path: Path) -> dict:
         metrics = json.loads(path.read_text())
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
         raise ValueError(f"not valid JSON ({err})") from err
+    except RecursionError:  # e.g. 100 000 nested lists: no record nests so deep
+        raise ValueError("not a run record (nested too deep to read)") from None
     if not isinstance(metrics, dict):
         raise ValueError("not a JSON object")
     config = read_config(path.parent, metrics)
