@@ -303,3 +303,13 @@ def test_make_tensorboard_binds_to_localhost_by_default():
     target = (ROOT / "Makefile").read_text().split("\ntensorboard:", 1)[1].split("\n\n")[0]
     recipe = target.split("\n", 1)[1]  # below the help line, which names the opt-in
     assert "--bind_all" not in recipe and '--logdir "$$OUT"' in recipe
+
+
+@pytest.mark.parametrize("where", [".", "hjvin", "hjvin/planners"])
+def test_a_run_is_not_written_into_the_source(where):
+    from hjvin.core.errors import FolderRefused
+    from hjvin.reporting.run_folder import TRAINING, check_kind
+
+    with pytest.raises(FolderRefused, match="source folder"):
+        check_kind(ROOT / where, TRAINING)
+    check_kind(ROOT / "outputs" / "somewhere", TRAINING)  # a results folder is fine

@@ -57,6 +57,15 @@ def folder_kind(folder: str | Path) -> str | None:
     return None
 
 
+def is_source_folder(folder: Path) -> bool:
+    """True for the package's folder, a folder inside it, or a checkout that holds it (where
+    ``hydra.run.dir=.`` would put checkpoints beside the code)."""
+    package = Path(__file__).resolve().parents[1]
+    folder = folder.resolve()
+    return (folder == package or package in folder.parents
+            or ((folder / "pyproject.toml").is_file() and (folder / package.name).is_dir()))
+
+
 def check_kind(folder: str | Path, kind: str) -> None:
     """Refuse, in one line (FolderRefused), to write a run of ``kind`` into ``folder`` where it
     holds the other kind, or, for an evaluation, a record already: no record is ever
@@ -64,6 +73,9 @@ def check_kind(folder: str | Path, kind: str) -> None:
     folder = Path(folder)
     held = folder_kind(folder)
     where = f"hydra.run.dir={str(folder)!r}"
+    if is_source_folder(folder):
+        raise FolderRefused(f"{where}: is hjvin's own source folder; runs write into a folder "
+                            "of their own (leave out hydra.run.dir, or name one under outputs/)")
     if held is not None and held != kind:
         raise FolderRefused(f"{where}: holds {A_RUN_OF[held]}, and a folder holds one kind of "
                             f"run; write {A_RUN_OF[kind]} into a folder of its own (leave out "
