@@ -431,7 +431,8 @@ def monitor_splits(cfg: DictConfig) -> tuple[str, ...]:
 
 
 def one_line_errors(fn: Callable) -> Callable:
-    """Wrap an entry point: a ConfigError or a missing file becomes one line on stderr, exit 2."""
+    """Wrap an entry point: a ConfigError or a missing file becomes one line on stderr, exit 2;
+    Ctrl-C one line too, exit 130 (its files are written atomically: none is left half-done)."""
 
     @wraps(fn)
     def wrapper(*args, **kwargs):
@@ -440,6 +441,10 @@ def one_line_errors(fn: Callable) -> Callable:
         except (ConfigError, FileNotFoundError) as err:
             print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
+        except KeyboardInterrupt:
+            print("interrupted (SIGINT): no file is left half-written; run it again to go on",
+                  file=sys.stderr)
+            sys.exit(130)
 
     return wrapper
 

@@ -132,6 +132,22 @@ def test_read_only_data_dir_fails_before_generating(tmp_path, read_only, monkeyp
     assert one_line(capsys.readouterr().err).startswith("error: data.dir=")
 
 
+def test_ctrl_c_while_making_data_is_one_line_and_leaves_no_file(tmp_path, monkeypatch, capsys):
+    from hydra import compose, initialize_config_dir
+
+    def pressed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cache, "generate_split", pressed)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = compose("config", overrides=[*CLI_TINY, f"data.dir={tmp_path / 'data'}"])
+    with pytest.raises(SystemExit) as exit_:
+        one_line_errors(run)(cfg)
+    assert exit_.value.code == 130
+    assert one_line(capsys.readouterr().err).startswith("interrupted (SIGINT)")
+    assert not [p for p in (tmp_path / "data").rglob("*") if p.is_file()]
+
+
 @pytest.mark.skipif(os.geteuid() == 0, reason="root ignores permission bits")
 def test_read_only_data_dir_by_chmod(tmp_path):
     (tmp_path / "data").mkdir(mode=0o500)
