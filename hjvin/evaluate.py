@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import copy
 import logging
+import signal
 import sys
 from datetime import datetime
 from pathlib import Path
@@ -300,23 +301,34 @@ def provenance(trained: TrainedRun, cfg: DictConfig, checkpoints: list[str]) -> 
             "data_changed": changed}
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (a scheduler's stop, ``kill``), raised where the evaluation is, so that it ends
+    as Ctrl-C does: a record that says "interrupted", its lock given back, one line."""
+
+
+def on_sigterm(signum, frame) -> None:
+    raise Terminated("SIGTERM")
+
+
 @hydra.main(config_path="../conf", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """One evaluation. Alone: a bad value or folder ends it in one line (exit 2), Ctrl-C too
-    (exit 130, the record says "interrupted"). A sweep's job logs its error and the sweep goes
+    (exit 130, the record says "interrupted") and SIGTERM (exit 143). A sweep's job logs its error and the sweep goes
     on, to exit non-zero at its end (:class:`hjvin.reporting.run_record.SweepStatus`)."""
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         release = hold(run_dir(), EVALUATION)  # its own folder: no record is ever overwritten
         try:
             evaluate_run(cfg)
         finally:
             release()
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as err:
         written = run_dir() / "metrics.json"
         said = f" (recorded in {written})" if written.is_file() else ""
-        print(f"error: interrupted by SIGINT{said}", file=sys.stderr)
-        sys.exit(130)
+        name = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
+        print(f"error: interrupted by {name}{said}", file=sys.stderr)
+        sys.exit(143 if name == "SIGTERM" else 130)
     except (C.ConfigError, OSError) as err:  # a bad value or file; a disk error (exit 1)
         if not multirun:
             print(f"error: {err}", file=sys.stderr)
@@ -326,6 +338,8 @@ def main(cfg: DictConfig) -> None:
         elif not (run_dir() / "metrics.json").exists():  # refused before it began: say why
             RunRecord(cfg, run_dir() / "metrics.json", kind=EVALUATION).finish(err)
         log.error("job failed: %s", err)
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def evaluate_run(cfg: DictConfig) -> None:

@@ -192,17 +192,22 @@ def test_a_planner_on_an_evaluations_command_line_is_refused(trained, tmp_path, 
     assert not (tmp_path / "ev" / "metrics.json").exists()
 
 
+@pytest.mark.parametrize("sig, code", [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
 def test_ctrl_c_during_an_evaluation_is_recorded_as_interrupted(trained, tmp_path, monkeypatch,
-                                                                capsys):
+                                                                capsys, sig, code):
     def press_ctrl_c(*args, **kwargs):
-        os.kill(os.getpid(), signal.SIGINT)
+        os.kill(os.getpid(), sig)
 
     monkeypatch.setattr(evaluate, "evaluate_into", press_ctrl_c)
     out = tmp_path / "ev"
+    before = signal.getsignal(signal.SIGTERM)
     with pytest.raises(SystemExit) as stopped:
         evaluate_in(out, f"eval.run={trained}")
-    assert stopped.value.code == 130
-    assert one_line_exit(capsys, 130) == (f"error: interrupted by SIGINT (recorded in "
-                                          f"{out / 'metrics.json'})")
+    assert stopped.value.code == code
+    assert one_line_exit(capsys, code) == (f"error: interrupted by {sig.name} (recorded in "
+                                           f"{out / 'metrics.json'})")
     record = json.loads((out / "metrics.json").read_text())
-    assert record["status"] == "interrupted" and record["error"] == "KeyboardInterrupt"
+    assert record["status"] == "interrupted"
+    assert record["error"] in ("KeyboardInterrupt", "Terminated: SIGTERM")
+    assert not [p for p in out.iterdir() if "lock" in p.name]  # the lock given back
+    assert signal.getsignal(signal.SIGTERM) == before
