@@ -313,8 +313,9 @@ def on_sigterm(signum, frame) -> None:
 @hydra.main(config_path="../conf", config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """One evaluation. Alone: a bad value or folder ends it in one line (exit 2), Ctrl-C too
-    (exit 130, the record says "interrupted") and SIGTERM (exit 143). A sweep's job logs its error and the sweep goes
-    on, to exit non-zero at its end (:class:`hjvin.reporting.run_record.SweepStatus`)."""
+    (exit 130, the record says "interrupted") and SIGTERM (exit 143). A sweep's job logs its
+    error and the sweep goes on, to exit non-zero at its end
+    (:class:`hjvin.reporting.run_record.SweepStatus`)."""
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:

@@ -26,6 +26,7 @@ from hjvin.config import data_params, one_line_errors
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
 from hjvin.imitation.batches import MapBatch, MapCollate
+from hjvin.imitation.checks import validate
 from hjvin.imitation.transfer import FROZEN, load_source, start_stage2
 from hjvin.planners.registry import build_net
 from hjvin.reporting.collect import V1_CONFIG_KEYS
@@ -110,6 +111,7 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
     torch.set_num_threads(args.threads)
     cfg = run_config(args.run, args.overrides)
+    validate(cfg)  # an override such as model.lam=1.5 is checked as training checks it
     vin_path = args.vin or best_checkpoint(args.run, "vin")
     if vin_path is None:
         raise ConfigError(f"{args.run}: no finished VIN (vin/done.json naming its best checkpoint)")

@@ -313,3 +313,20 @@ def test_a_run_is_not_written_into_the_source(where):
     with pytest.raises(FolderRefused, match="source folder"):
         check_kind(ROOT / where, TRAINING)
     check_kind(ROOT / "outputs" / "somewhere", TRAINING)  # a results folder is fine
+
+
+def test_stage2_probe_checks_its_overrides_as_training_does(tmp_path, capsys):
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from hjvin import stage2_probe
+
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        OmegaConf.save(compose("config", overrides=["+experiment=smoke"]),
+                       run / ".hydra" / "config.yaml")
+    with pytest.raises(SystemExit) as stopped:
+        stage2_probe.main([str(run), "model.lam=1.5"])
+    assert stopped.value.code == 2
+    assert "model.lam=1.5" in capsys.readouterr().err

@@ -154,7 +154,7 @@ def test_slip_sweep_with_the_robust_hj_vin_one_run_and_its_table(tmp_path):
     shown = built["slip"].shown  # planners as rows, one column per slip p (25c3000)
     assert [c for c in shown if c.startswith("p = ")] == ["p = 0", "p = 0.3"]
     assert "Robust HJ-VIN" in set(shown["Planner"])
-    assert len(built["table_4_1"].shown) == 7  # the own slip only: 3 planners, their untrained rows, the expert
+    assert len(built["table_4_1"].shown) == 7  # own slip: 3 planners, their untrained rows, expert
 
 
 def test_a_planner_that_starts_over_leaves_one_best_checkpoint_its_own(tmp_path):
