@@ -166,6 +166,31 @@ def test_damaged_cache_is_regenerated(params, tmp_path, monkeypatch, caplog, dam
     assert not caplog.records
 
 
+def test_a_cache_file_copied_onto_another_splits_name_is_not_taken(params, tmp_path, caplog):
+    # the checksum covers a file's own arrays only: the stored key says which split it is
+    splits = cache.load_splits(params, ("train", "test"), tmp_path / "data")
+    train = cache.cache_path(tmp_path / "data", params, "train")
+    test = cache.cache_path(tmp_path / "data", params, "test")
+    train.write_bytes(test.read_bytes())  # the test maps under the training split's name
+    with caplog.at_level(logging.WARNING, logger="hjvin.data.cache"):
+        again = cache.load_split(params, "train", tmp_path / "data")
+    assert any("is not this split" in r.getMessage() for r in caplog.records)
+    assert_same(splits["train"], again)
+
+
+def test_a_keyless_cache_file_is_checked_by_its_shapes(params, tmp_path, caplog):
+    import dataclasses
+
+    data = cache.load_split(params, "train", tmp_path / "data")
+    other = dataclasses.replace(params, grid_size=params.grid_size + 2)
+    path = cache.cache_path(tmp_path / "data", other, "train")
+    cache.save_npz_atomic(path, data.arrays())  # as files were written before the key: none
+    with caplog.at_level(logging.WARNING, logger="hjvin.data.cache"):
+        assert cache.load_cached(other, "train", tmp_path / "data") is None
+    assert any(f"not {other.grid_size}x{other.grid_size}" in r.getMessage() for r in caplog.records)
+    assert cache.load_cached(params, "train", tmp_path / "data") is not None
+
+
 # ---------------------------------------------------------------- config errors
 
 

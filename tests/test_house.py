@@ -180,3 +180,18 @@ def test_every_link_in_the_docs_resolves():
             elif anchor and where.suffix == ".md" and anchor not in _anchors(where):
                 broken.append(f"{page.relative_to(ROOT)}: {target} (no such anchor)")
     assert not broken, "\n".join(broken)
+
+
+def test_every_number_the_readmes_results_quote_is_on_a_page_they_cite():
+    """README's Results section: each decimal it quotes (99.72, 0.03, ...) is written on one of
+    the docs pages that section links, so that a number the README states has a page behind it
+    with its command and commit, and a page that changes cannot leave the README behind."""
+    readme = (ROOT / "README.md").read_text()
+    section = readme.split("\n## Results\n", 1)[1].split("\n## ", 1)[0]
+    cited = {ROOT / link for link in re.findall(r"\]\((docs/[^)#\s]+\.md)", section)}
+    assert cited, "the Results section links no page"
+    pages = "\n".join(page.read_text() for page in cited)
+    on_pages = set(re.findall(r"(?<![\d.])\d+\.\d+(?![\d.])", pages))
+    quoted = set(re.findall(r"(?<![\d.\w])\d+\.\d+(?![\d.])", section))
+    missing = sorted(quoted - on_pages, key=float)
+    assert not missing, f"README Results quote {missing}, found on none of {sorted(p.name for p in cited)}"

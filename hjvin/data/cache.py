@@ -7,7 +7,9 @@ fails its checksum is regenerated with a warning, never trusted and never a cras
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -58,14 +60,45 @@ def data_dir_error(data_dir: str | Path, err: OSError) -> ConfigError:
                        f"({err.strerror or err})")
 
 
+def file_key(params: DataParams, split: str) -> dict:
+    """What a cache file says it holds (stored in it as JSON): its split, its key and the
+    parameters the key hashes."""
+    return {"split": split, "key": params.cache_key(split), "params": asdict(params)}
+
+
+def mismatch(arrays: dict[str, np.ndarray], params: DataParams, split: str) -> str | None:
+    """Why a cache file's arrays are not ``split`` of ``params`` (a file copied or renamed onto
+    another's name passes its checksum), or None. Files from before the key was stored are
+    checked by their shapes alone."""
+    stored = arrays.pop("key", None)
+    if stored is not None:
+        said = json.loads(str(stored))
+        if said.get("split") != split or said.get("key") != params.cache_key(split):
+            return f"it holds {said.get('split')} under key {said.get('key')}"
+    obstacles = arrays.get("obstacles")
+    g = params.grid_size
+    if obstacles is None or obstacles.ndim != 3 or obstacles.shape[1:] != (g, g):
+        return f"its maps are not {g}x{g}"
+    if not 0 < len(obstacles) <= params.split_size(split):
+        return f"{len(obstacles)} maps, not 1 to {params.split_size(split)}"
+    return None
+
+
 def load_cached(params: DataParams, split: str, data_dir: str | Path) -> GridData | None:
-    """The cached split if its file is there and intact, else None. Only reads."""
+    """The cached split if its file is there, intact and the one asked for, else None (with a
+    warning: it is then regenerated). Only reads."""
     path = cache_path(data_dir, params, split)
     if path.exists():
         arrays = load_checked(path)
-        if arrays is not None:
+        why = mismatch(arrays, params, split) if arrays is not None else None
+        if why is not None:
+            log.warning("cache file %s is not this split (%s); regenerating it", path, why)
+        elif arrays is not None:
             draws = int(arrays.pop("draws"))
-            return GridData(**arrays, world=params.world(), draws=draws)
+            try:
+                return GridData(**arrays, world=params.world(), draws=draws)
+            except TypeError as err:  # an array too many or missing
+                log.warning("cache file %s is unusable (%s); regenerating it", path, err)
     return None
 
 
@@ -75,7 +108,8 @@ def build_split(
     """Generate the split and cache it."""
     data = generate_split(params, split, exclude)
     try:
-        save_npz_atomic(cache_path(data_dir, params, split), data.arrays())
+        save_npz_atomic(cache_path(data_dir, params, split),
+                        {**data.arrays(), "key": np.array(json.dumps(file_key(params, split)))})
     except OSError as err:  # e.g. a folder in the way of the file, or a full disk
         raise data_dir_error(data_dir, err) from err
     return data
