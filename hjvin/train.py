@@ -33,7 +33,7 @@ from hjvin.imitation.fitting import (
     writes_tensorboard,
 )
 from hjvin.imitation.lit import PlannerModule, load_module
-from hjvin.imitation.reuse import cached_stage1, remember_stage1, reusable, stage1_source
+from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.imitation.scoring import eval_options, evaluate_into
 from hjvin.imitation.untrained import untrained_nets
 from hjvin.metrics.protocol import headline
@@ -260,7 +260,7 @@ def run(cfg: DictConfig) -> float:
                 continue
             reused = cached_stage1(cfg, spec) if reusable(cfg, out, spec, specs) else None
             if reused is not None:  # trained before under this very stage-1 config
-                checkpoints[spec.name] = Path(reused["checkpoint"])
+                checkpoints[spec.name] = adopt_stage1(reused, out, spec.name)
                 record.payload.setdefault("reused", {})[spec.name] = reused
                 log.info("%s: reused, not trained: the same stage-1 config trained it in %s",
                          spec.display, reused["run"])

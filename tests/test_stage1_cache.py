@@ -5,6 +5,8 @@ replaced since, is trained afresh."""
 
 from __future__ import annotations
 
+import json
+import shutil
 from pathlib import Path
 
 from hydra import compose, initialize_config_dir
@@ -39,7 +41,9 @@ def test_a_stage2_only_sweep_reuses_the_identical_vin(tmp_path):
     reused = second["reused"]["vin"]
     assert reused["run"] == str((tmp_path / "a").resolve())
     assert reused["checkpoint"] == str((tmp_path / "a" / "vin" / "checkpoints" / "best.ckpt").resolve())
-    assert not (tmp_path / "b" / "vin").exists()  # not trained here
+    own = tmp_path / "b" / "vin"  # not trained here: the cache's checkpoint copied in, no more
+    assert sorted(p.name for p in (own / "checkpoints").iterdir()) == ["best.ckpt"]
+    assert json.loads((own / "done.json").read_text())["reused_from"] == reused["run"]
     fresh = run_in(tmp_path / "c", "trainer.max_epochs=1", "model.lam=0.99")  # reuse off
     assert "reused" not in fresh and (tmp_path / "c" / "vin" / "done.json").exists()
     assert second["results"] == fresh["results"]  # VIN's rows and HJ-VIN's, to the last digit
@@ -52,6 +56,11 @@ def test_a_stage2_only_sweep_reuses_the_identical_vin(tmp_path):
     best.write_bytes(Path(tmp_path / "c" / "hjvin" / "checkpoints" / "best.ckpt").read_bytes())
     third = run_in(tmp_path / "d", *REUSE, "model.lam=0.95")
     assert "reused" not in third and (tmp_path / "d" / "vin" / "done.json").exists()
+    # the run that reused it reads its own copy: its evaluation is what it was
+    shutil.rmtree(tmp_path / "a")
+    again = main_in(evaluate.main, tmp_path / "ev2", f"data.dir={tmp_path / 'data'}",
+                    f"eval.run={tmp_path / 'b'}")
+    assert again["results"] == ev["results"]
 
 
 def test_an_uncommitted_change_to_the_code_is_another_key(monkeypatch):

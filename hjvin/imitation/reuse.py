@@ -10,16 +10,18 @@ from __future__ import annotations
 import hashlib
 import json
 import logging
+import shutil
 from pathlib import Path
 
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin.config import check_bool
-from hjvin.core.atomic import write_json_atomic
+from hjvin.core.atomic import atomic_path, write_json_atomic
 from hjvin.core.digest import file_sha256, source_sha256
+from hjvin.core.errors import ConfigError
 from hjvin.planners.registry import PlannerSpec
 from hjvin.reporting.collect import has_prefix
-from hjvin.reporting.run_record import DONE, git_commit, training_config
+from hjvin.reporting.run_record import DONE, done_record, git_commit, training_config
 
 log = logging.getLogger(__name__)
 
@@ -85,3 +87,22 @@ def remember_stage1(cfg: DictConfig, spec: PlannerSpec, out: Path, best: Path) -
     except OSError as err:
         log.warning("stage2.vin_cache=%s: cannot enter %s there (%s)", cfg.stage2.vin_cache,
                     spec.name, err.strerror or err)
+
+
+def adopt_stage1(entry: dict, out: Path, name: str) -> Path:
+    """Put a reused checkpoint into this run as its own: ``out/<name>/checkpoints/best.ckpt``,
+    a copy (not a hard link: a rewrite of the source in place would change a link too), then
+    its ``done.json`` (the SHA-256 checked again, the source named). Moving, deleting or
+    rewriting the cache's run then changes nothing here: evaluation and figures read the folder
+    alone."""
+    source = Path(entry["checkpoint"])
+    best = out / name / "checkpoints" / "best.ckpt"
+    best.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_path(best) as tmp:
+        shutil.copyfile(source, tmp)
+    if file_sha256(best) != entry["sha256"]:  # replaced between the lookup and the link
+        best.unlink()
+        raise ConfigError(f"stage2.vin_cache: {source} changed while it was reused; run again")
+    done = done_record(out, best, None) | {"reused_from": entry["run"], "sha256": entry["sha256"]}
+    write_json_atomic(out / name / DONE, done)
+    return best
