@@ -243,14 +243,29 @@ def check_overrides(argv: list[str]) -> DictConfig | None:
                               f"{_near_key(rest, key)}") from None
         for o, line in items:
             key = o.key_or_group
-            if o.type.name != "ADD" or key in groups or key.split("@")[0] in groups \
-                    or key in OPTIONAL_KEYS or key.startswith(OPTIONAL_PREFIXES) \
-                    or _planner_optim(key, cfg):
+            if o.type.name not in ("ADD", "FORCE_ADD") or key in groups \
+                    or key.split("@")[0] in groups or key in OPTIONAL_KEYS \
+                    or key.startswith(OPTIONAL_PREFIXES) or _planner_optim(key, cfg):
                 continue
             rest = [ln for other, ln in items if other is not o]
+            if o.type.name == "FORCE_ADD" and _has_key(rest, key):  # ++key: an override there
+                continue
             raise ConfigError(f"{line}: no config file has {key}, so the run would ignore it"
                               f"{_near_key(rest, key, cfg)}")
     return cfg
+
+
+def _has_key(overrides: list[str], key: str) -> bool:
+    """Whether the config composed with ``overrides`` (the command line less one ``++key``)
+    has ``key``: ``++`` adds a key where there is none, and overrides it where there is."""
+    from hydra import compose
+
+    missing = object()
+    try:
+        return OmegaConf.select(compose("config", overrides=overrides), key, default=missing) \
+            is not missing
+    except Exception:
+        return False
 
 
 def _planner_optim(key: str, cfg: DictConfig) -> bool:

@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
     (["+experiment=maze", "+planner.gppn.optim.lrr=0.001"], "no config file has "
                                                             "planner.gppn.optim.lrr"),
     (["+planner.gppn.optim.lr=0.001"], "no config file has planner.gppn.optim.lr"),  # no GPPN
+    (["++model.kk=3"], "++model.kk=3: no config file has model.kk"),  # ++ adds where none is
 ])
 def test_unknown_keys_are_refused_with_a_hint(argv, said):
     with pytest.raises(ConfigError) as err:
@@ -42,6 +43,7 @@ def test_unknown_keys_are_refused_with_a_hint(argv, said):
     ["--help"],  # Hydra's own flags are Hydra's
     ["hydra.run.dir=/tmp/x", "hydra.job.chdir=false"],
     ["+experiment=maze", "+planner.gppn.optim.lr=0.001"],  # GPPN's own lr, over optim.lr
+    ["++model.k=30", "++optim.lr=0.01"],  # ++ on a key the config has: an override
 ])
 def test_known_keys_pass(argv):
     check_overrides(argv)
