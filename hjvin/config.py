@@ -86,6 +86,9 @@ def check_argv(argv: list[str], then: Callable[[DictConfig], None] | None = None
         cfg = check_overrides(argv)
         if cfg is not None:
             check_interpolations(argv, cfg)
+            named = OmegaConf.select(cfg, "name", default=None)
+            if named is not None:  # name=${oc.env:HOME} resolves to a path: the same check
+                run_name(str(named))
         if then is not None and cfg is not None and not {"-m", "--multirun"} & set(argv):
             then(cfg)
     except ConfigError as err:

@@ -83,6 +83,14 @@ def test_ordinary_names_pass(name):
     assert C.run_name(name) == name
 
 
+def test_a_name_that_resolves_to_a_path_is_one_line(capsys):
+    with pytest.raises(SystemExit) as stopped:
+        C.check_argv(["+experiment=smoke", "name=${oc.env:HOME}"])
+    assert stopped.value.code == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and err.startswith("error: name=") and "one folder name" in err
+
+
 def test_a_bad_name_on_the_command_line_is_one_line_and_no_folder(tmp_path):
     done = subprocess.run([sys.executable, "-m", "hjvin.train", "+experiment=smoke",
                            f"paths.output_dir={tmp_path / 'out'}", "name=../escaped"],
