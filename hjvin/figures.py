@@ -23,10 +23,20 @@ from omegaconf import OmegaConf
 
 import hjvin.config  # noqa: F401  (registers the resolvers a saved config may name)
 from hjvin.core.atomic import atomic_path
+from hjvin.core.errors import ConfigError
 from hjvin.data.splits import GridData
 from hjvin.metrics.protocol import expert_table
 from hjvin.metrics.rollout import OUTCOME_NAMES, SUCCESS, VIOLATION, greedy_policy
-from hjvin.metrics.schema import EXPERT, HEADLINE, LIMIT, METRIC, ORACLE, REFERENCES, SHIELD_SUFFIX
+from hjvin.metrics.schema import (
+    EXPERT,
+    HEADLINE,
+    LIMIT,
+    METRIC,
+    ORACLE,
+    REFERENCES,
+    SHIELD_SUFFIX,
+    UNTRAINED_SUFFIX,
+)
 from hjvin.reporting import collect, under_slip
 from hjvin.reporting.pictures import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
 from hjvin.reporting.run_record import best_checkpoint
@@ -57,11 +67,15 @@ def save(fig, path: Path) -> Path:
 # ---------------------------------------------------------------- the run behind figs. 3.1-4.2
 
 def planner_names(metrics: dict) -> list[str]:
-    """The planners with result rows in a run record, in its order (the expert left out);
-    none where its results are not a list of rows (null, a dict: a record gone wrong)."""
+    """The trained planners with result rows in a run record, in its order: the expert, the
+    filtered rows (``+shield``) and the untrained ones (``@init``) left out, which have no
+    checkpoint of their own; none where its results are not a list of rows (null, a dict: a
+    record gone wrong)."""
     rows = metrics.get("results")
     rows = [r for r in rows if isinstance(r, dict)] if isinstance(rows, list) else []
-    return [m for m in dict.fromkeys(r.get("model") for r in rows) if m != EXPERT]
+    return [m for m in dict.fromkeys(r.get("model") for r in rows)
+            if isinstance(m, str) and m != EXPERT and SHIELD_SUFFIX not in m
+            and UNTRAINED_SUFFIX not in m]
 
 
 def run_problem(run_dir: Path) -> str | None:
@@ -112,7 +126,7 @@ def load_run(run_dir: Path, data_dir: str | None = None):
     if data_dir:
         cfg.data.dir = data_dir
     names = planner_names(metrics)
-    modules = {k: load_module(best_checkpoint(run_dir, k)) for k in names}
+    modules = {k: load_module(best_checkpoint(run_dir, k), "checkpoint") for k in names}
     nets = RunPlanners({k: m.net.eval() for k, m in modules.items()},
                        {k: m.display for k, m in modules.items()},
                        {k: OmegaConf.select(cfg, f"planner.{k}.role", default="scratch")
@@ -479,6 +493,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         why = err.strerror or type(err).__name__
         print(f"error: {why}: {err.filename} (the figures go to {out}; another folder: --out)",
               file=sys.stderr)
+        return 2
+    except ConfigError as err:  # e.g. an unreadable checkpoint in the run
+        print(f"error: {err}", file=sys.stderr)
         return 2
     return 0 if written else 1
 

@@ -25,10 +25,12 @@ TRAJECTORY_PNGS = ("fig_3_1_reward.png", "fig_4_1_general.png", "fig_4_2_detour.
 
 @pytest.fixture(scope="module")
 def smoke_run(tmp_path_factory) -> Path:
-    """<tmp>/runs/r0: the smoke experiment (VIN + HJ-VIN, 8x8), trained in a subprocess."""
+    """<tmp>/runs/r0: the smoke experiment (VIN + HJ-VIN, 8x8), trained in a subprocess, with
+    the rows make run's record has beside the trained ones (untrained, filtered)."""
     tmp = tmp_path_factory.mktemp("figures")
     cmd = [sys.executable, "-m", "hjvin.train", "+experiment=smoke", f"data.dir={tmp / 'data'}",
-           f"hydra.run.dir={tmp / 'runs' / 'r0'}", "trainer.enable_progress_bar=false"]
+           f"hydra.run.dir={tmp / 'runs' / 'r0'}", "trainer.enable_progress_bar=false",
+           "eval.untrained=true", "eval.shield=margin"]
     proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-3000:]
     return tmp / "runs" / "r0"
@@ -118,6 +120,15 @@ def test_empty_root_writes_nothing_and_returns_1(tmp_path, capsys):
     assert figures.main([str(tmp_path / "empty"), "--out", str(tmp_path / "fig")]) == 1
     assert "python -m hjvin.train +experiment=case1" in capsys.readouterr().out
     assert not (tmp_path / "fig").exists()
+
+
+def test_an_unreadable_checkpoint_is_one_line(smoke_run, tmp_path, capsys):
+    copy_dir = tmp_path / "run"
+    shutil.copytree(smoke_run, copy_dir, ignore=shutil.ignore_patterns("tb"))
+    (copy_dir / "vin" / "checkpoints" / "best.ckpt").write_bytes(b"not a checkpoint")
+    assert figures.main([str(tmp_path), "--run", str(copy_dir), "--out", str(tmp_path / "f")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "not a hjvin checkpoint" in err
 
 
 def test_run_without_checkpoints_is_refused_in_one_line(smoke_run, tmp_path, capsys):
