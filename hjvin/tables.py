@@ -48,13 +48,16 @@ THESIS_HEADERS = ("Thesis accuracy", "Thesis success", "Thesis violation")  # be
 # ... measured on 16x16 obstacle worlds, trained on the paths' cells of the Dijkstra expert,
 # without slip: a row at another setting (28x28, mazes, every-cell labels) gets no thesis cells
 THESIS_SETTING = {"data.world": "obstacles", "data.train_labels": "paths"}
+# ... and from the papers' random init: the thesis columns stand beside recipe=thesis only, not
+# beside recipe=prior, whose init holds the obstacle map (runs from before recipes: prior)
+RECIPE = "recipe"
 
 
 def at_thesis_setting(row: pd.Series) -> bool:
     """True for a row measured where the thesis measured its numbers (THESIS_SETTING)."""
     slip = row.get("slip")
     return (row.get("grid_size") == 16 and (pd.isna(slip) or slip == 0)
-            and row.get("labels") in (None, "dijkstra")
+            and row.get("labels") in (None, "dijkstra") and text(row.get(RECIPE)) == "thesis"
             and all(text(row.get(k, v)) == text(v) for k, v in THESIS_SETTING.items()))
 MAIN = tuple((METRIC[m].display, m) for m in HEADLINE)
 EXTRA = tuple((METRIC[m].display, m) for m in ("optimal_accuracy", "timeout_rate", "optimal_all",
@@ -246,7 +249,7 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
     varying = varying_keys(configs[config_keys].to_dict("records"))
     experiment = str(configs["experiment"].iloc[0])
     spec = spec_for(experiment, configs["preset"], configs, varying)
-    every = aggregate(ok, [*varying, *SETTING_KEYS.values(), *THESIS_SETTING])
+    every = aggregate(ok, [*varying, *SETTING_KEYS.values(), *THESIS_SETTING, RECIPE])
     own = every[every["own_slip"]]  # rows under their run's own eval.slip
     stats = own[own["native"]]  # ... at their run's own grid size and K
     expected = {int(s) for s in runs["seed"].dropna()}

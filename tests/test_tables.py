@@ -80,8 +80,9 @@ def built(root: Path) -> dict[str, tables.Table]:
 
 def test_table_4_1_averages_two_seeds(tmp_path):
     inputs = [results(0), results(1)]
-    for seed, rows in enumerate(inputs):  # at 16x16: the thesis' numbers sit beside the rows
-        write_run(tmp_path, f"run{seed}", seed, config(**{"data.grid_size": 16}), rows)
+    for seed, rows in enumerate(inputs):  # at 16x16, the thesis recipe: its numbers beside
+        write_run(tmp_path, f"run{seed}", seed, {**config(**{"data.grid_size": 16}),
+                                                  "recipe": "thesis"}, rows)
     table = built(tmp_path)["table_4_1"]
     assert list(table.shown["Model"]) == ["VIN", "HJ-VIN", "Expert"]
     assert "Group" not in table.shown  # one configuration: no group column
@@ -104,10 +105,14 @@ def test_table_4_1_averages_two_seeds(tmp_path):
 
 
 @pytest.mark.parametrize("change", [{"data.grid_size": 28}, {"data.train_labels": "all_cells"},
-                                    {"data.world": "maze"}, {"eval.slip": 0.1}])
+                                    {"data.world": "maze"}, {"eval.slip": 0.1},
+                                    {"recipe": "prior"}, {}])
 def test_the_thesis_numbers_sit_only_beside_rows_at_its_setting(tmp_path, change):
-    # the thesis measured 16x16 obstacle worlds, trained on the paths' cells, without slip
-    cfg = config(**{"data.grid_size": 16})
+    # the thesis measured 16x16 obstacle worlds, trained on the paths' cells, without slip, from
+    # the papers' random init: not beside recipe=prior, nor a record from before recipes ({})
+    cfg = {**config(**{"data.grid_size": 16}), "recipe": change.get("recipe", "thesis")}
+    if not change:
+        del cfg["recipe"]
     cfg["data"] = {**cfg["data"], **{k.split(".")[1]: v for k, v in change.items() if k[0] == "d"}}
     cfg["eval"] = {**cfg["eval"], **{k.split(".")[1]: v for k, v in change.items() if k[0] == "e"}}
     rows = [{**r, "slip": change.get("eval.slip", 0.0)} for r in results(0)]
