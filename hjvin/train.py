@@ -36,7 +36,7 @@ from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.imitation.scoring import eval_options, evaluate_into
 from hjvin.imitation.untrained import untrained_nets
-from hjvin.metrics.protocol import headline
+from hjvin.metrics.protocol import headline, training_gains
 from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
 from hjvin.planners import vi_loop
 from hjvin.planners.registry import PlannerSpec, build_transfer
@@ -289,7 +289,10 @@ def run(cfg: DictConfig) -> float:
         if writes_tensorboard(cfg):
             log_hparams(cfg, logs, record)
         if not multirun:  # a sweep's jobs log, the tables summarise
-            print(f"\n{headline(record.display_rows())}\n\nresults: {record.path}")
+            rows = record.display_rows()
+            gains = training_gains(rows)
+            print(f"\n{headline(rows)}" + (f"\n{gains}" if gains else "")
+                  + f"\n\nresults: {record.path}")
             if logs is not None:
                 print(f"TensorBoard: {tensorboard_command(logs)}" if writes_tensorboard(cfg)
                       else f"logs: {logs}")

@@ -273,3 +273,18 @@ def test_the_fitted_margin_undoes_a_reward_that_marks_obstacles_a_cell_off():
     net.l_fitted.fill_(True)
     aligned = net.aligned(reward)
     assert (aligned[obs & interior] < 0).all() and (aligned[~obs & interior] > 0).all()
+
+
+def test_the_end_of_run_summary_says_what_training_gained():
+    from hjvin.metrics.protocol import training_gains
+
+    def row(model, split, success, display=None):
+        return {"model": model, "split": split, "grid_size": 16, "k": 20, "slip": 0.0,
+                "success_rate": success, "display": display or model}
+
+    rows = [row("vin", "test", 0.99, "VIN"), row("vin", "detour", 0.80, "VIN"),
+            row("vin@init", "test", 0.10), row("vin@init", "detour", 0.0),
+            row("hjvin", "test", 0.95, "HJ-VIN"), row("vin@init+shield", "test", 0.5)]
+    assert training_gains(rows) == ("gained by training (success, points): VIN +89.00 test / "
+                                    "+80.00 detour")
+    assert training_gains([r for r in rows if "@init" not in r["model"]]) == ""

@@ -36,6 +36,7 @@ from hjvin.metrics.schema import (
     SHIELD_SUFFIX,
     SLIP_SAMPLES,
     STANDARD_ERRORS,
+    UNTRAINED_SUFFIX,
 )
 from hjvin.planners.shield import NO_SHIELD, RISK, SHIELDS, margin_errors
 from hjvin.worlds.experts import (
@@ -353,6 +354,27 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                         rows.append({"model": LIMIT, "split": split, "grid_size": size,
                                      "k": ks[LIMIT], **max_reach_row(data, horizon_factor, p)})
     return rows
+
+
+def training_gains(rows: Sequence[Mapping]) -> str:
+    """One line: what training added to each planner's success over its untrained row
+    (``<name>@init``, eval.untrained), split by split, in points; "" without untrained rows.
+    Rows at another grid size, K or slip than the first row's are left out."""
+    keys = (*SETTING, "slip")
+    first = tuple(rows[0].get(k) for k in keys) if rows else None
+    own = [r for r in rows if tuple(r.get(k) for k in keys) == first]
+    cell = {(r["model"], r["split"]): r for r in own}
+    gains: dict[str, list[str]] = {}  # a planner's display name -> "+12.72 test", ...
+    for (model, split), start in cell.items():
+        if not model.endswith(UNTRAINED_SUFFIX):
+            continue
+        trained = cell.get((model.removesuffix(UNTRAINED_SUFFIX), split))
+        if None in (trained and trained.get("success_rate"), start.get("success_rate")):
+            continue
+        gain = 100 * (trained["success_rate"] - start["success_rate"])
+        gains.setdefault(trained.get("display", trained["model"]), []).append(f"{gain:+.2f} {split}")
+    said = "; ".join(f"{name} {' / '.join(parts)}" for name, parts in gains.items())
+    return f"gained by training (success, points): {said}" if said else ""
 
 
 def headline(rows: Sequence[Mapping]) -> str:
