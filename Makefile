@@ -4,6 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 OUT    ?= outputs
+TEST_WORKERS ?= auto
 # OUT reaches recipes through the environment, quoted ("$$OUT"): a folder name is never shell
 export OUT
 
@@ -31,8 +32,8 @@ run: $(STAMP) ## the main job: VIN then HJ-VIN on 16x16 with a detour split (1-3
 	@echo "Paper scale, one seed (Table 4.1, ~7 min): $(PY) -m hjvin.train +experiment=case1"
 	@echo "Tables 4.1 + 4.2 over 3 seeds, tables and figures (~15 min on 2 cores): make reproduce"
 
-test: $(STAMP) ## the fast test suite (a few minutes on 2 cores)
-	$(PY) -m pytest
+test: $(STAMP) ## the fast test suite (about 3.5 minutes on 2 cores: one pytest worker a core)
+	$(PY) -m pytest -n $(TEST_WORKERS)
 
 test-slow: $(STAMP) ## only the slow tests (multi-process training, bigger runs)
 	$(PY) -m pytest -m slow
