@@ -98,41 +98,48 @@ def plain_arguments(node: Mapping, key: str) -> dict:
     return args
 
 
-def build_net(node: Mapping, key: str = "net") -> nn.Module:
-    """A registered net class called with plain arguments; a bad node is a one-line ConfigError.
-    Nothing is imported or called by the name a node gives, so a node from a file cannot run code."""
+def plain_node(node, key: str) -> dict:
+    """A node as a plain dict (a DictConfig resolved), or a one-line ConfigError."""
     if isinstance(node, DictConfig):
         node = OmegaConf.to_container(node, resolve=True)
     if not isinstance(node, Mapping) or "_target_" not in node:
         raise ConfigError(f"{key}: must be a node with a _target_")
-    target = current_target(node["_target_"])
+    return dict(node)
+
+
+def construct(cls, node: Mapping, key: str, **given):
+    """``cls`` called with the node's plain arguments and ``given``; a constructor's TypeError
+    or ValueError as a one-line ConfigError naming ``key``."""
+    try:
+        return cls(**plain_arguments(node, key), **given)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"{key}: {' '.join(str(err).split())}") from None
+
+
+def build_net(node: Mapping, key: str = "net") -> nn.Module:
+    """A registered net class called with plain arguments; a bad node is a one-line ConfigError.
+    Nothing is imported or called by the name a node gives, so a node from a file cannot run code."""
+    node = plain_node(node, key)
     nets = registered_nets()
+    target = current_target(node["_target_"])
     if target not in nets:
         raise ConfigError(f"{key}._target_={node['_target_']!r}: not a registered planner net "
                           f"(one of {', '.join(sorted(nets))}; a new one is decorated with "
                           "hjvin.planners.registry.register_net)")
-    args = plain_arguments(node, key)
-    try:
-        return nets[target](**args)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{key}: {' '.join(str(err).split())}") from None
+    return construct(nets[target], node, key)
 
 
 def build_transfer(node: Mapping, key: str, **given):
     """A transfer planner's callback: one of TRANSFERS, with plain arguments and ``given``."""
     import importlib
 
-    if isinstance(node, DictConfig):
-        node = OmegaConf.to_container(node, resolve=True)
-    target = node.get("_target_") if isinstance(node, Mapping) else None
+    node = plain_node(node, key)
+    target = node["_target_"]
     if target not in TRANSFERS:
         raise ConfigError(f"{key}._target_={target!r}: not a registered transfer "
                           f"(one of {', '.join(TRANSFERS)})")
     module, _, name = target.rpartition(".")
-    try:
-        return getattr(importlib.import_module(module), name)(**plain_arguments(node, key), **given)
-    except (TypeError, ValueError) as err:
-        raise ConfigError(f"{key}: {' '.join(str(err).split())}") from None
+    return construct(getattr(importlib.import_module(module), name), node, key, **given)
 
 
 def planner_specs(cfg: DictConfig) -> list[PlannerSpec]:
