@@ -61,7 +61,7 @@ reproduce: $(STAMP) ## the paper sweep (case1 + case2, 3 seeds), then tables and
 	$(PY) -m hjvin.train -m +experiment=paper
 	$(MAKE) tables figures OUT=outputs/paper
 
-tensorboard: $(STAMP) ## serve TensorBoard on OUT (default outputs/) at localhost; TB_FLAGS=--bind_all serves every interface
+tensorboard: $(STAMP) ## serve TensorBoard on OUT (default outputs/) at localhost only; TB_FLAGS: more tensorboard flags
 	$(VENV)/bin/tensorboard --logdir "$$OUT" $(TB_FLAGS)
 
 lint: $(STAMP) ## ruff
