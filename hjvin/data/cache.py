@@ -70,7 +70,7 @@ def mismatch(arrays: dict[str, np.ndarray], params: DataParams, split: str) -> s
     """Why a cache file's arrays are not ``split`` of ``params`` (a file copied or renamed onto
     another's name passes its checksum), or None. Files from before the key was stored are
     checked by their shapes alone."""
-    stored = arrays.pop("key", None)
+    stored = arrays.get("key")
     if stored is not None:
         said = json.loads(str(stored))
         if said.get("split") != split or said.get("key") != params.cache_key(split):
@@ -94,6 +94,7 @@ def load_cached(params: DataParams, split: str, data_dir: str | Path) -> GridDat
         if why is not None:
             log.warning("cache file %s is not this split (%s); regenerating it", path, why)
         elif arrays is not None:
+            arrays.pop("key", None)
             draws = int(arrays.pop("draws"))
             try:
                 return GridData(**arrays, world=params.world(), draws=draws)
