@@ -10,15 +10,17 @@ import json
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import pytest
 from test_train import TINY, main_in, run_in
 
+import hjvin.core.lock
 from hjvin import evaluate, train
 from hjvin.config import check_argv
 from hjvin.core.errors import FolderRefused
-from hjvin.core.lock import LOCK, FolderLock, process_start
+from hjvin.core.lock import LOCK, STALE_S, FolderLock, process_start
 from hjvin.reporting.run_folder import EVALUATION, TRAINING, folder_kind
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -169,3 +171,86 @@ def test_a_refused_job_fails_its_sweep_and_its_hydra_files_are_put_back(trained)
     assert "job refused, nothing recorded" in said and "recorded in" not in said
     assert f"{trained.name} (refused)" in said
     assert snapshot(trained) == before  # Hydra rewrote .hydra/: put back from .hydra/accepted/
+
+
+def lock_from_host(folder: Path, host: str, since: str, age_s: float = 0.0) -> None:
+    """A lock as a job on another node leaves it: its pid cannot be checked from here."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / LOCK).write_text(json.dumps({"pid": 4242, "start": "1", "host": host,
+                                           "purpose": "a training run", "since": since}))
+    then = time.time() - age_s
+    os.utime(folder / LOCK, (then, then))
+
+
+def test_another_hosts_lock_is_taken_over_when_its_heartbeat_stops(tmp_path, monkeypatch):
+    folder = tmp_path / "run"
+    lock_from_host(folder, "node-a", "2026-01-01T00:00:00+00:00")
+    with pytest.raises(FolderRefused, match="pid 4242 on node-a.*heartbeat is 900 s old"):
+        FolderLock(folder, "a training run", "metrics.json").acquire()
+    lock_from_host(folder, "node-a", "2026-01-01T00:00:00+00:00", age_s=STALE_S + 60)
+    lock = FolderLock(folder, "a training run", "metrics.json")
+    assert lock.acquire() is True  # its holder stopped touching it 16 minutes ago
+    lock.release()
+    monkeypatch.setenv("HJVIN_LOCK_STALE_S", "5")
+    lock_from_host(folder, "node-a", "2026-01-01T00:00:00+00:00", age_s=10)
+    assert lock.acquire() is True
+    lock.release()
+
+
+def test_the_lock_holder_keeps_its_heartbeat(tmp_path, monkeypatch):
+    monkeypatch.setattr(hjvin.core.lock, "HEARTBEAT_S", 0.05)
+    lock = FolderLock(tmp_path / "run", "a training run")
+    assert lock.acquire() is True
+    old = time.time() - 3600
+    os.utime(lock.path, (old, old))
+    deadline = time.time() + 5
+    while lock.path.stat().st_mtime == old and time.time() < deadline:
+        time.sleep(0.05)
+    assert time.time() - lock.path.stat().st_mtime < 60  # touched again
+    lock.release()
+    assert not lock.path.exists()
+
+
+def test_a_job_requeued_on_another_node_resumes_its_folder(tmp_path, monkeypatch):
+    """SLURM requeue, simulated: a run stopped on node-a (its record says so, its lock stayed),
+    resumed here; then a lock node-b still touches refuses, and is taken over once it is stale."""
+    from test_train import InterruptAt
+
+    import hjvin.imitation.lit
+
+    monkeypatch.setattr(hjvin.imitation.lit, "EpochSummary", InterruptAt)
+    monkeypatch.setattr(InterruptAt, "at", ("VIN", 1))
+    out = tmp_path / "run"
+    with pytest.raises(SystemExit):
+        run_in(out, "trainer.max_epochs=2")
+    cut = json.loads((out / "metrics.json").read_text())
+    assert cut["status"] == "interrupted"
+    lock_from_host(out, "node-a", cut["started"])  # taken before the record said it ended
+    monkeypatch.setattr(InterruptAt, "at", ("", 0))
+    resumed = run_in(out, "trainer.max_epochs=2")
+    assert resumed["status"] == "ok" and len(resumed["resumes"]) == 1
+    assert not (out / LOCK).exists()
+    lock_from_host(out, "node-b", "2999-01-01T00:00:00+00:00")  # a live writer elsewhere
+    with pytest.raises(SystemExit) as stopped:
+        run_in(out, "trainer.max_epochs=2")
+    assert stopped.value.code == 2
+    assert json.loads((out / "metrics.json").read_text()) == resumed  # nothing written
+    lock_from_host(out, "node-b", "2999-01-01T00:00:00+00:00", age_s=STALE_S + 1)
+    assert run_in(out, "trainer.max_epochs=2")["status"] == "ok"
+
+
+def test_a_requeued_slurm_job_takes_over_its_earlier_starts_lock(tmp_path, monkeypatch):
+    folder = tmp_path / "run"
+    monkeypatch.setenv("SLURM_JOB_ID", "77")
+    for job, taken in (("78", False), ("77", True)):  # another job's live lock; this job's own
+        lock_from_host(folder, "node-a", "2999-01-01T00:00:00+00:00")
+        held = json.loads((folder / LOCK).read_text())
+        (folder / LOCK).write_text(json.dumps({**held, "job": job}))
+        lock = FolderLock(folder, "a training run", "metrics.json")
+        if taken:
+            assert lock.acquire() is True
+            assert json.loads(lock.path.read_text())["job"] == "77"
+            lock.release()
+        else:
+            with pytest.raises(FolderRefused, match="on node-a"):
+                lock.acquire()

@@ -92,7 +92,7 @@ def hold(folder: str | Path, kind: str) -> Callable[[], None]:
     run left (:func:`restore_hydra_files`): Hydra rewrote them before this job could refuse."""
     try:
         check_kind(folder, kind)
-        lock = FolderLock(folder, A_RUN_OF[kind])
+        lock = FolderLock(folder, A_RUN_OF[kind], RECORD)
         took = lock.acquire()
     except FolderRefused:
         restore_hydra_files(folder)
@@ -103,7 +103,7 @@ def hold(folder: str | Path, kind: str) -> Callable[[], None]:
 def claim(folder: str | Path, kind: str) -> None:
     """:func:`hold` before Hydra writes into ``folder``, for this process's lifetime."""
     check_kind(folder, kind)
-    lock = FolderLock(folder, A_RUN_OF[kind])
+    lock = FolderLock(folder, A_RUN_OF[kind], RECORD)
     if lock.acquire():
         atexit.register(lock.release)
 
