@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 from omegaconf import OmegaConf
 
-from hjvin.reporting.run_record import JOBS, SweepStatus
+from hjvin.reporting.run_record import JOBS, REFUSED, SWEEP_ID, SweepStatus, this_sweep
 from hjvin.reporting.sweep_summary import SweepJob, job_labels, summary
 
 
@@ -84,8 +84,10 @@ def write_job(folder: Path, status: str | None, results: list | None = None) -> 
         (folder / "metrics.json").write_text(json.dumps(record(status, results)))
 
 
-def test_the_end_of_an_evaluation_sweep_finds_its_jobs_beside_their_runs(tmp_path, capsys):
+def test_the_end_of_an_evaluation_sweep_finds_its_jobs_beside_their_runs(tmp_path, capsys,
+                                                                         monkeypatch):
     """``hjvin.evaluate -m``: each job's folder is RUN/eval/<time>, listed by on_job_end."""
+    monkeypatch.setenv(SWEEP_ID, "")  # a job list from before sweeps were named
     sweep = tmp_path / "sweep"
     runs = [tmp_path / "runA" / "eval" / "t0", tmp_path / "run B" / "eval" / "t1"]
     for num, (folder, status) in enumerate(zip(runs, ("ok", "failed"), strict=True)):
@@ -110,3 +112,57 @@ def test_the_end_of_an_evaluation_sweep_finds_its_jobs_beside_their_runs(tmp_pat
     assert f"{runs[1]} (failed)" in err
     SweepStatus().on_multirun_start(end)  # a new sweep into the same folder: a new job list
     assert not (sweep / JOBS).exists()
+
+
+def sweep_config(sweep: Path, name: str = "train", **hydra) -> OmegaConf:
+    from hydra.types import RunMode
+
+    config = OmegaConf.create({"hydra": {"job": {"name": name, **hydra.pop("job", {})},
+                                         "sweep": {"dir": str(sweep)}, **hydra}})
+    config.hydra.mode = RunMode.MULTIRUN
+    return config
+
+
+def test_a_refused_sweep_leaves_multirun_yaml_and_a_concurrent_sweeps_list_alone(
+        tmp_path, capsys, monkeypatch):
+    import os
+    import subprocess
+    import sys
+
+    monkeypatch.setenv(SWEEP_ID, "")
+    sweep = tmp_path / "sweep"
+    job = sweep / "0"
+    write_job(job, "ok", [row("vin", "test", 0.5, 0.0)])  # the earlier sweep's job, finished
+    (sweep / "multirun.yaml").write_text("earlier: sweep\n")
+    other = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        beside = sweep / REFUSED / f"{other.pid}-"  # a sweep still running beside this one
+        beside.mkdir(parents=True)
+        (beside / "0.json").write_text("{}")
+        ended = sweep / JOBS / "999999999-1"  # a sweep whose process has ended
+        ended.mkdir(parents=True)
+        SweepStatus().on_multirun_start(sweep_config(sweep))
+        assert os.environ[SWEEP_ID].startswith(f"{os.getpid()}-")
+        assert (beside / "0.json").exists() and not ended.exists()
+        (sweep / "multirun.yaml").write_text("this: sweep\n")  # as Hydra rewrites it
+        mine = this_sweep(sweep, REFUSED)
+        mine.mkdir(parents=True)
+        (mine / "0.json").write_text("{}")  # the job refused its folder (mark_refused)
+        SweepStatus().on_job_end(sweep_config(sweep, job={"num": 0}, runtime={
+            "output_dir": str(job)}, overrides={"task": ["seed=0"]}))
+        with pytest.raises(SystemExit):
+            SweepStatus().on_multirun_end(sweep_config(sweep))
+        out, err = capsys.readouterr()
+        assert cells(out)[1] == ["0", "seed=0", "refused"]
+        assert (sweep / "multirun.yaml").read_text() == "earlier: sweep\n"
+        assert "left as it was" in err
+        # the sweep beside it, ending now, sees its own job only: refused there, not here
+        monkeypatch.setenv(SWEEP_ID, beside.name)
+        SweepStatus().on_job_end(sweep_config(sweep, job={"num": 0}, runtime={
+            "output_dir": str(job)}, overrides={"task": ["seed=0"]}))
+        (beside / "0.json").unlink()  # it ran the job
+        SweepStatus().on_multirun_end(sweep_config(sweep))
+        assert cells(capsys.readouterr().out)[1][:3] == ["0", "seed=0", "VIN"]
+    finally:
+        other.kill()
+        other.wait()

@@ -4,6 +4,7 @@ the run dir, and the planners' ``done.json``, which name their best checkpoints.
 from __future__ import annotations
 
 import json
+import os
 import shutil
 import subprocess
 import sys
@@ -18,6 +19,7 @@ from omegaconf import DictConfig, OmegaConf
 from hjvin.core.atomic import write_json_atomic
 from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
+from hjvin.core.lock import alive, process_start
 from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, ROW_KEY, json_row
 from hjvin.reporting.collect import flatten, has_prefix
 from hjvin.reporting.provenance import describe, display_of
@@ -247,16 +249,41 @@ class RunRecord:
         self.written = path
 
 
-REFUSED = ".refused"  # <sweep>/.refused/<job>.json: this sweep's jobs that refused their folder
-JOBS = ".jobs"  # <sweep>/.jobs/<num>.json: this sweep's jobs, their folders (an evaluation's is
-# beside its run) and overrides
+REFUSED = ".refused"  # <sweep>/.refused/<sweep id>/<job>.json: a sweep's jobs that refused their folder
+JOBS = ".jobs"  # <sweep>/.jobs/<sweep id>/<num>.json: a sweep's jobs, their folders (an
+# evaluation's is beside its run) and overrides
+SWEEP_ID = "HJVIN_SWEEP_ID"  # the sweep a job belongs to: two sweeps at once into one folder
+# keep their lists apart (set by SweepStatus.on_multirun_start, inherited by the jobs)
+BEFORE = "multirun.before.yaml"  # <sweep>/.jobs/<sweep id>/: the multirun.yaml the sweep found
+
+
+def this_sweep(sweep: Path, kind: str) -> Path:
+    """This sweep's folder of ``kind`` (REFUSED or JOBS) under the sweep folder ``sweep``."""
+    return Path(sweep) / kind / os.environ.get(SWEEP_ID, "")
 
 
 def mark_refused(job: Path, err: Exception) -> None:
     """Note in the sweep's folder that job folder ``job`` refused to run (its folder is another
     config's or another writer's, and keeps its own record): the sweep then exits non-zero."""
     sweep = Path(HydraConfig.get().sweep.dir)
-    write_json_atomic(sweep / REFUSED / f"{job.name}.json", {"job": str(job), "error": str(err)})
+    write_json_atomic(this_sweep(sweep, REFUSED) / f"{job.name}.json",
+                      {"job": str(job), "error": str(err)})
+
+
+def forget_ended_sweeps(sweep: Path) -> None:
+    """Remove the job lists of the sweeps into ``sweep`` whose process has ended (a list of a
+    sweep still running, beside this one, stays)."""
+    for kind in (REFUSED, JOBS):
+        folder = Path(sweep) / kind
+        for entry in folder.glob("*"):
+            pid, _, start = entry.name.partition("-")
+            if entry.is_dir() and pid.isdigit() and alive({"pid": int(pid), "start": start or None}):
+                continue
+            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(missing_ok=True)
+        try:
+            folder.rmdir()  # where nothing else is left
+        except OSError:
+            pass
 
 
 def sweep_jobs(sweep: Path) -> list[tuple[str, Path, list[str]]]:
@@ -264,7 +291,7 @@ def sweep_jobs(sweep: Path) -> list[tuple[str, Path, list[str]]]:
     job order: as :meth:`SweepStatus.on_job_end` listed them, else its sub-folders that Hydra
     wrote to."""
     listed = []
-    for entry in (sweep / JOBS).glob("*.json"):
+    for entry in this_sweep(sweep, JOBS).glob("*.json"):
         try:
             job = json.loads(entry.read_text())
             listed.append((int(entry.stem), Path(job["dir"]), [str(w) for w in job["overrides"]]))
@@ -293,8 +320,15 @@ class SweepStatus(Callback):
     written and stay."""
 
     def on_multirun_start(self, config: DictConfig, **kwargs) -> None:
-        for earlier in (REFUSED, JOBS):  # an earlier sweep's into the same folder
-            shutil.rmtree(Path(config.hydra.sweep.dir) / earlier, ignore_errors=True)
+        """Name this sweep (:data:`SWEEP_ID`), forget the lists of earlier sweeps into its folder,
+        and keep the ``multirun.yaml`` it finds (Hydra rewrites it next), to be put back if
+        every job refuses."""
+        sweep = Path(config.hydra.sweep.dir)
+        forget_ended_sweeps(sweep)
+        os.environ[SWEEP_ID] = f"{os.getpid()}-{process_start(os.getpid()) or ''}"
+        if (sweep / "multirun.yaml").is_file():
+            this_sweep(sweep, JOBS).mkdir(parents=True, exist_ok=True)
+            shutil.copy2(sweep / "multirun.yaml", this_sweep(sweep, JOBS) / BEFORE)
 
     def on_job_end(self, config: DictConfig, job_return=None, **kwargs) -> None:
         """A sweep's job: list it, its folder and its overrides, in the sweep's folder."""
@@ -303,8 +337,8 @@ class SweepStatus(Callback):
         job = {"dir": str(config.hydra.runtime.output_dir),
                "overrides": list(config.hydra.overrides.task)}
         try:
-            write_json_atomic(Path(config.hydra.sweep.dir) / JOBS / f"{config.hydra.job.num}.json",
-                              job)
+            write_json_atomic(this_sweep(Path(config.hydra.sweep.dir), JOBS)
+                              / f"{config.hydra.job.num}.json", job)
         except OSError:
             pass  # the end of the sweep then finds its jobs in its folder
 
@@ -312,7 +346,7 @@ class SweepStatus(Callback):
         if config.hydra.job.name not in ("train", "evaluate"):
             return
         sweep = Path(config.hydra.sweep.dir)
-        refused = {p.stem for p in (sweep / REFUSED).glob("*.json")}
+        refused = {p.stem for p in this_sweep(sweep, REFUSED).glob("*.json")}
         jobs, bad = [], []
         for name, folder, words in sweep_jobs(sweep):
             try:
@@ -327,6 +361,11 @@ class SweepStatus(Callback):
             if status != "ok":  # an evaluation's folder is beside its run, not in the sweep's
                 bad.append(f"{folder.name if folder.parent == sweep else folder} ({status})")
         print(summary(sweep, jobs))
+        before = this_sweep(sweep, JOBS) / BEFORE
+        if jobs and all(job.status == "refused" for job in jobs) and before.is_file():
+            os.replace(before, sweep / "multirun.yaml")  # nothing ran: the sweep file is the earlier one's
+            print(f"note: every job refused; {sweep / 'multirun.yaml'} is left as it was",
+                  file=sys.stderr)
         if bad:
             print(f"error: {len(bad)} of {len(jobs)} jobs of {sweep} did not finish ok: "
                   f"{', '.join(bad)}", file=sys.stderr)
