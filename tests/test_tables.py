@@ -780,3 +780,21 @@ def test_a_long_label_leaves_out_the_keys_the_others_fix_then_is_cut():
     assert len(cut) <= LABEL_WIDTH and cut.endswith("11 more (group 0123456789ab)")
     assert label({"model.k": 10}, ["model.k"], "g") == "model.k=10"
     assert label({}, [], "g", "paper") == "paper"
+
+
+def test_an_early_stopped_run_is_not_a_repeat_of_a_full_one(tmp_path):
+    """Callbacks count as config (early stopping changes what is trained); where a checkpoint
+    callback writes does not."""
+    checkpoint = {"best_checkpoint": {"_target_": "lightning.pytorch.callbacks.ModelCheckpoint",
+                                      "dirpath": "/a", "monitor": "val/acc"}}
+    full = {**config(), "callbacks": checkpoint}
+    write_run(tmp_path, "full", 0, full, finished="2024-01-01T00:00:00")
+    moved = {**config(), "callbacks": {"best_checkpoint": {**checkpoint["best_checkpoint"],
+                                                           "dirpath": "/b"}}}
+    write_run(tmp_path, "moved", 1, moved)
+    stopped = {**config(), "callbacks": {**checkpoint, "early_stopping": {
+        "_target_": "lightning.pytorch.callbacks.EarlyStopping", "patience": 5}}}
+    write_run(tmp_path, "stopped", 0, stopped, results(0, 0.1), finished="2024-02-01T00:00:00")
+    df, _ = tables.load_runs([tmp_path])
+    groups = df.groupby("group")["seed"].apply(lambda s: sorted(set(s))).tolist()
+    assert sorted(groups) == [[0], [0, 1]]  # full and moved repeat; the early-stopped run stands apart

@@ -49,8 +49,8 @@ IGNORED_PREFIXES = (
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "eval.allow_unfinished",
     "stage2.vin_checkpoint", "stage2.reuse_vin", "stage2.vin_cache",
     "eval.shield", "eval.shield_from",  # they add filtered rows beside the planners' own
-    "logger", "callbacks",  # where a run logged and which checkpoints it kept
-)
+    "logger",  # where a run logged
+)  # callbacks count (early stopping changes what is trained), but for where they write: is_ignored
 # averaged over seeds: the schema's metrics, and the oracle's fraction of robustly safe starts
 METRICS = (*(m.name for m in SCHEMA if m.name != "n_trajectories"), "robust_start_fraction")
 # The keys an experiment may sweep (hjvin/reporting/specs.py), in this order: a key whose values
@@ -126,11 +126,13 @@ def has_prefix(key: str, prefixes: Sequence[str]) -> bool:
 
 
 def is_ignored(key: str) -> bool:
-    """True for keys that say where or how a job ran (IGNORED_PREFIXES, and the checkpoint file
-    an evaluation read, ``planner.<name>.checkpoint``), not what it trained."""
+    """True for keys that say where or how a job ran (IGNORED_PREFIXES, the checkpoint file an
+    evaluation read, ``planner.<name>.checkpoint``, and the folder a callback writes into,
+    ``callbacks.<name>.dirpath``), not what it trained."""
     parts = key.split(".")
     return has_prefix(key, IGNORED_PREFIXES) or (
-        len(parts) == 3 and parts[0] == "planner" and parts[2] == "checkpoint")
+        len(parts) == 3 and parts[0] == "planner" and parts[2] == "checkpoint") or (
+        len(parts) == 3 and parts[0] == "callbacks" and parts[2] == "dirpath")
 
 
 def mirrors_model(key: str, configs: Sequence[dict]) -> bool:
