@@ -189,8 +189,6 @@ def _first_values(argv: list[str]) -> list | None:
                               "value with spaces or ;$()[]{}, e.g. name='a b')") from None
     out = []
     for o in parsed:
-        if o.key_or_group.startswith("hydra.") or o.key_or_group == "hydra":
-            continue
         value = (next(iter(o.sweep_string_iterator()), "") if o.is_sweep_override()
                  else o.get_value_element_as_str())
         prefix = {"ADD": "+", "FORCE_ADD": "++", "DEL": "~"}.get(o.type.name, "")
@@ -217,7 +215,11 @@ def check_overrides(argv: list[str]) -> DictConfig | None:
     from hydra.errors import ConfigCompositionException, MissingConfigException
 
     items = _first_values(argv)
-    if not items:
+    if items is None:
+        return None
+    own = [(o, line) for o, line in items if not _is_hydra(o.key_or_group)]
+    hydras, items = [(o, line) for o, line in items if _is_hydra(o.key_or_group)], own
+    if not items and not hydras:
         return None
     groups = {d.name for d in CONF.iterdir() if d.is_dir()}
     GlobalHydra.instance().clear()
@@ -226,7 +228,10 @@ def check_overrides(argv: list[str]) -> DictConfig | None:
             cfg = compose("config", overrides=[line for _, line in items])
         except MissingConfigException as err:
             group = next((g for g in groups if f"'{g}/" in str(err)), None)
-            bad = next((line for o, line in items if o.key_or_group.split("@")[0] == group), "")
+            bad = next((line for o, line in items if o.key_or_group.split("@")[0] == group
+                        and f"'{group}/{line.partition('=')[2]}'" in str(err)),
+                       next((line for o, line in items
+                             if o.key_or_group.split("@")[0] == group), ""))
             options = sorted(p.stem for p in (CONF / group).glob("*.yaml")) if group else []
             value = bad.partition("=")[2]
             raise ConfigError(f"{bad}: no such {group} (one of {', '.join(options)})"
@@ -255,7 +260,47 @@ def check_overrides(argv: list[str]) -> DictConfig | None:
                 continue
             raise ConfigError(f"{line}: no config file has {key}, so the run would ignore it"
                               f"{_near_key(rest, key, cfg)}")
+        if hydras:
+            check_hydra_overrides(items, hydras)
     return cfg
+
+
+def _is_hydra(key: str) -> bool:
+    return key == "hydra" or key.startswith(("hydra.", "hydra/"))
+
+
+def check_hydra_overrides(items: list, hydras: list) -> None:
+    """Refuse in one line an override of Hydra's own config (``hydra.*``, ``hydra/launcher=``)
+    that Hydra would refuse with a paragraph: a key it has not, a value of the wrong type, an
+    option its group has not."""
+    from hydra import compose
+    from hydra.errors import ConfigCompositionException, MissingConfigException
+
+    try:
+        compose("config", overrides=[line for _, line in [*items, *hydras]],
+                return_hydra_config=True)
+    except MissingConfigException as err:
+        bad = next((line for o, line in hydras
+                    if f"'{o.key_or_group}/{line.partition('=')[2]}'" in str(err)), None)
+        if bad is None:
+            raise ConfigError(str(err).splitlines()[0]) from None
+        from hydra.core.global_hydra import GlobalHydra
+
+        group = bad.partition("=")[0].lstrip("+~")
+        options = GlobalHydra.instance().config_loader().get_group_options(group)
+        known = f" (one of {', '.join(options)})" if options else ""
+        raise ConfigError(f"{bad}: Hydra has no such {group.split('/')[-1]}{known}"
+                          f"{_did_you_mean(bad.partition('=')[2], options)}") from None
+    except ConfigCompositionException as err:
+        text = str(err)
+        if text.startswith("Could not override '"):
+            key = text.split("'")[1]
+            line = next((line for o, line in hydras if o.key_or_group == key), key)
+            raise ConfigError(f"{line}: Hydra's config has no key {key}") from None
+        cause = str(err.__cause__ or "").splitlines()
+        merging = text.removeprefix("Error merging override ").splitlines()[0]
+        raise ConfigError(f"{merging}: Hydra cannot take this value"
+                          + (f" ({cause[0]})" if cause else "")) from None
 
 
 def _has_key(overrides: list[str], key: str) -> bool:

@@ -28,6 +28,13 @@ ROOT = Path(__file__).resolve().parents[1]
                                                             "planner.gppn.optim.lrr"),
     (["+planner.gppn.optim.lr=0.001"], "no config file has planner.gppn.optim.lr"),  # no GPPN
     (["++model.kk=3"], "++model.kk=3: no config file has model.kk"),  # ++ adds where none is
+    (["+experiment=smoke", "+experiment=nosuch"], "+experiment=nosuch: no such experiment"),
+    (["+experiment=smoke", "hydra.nosuch=1"], "hydra.nosuch=1: Hydra's config has no key "
+                                               "hydra.nosuch"),
+    (["hydra.job.chdir=maybe"], "hydra.job.chdir=maybe: Hydra cannot take this value "
+                                "(Value 'maybe' is not a valid bool"),
+    (["hydra/launcher=joblb"], "hydra/launcher=joblb: Hydra has no such launcher (one of basic, "
+                               "joblib, submitit_local, submitit_slurm) (did you mean joblib?)"),
 ])
 def test_unknown_keys_are_refused_with_a_hint(argv, said):
     with pytest.raises(ConfigError) as err:
@@ -42,6 +49,7 @@ def test_unknown_keys_are_refused_with_a_hint(argv, said):
     ["+variant=reach_avoid", "~export.split"],
     ["--help"],  # Hydra's own flags are Hydra's
     ["hydra.run.dir=/tmp/x", "hydra.job.chdir=false"],
+    ["+experiment=smoke", "hydra/launcher=joblib", "hydra.launcher.n_jobs=2"],
     ["+experiment=maze", "+planner.gppn.optim.lr=0.001"],  # GPPN's own lr, over optim.lr
     ["++model.k=30", "++optim.lr=0.01"],  # ++ on a key the config has: an override
 ])
