@@ -267,6 +267,8 @@ def evaluation_config(cfg: DictConfig, trained: TrainedRun) -> DictConfig:
         if key in asked or has_prefix(key, OWN_KEYS):
             continue
         OmegaConf.update(merged, key, value, merge=False, force_add=True)
+    if "data.dir" not in asked:
+        OmegaConf.update(merged, "data.dir", run_data_dir(trained, merged.data.dir), merge=False)
     for key, value in typed_overrides().items():
         if has_prefix(key, (*ASKABLE, *OWN_KEYS)) or key not in leaves(line):
             continue
@@ -276,6 +278,20 @@ def evaluation_config(cfg: DictConfig, trained: TrainedRun) -> DictConfig:
             log.warning("%s=%s ignored: an evaluation runs under its run's training config "
                         "(%s=%s)%s", key, value, key, ran, hint)
     return merged
+
+
+def run_data_dir(trained: TrainedRun, data_dir: str) -> str:
+    """The data cache a run trained from: its ``data.dir``, which a relative path names from the
+    folder training ran in, found as the nearest folder above the run that holds it (an
+    evaluation from another working directory reads the run's maps instead of drawing them
+    again into its own ``outputs/data``); ``data_dir`` as it is where none does."""
+    path = Path(str(data_dir))
+    if path.is_absolute():
+        return str(data_dir)
+    for above in Path(trained.folder).resolve().parents:
+        if (above / path).is_dir():
+            return str(above / path)
+    return str(data_dir)
 
 
 def data_changes(trained: TrainedRun, cfg: DictConfig) -> dict:

@@ -179,3 +179,21 @@ def test_the_tables_read_a_runs_evaluations_only_when_pointed_at_them(run):
     assert evaluations  # the first test's
     assert find_metrics([out.parent]) == [out / "metrics.json"]  # a sweep's table: its runs
     assert set(find_metrics([out / "eval"])) == evaluations
+
+
+def test_a_run_is_evaluated_on_its_own_data_cache_from_another_working_directory(tmp_path,
+                                                                                monkeypatch):
+    """A run trained in ``proj`` with the default ``data.dir`` (``outputs/data``, relative):
+    an evaluation started elsewhere reads ``proj/outputs/data``, not a new ``./outputs/data``."""
+    from types import SimpleNamespace
+
+    from hjvin.evaluate import run_data_dir
+
+    folder = tmp_path / "proj" / "outputs" / "case1" / "2026-01-01_00-00-00_000000"
+    folder.mkdir(parents=True)
+    (tmp_path / "proj" / "outputs" / "data").mkdir()
+    monkeypatch.chdir(tmp_path)
+    trained = SimpleNamespace(folder=folder)
+    assert run_data_dir(trained, "outputs/data") == str(tmp_path / "proj" / "outputs" / "data")
+    assert run_data_dir(trained, "/abs/data") == "/abs/data"
+    assert run_data_dir(trained, "elsewhere/data") == "elsewhere/data"  # none above: as it is
