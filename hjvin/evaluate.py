@@ -359,6 +359,18 @@ def main(cfg: DictConfig) -> None:
         signal.signal(signal.SIGTERM, previous)
 
 
+def note_npz_size(record: RunRecord, trained: TrainedRun, size: int, npz: str) -> None:
+    """The record of an evaluation on a VIN-format file says the file's grid size, and, where it
+    is not the size the run trained at, says so in ``evaluated.data_changed`` (and one warning)."""
+    record.payload["config"]["data"]["grid_size"] = size
+    ran = (trained.config.get("data") or {}).get("grid_size")
+    if ran is not None and ran != size:
+        log.warning("eval.npz=%s holds %dx%d maps; the run trained at %sx%s", npz, size, size,
+                    ran, ran)
+        record.payload["evaluated"]["data_changed"]["data.grid_size"] = {
+            "trained": ran, "evaluated": size}
+
+
 def evaluate_run(cfg: DictConfig) -> None:
     """The evaluation of one training run (or checkpoint) into the job's folder."""
     refuse_planner(overrides())
@@ -380,7 +392,7 @@ def evaluate_run(cfg: DictConfig) -> None:
         options = eval_options(cfg, list(nets))
         data = datasets(cfg, trained)
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
-            record.payload["config"]["data"]["grid_size"] = int(data["test"].obstacles.shape[-1])
+            note_npz_size(record, trained, int(data["test"].obstacles.shape[-1]), cfg.eval.npz)
         evaluate_into(record, options, nets, data, k)
         print(headline(record.display_rows()))
         record.finish()

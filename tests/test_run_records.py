@@ -161,3 +161,19 @@ def test_a_folder_locked_before_the_trainer_node_named_its_class_still_resumes(t
     assert check_run_folder(cfg, tmp_path) is True
     with pytest.raises(ConfigError, match="optim.lr"):
         check_run_folder(changed, tmp_path)
+
+
+def test_evaluating_on_a_file_of_another_size_says_so_in_the_record(trained, tmp_path):
+    out, record = trained
+    npz = tmp_path / "g10.npz"
+    done = cli("data", *TINY, "data.grid_size=10", f"data.dir={tmp_path}/data",
+               "export.split=test", f"export.path={npz}", f"hydra.run.dir={tmp_path}/d")
+    assert done.returncode == 0, done.stderr[-2000:]
+    done = cli("evaluate", f"eval.run={out}", f"eval.npz={npz}", f"hydra.run.dir={tmp_path}/ev")
+    assert done.returncode == 0, done.stderr[-2000:]
+    ev = json.loads((tmp_path / "ev" / "metrics.json").read_text())
+    trained_at = record["config"]["data"]["grid_size"]
+    assert ev["config"]["data"]["grid_size"] == 10 != trained_at
+    assert ev["evaluated"]["data_changed"]["data.grid_size"] == {"trained": trained_at,
+                                                                 "evaluated": 10}
+    assert f"holds 10x10 maps; the run trained at {trained_at}x{trained_at}" in done.stdout + done.stderr
