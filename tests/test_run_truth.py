@@ -211,3 +211,22 @@ def test_ctrl_c_during_an_evaluation_is_recorded_as_interrupted(trained, tmp_pat
     assert record["error"] in ("KeyboardInterrupt", "Terminated: SIGTERM")
     assert not [p for p in out.iterdir() if "lock" in p.name]  # the lock given back
     assert signal.getsignal(signal.SIGTERM) == before
+
+
+def test_a_full_disk_at_an_evaluations_record_is_one_line_naming_the_file(trained, tmp_path,
+                                                                          monkeypatch, capsys):
+    import errno
+
+    import hjvin.reporting.run_record as run_record
+
+    def full(path, payload):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(run_record, "write_json_atomic", full)
+    out = tmp_path / "ev"
+    with pytest.raises(SystemExit) as stopped:
+        evaluate_in(out, f"eval.run={trained}")
+    assert stopped.value.code == 1
+    err = one_line_exit(capsys, 1)
+    assert "No space left on device" in err and str(out / "metrics.json") in err, err
+    assert not [p for p in out.iterdir() if "lock" in p.name]  # the lock given back

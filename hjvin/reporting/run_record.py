@@ -245,7 +245,10 @@ class RunRecord:
         if self.payload["status"] != "ok" and self._earlier().get("status") == "ok":
             # a rerun that failed must not overwrite the results the folder already holds
             path = self.path.with_name(f"{self.path.stem}.{self.payload['status']}.json")
-        write_json_atomic(path, self.payload)
+        try:
+            write_json_atomic(path, self.payload)
+        except OSError as err:  # a full disk: the line that says so names the file
+            raise OSError(err.errno, err.strerror or str(err), str(path)) from None
         self.written = path
 
 
