@@ -22,7 +22,15 @@ from hjvin.metrics.schema import check_splits
 from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import kind_names, map_kind
 
-CONF = Path(__file__).resolve().parent.parent / "conf"  # the Hydra config tree of every entry point
+
+def config_tree() -> Path:
+    """The Hydra config tree of every entry point: ``conf/`` beside the package in a checkout (or
+    an editable install), ``hjvin/conf/`` inside an installed wheel, which carries it there."""
+    package = Path(__file__).resolve().parent
+    return package / "conf" if (package / "conf" / "config.yaml").is_file() else package.parent / "conf"
+
+
+CONF = config_tree()
 
 
 def k_for_grid(grid_size: int) -> int:

@@ -326,7 +326,7 @@ def on_sigterm(signum, frame) -> None:
     raise Terminated("SIGTERM")
 
 
-@hydra.main(config_path="../conf", config_name="config", version_base="1.3")
+@hydra.main(config_path=str(C.CONF), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """One evaluation. Alone: a bad value or folder ends it in one line (exit 2), Ctrl-C too
     (exit 130, the record says "interrupted") and SIGTERM (exit 143). A sweep's job logs its
@@ -473,10 +473,16 @@ def before_hydra(argv: list[str]):
     return check
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The command line (``python -m hjvin.evaluate``, ``hjvin-evaluate``): its folder and config checked
+    before Hydra starts."""
     with C.interruptible():
         for extra in (evaluation_folder(sys.argv[1:]), sweep_folders(sys.argv[1:])):
             if extra is not None:
                 sys.argv.append(extra)
         C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
         main()
+
+
+if __name__ == "__main__":
+    cli()

@@ -175,8 +175,11 @@ def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
 
 
 def tensorboard_command(logs: Path) -> str:
-    """The command that serves a run's logs, quoted for a shell (a name may hold $(...))."""
-    return shlex.join([".venv/bin/tensorboard", "--logdir", str(logs)])
+    """The command that serves a run's logs, quoted for a shell (a name may hold $(...)): the
+    ``tensorboard`` beside this Python (the project's .venv, or wherever hjvin is installed),
+    else the one on the PATH."""
+    beside = Path(sys.executable).parent / "tensorboard"
+    return shlex.join([str(beside) if beside.is_file() else "tensorboard", "--logdir", str(logs)])
 
 
 def log_hparams(cfg: DictConfig, folder: Path, record: RunRecord) -> None:
@@ -335,7 +338,7 @@ def run(cfg: DictConfig) -> float:
     return last[0]["success_rate"] if last else float("nan")
 
 
-@hydra.main(config_path="../conf", config_name="config", version_base="1.3")
+@hydra.main(config_path=str(C.CONF), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> float:
     return run(cfg)
 
@@ -367,7 +370,13 @@ def before_hydra(argv: list[str]):
     return check
 
 
-if __name__ == "__main__":
+def cli() -> None:
+    """The command line (``python -m hjvin.train``, ``hjvin-train``): its folder and config checked
+    before Hydra starts."""
     with C.interruptible():
         C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
         main()
+
+
+if __name__ == "__main__":
+    cli()

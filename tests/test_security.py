@@ -279,15 +279,19 @@ def no_marks(folder: Path) -> bool:
     return not any(folder.glob("MARK*")) and not any(Path.cwd().glob("MARK*"))
 
 
-def test_the_printed_tensorboard_command_runs_no_shell_from_a_name(tmp_path):
+def test_the_printed_tensorboard_command_runs_no_shell_from_a_name(tmp_path, monkeypatch):
     from hjvin.train import tensorboard_command
 
     logs = tmp_path / ODD / "tb"
-    echo_program(tmp_path, ".venv/bin/tensorboard")
+    echo_program(tmp_path, "env/bin/tensorboard")  # the one beside this Python
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "env" / "bin" / "python"))
+    assert tensorboard_command(logs).startswith(f"{tmp_path}/env/bin/tensorboard ")
     done = subprocess.run(["bash", "-c", tensorboard_command(logs)], cwd=tmp_path,
                           capture_output=True, text=True, check=True)
     assert done.stdout.splitlines() == ["--logdir", str(logs)]
     assert no_marks(tmp_path)
+    monkeypatch.setattr(sys, "executable", str(tmp_path / "none" / "python"))
+    assert tensorboard_command(logs).startswith("tensorboard ")  # else the one on the PATH
 
 
 def test_the_sweep_summarys_make_command_passes_the_folder_as_one_word(tmp_path):

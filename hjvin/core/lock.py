@@ -4,9 +4,10 @@ refused while that process lives. A lock whose process has died is stale and is 
 
 A lock from another host (a cluster job requeued on another node) cannot be checked by its pid:
 it is stale once the folder's record says its run ended after the lock was taken, once an
-earlier start of the same SLURM job took it (a requeued job), or once its heartbeat stops: the holder touches the lock every :data:`HEARTBEAT_S` seconds, and a lock left
-untouched for ``HJVIN_LOCK_STALE_S`` seconds (default :data:`STALE_S`, 15 minutes) is taken
-over (docs/configuration.md, "Clusters"). Standard library only."""
+earlier start of the same SLURM job took it (a requeued job), or once its heartbeat stops: the
+holder touches the lock every :data:`HEARTBEAT_S` seconds, and a lock left untouched for
+``HJVIN_LOCK_STALE_S`` seconds (default :data:`STALE_S`, 15 minutes) is taken over
+(docs/configuration.md, "Clusters"). Standard library only."""
 
 from __future__ import annotations
 

@@ -10,13 +10,22 @@ from __future__ import annotations
 
 import errno
 import os
+import sys
 from pathlib import Path
 
 import hydra
 from omegaconf import DictConfig, ListConfig, OmegaConf
 
 import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
-from hjvin.config import CONF, check_bool, check_choice, data_params, one_line_errors, train_labels
+from hjvin.config import (
+    CONF,
+    check_argv,
+    check_bool,
+    check_choice,
+    data_params,
+    one_line_errors,
+    train_labels,
+)
 from hjvin.core.atomic import writable_dir
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
@@ -115,3 +124,9 @@ def run(cfg: DictConfig) -> dict[str, GridData]:
 def main(cfg: DictConfig) -> None:
     run(cfg)
 
+
+
+def cli() -> None:
+    """The command line (``python -m hjvin.data``, ``hjvin-data``)."""
+    check_argv(sys.argv[1:])
+    main()
