@@ -473,3 +473,23 @@ def test_risk_filter_reads_the_world_slip_in_the_evaluation():
     at_0, _, _ = shielded_policy(nets["vin"], data, nets["hjvin"], "risk", world_slip=0.0)
     at_2, _, _ = shielded_policy(nets["vin"], data, nets["hjvin"], "risk", world_slip=0.2)
     assert not np.array_equal(at_0, at_2)  # the filter depends on the slip it is told
+
+
+def test_an_hjvins_own_risk_filter_reads_the_world_slip_in_the_evaluation():
+    """model.shield=risk: HJ-VIN's own filtered rows at eval.slip and under each of eval.slips
+    are the rollouts of shielded_policy told that world slip, not the slip the net assumes."""
+    from hjvin.metrics.protocol import evaluate_policy, slip_rng
+
+    data = generate_split(DataParams(grid_size=8, n_test=20, max_obstacles=10), "test")
+    net = exact_hjvin()
+    net.shield = "risk"
+    assert net.vi.slip != 0.3
+    rows = evaluate_planners({"hjvin": net}, {"test": data}, 2.0, slip=0.0, slips=[0.3],
+                             slip_samples=4, seed=0)
+    assumed, _, _ = shielded_policy(net, data, net, "risk")
+    assert not np.array_equal(assumed, shielded_policy(net, data, net, "risk", world_slip=0.0)[0])
+    for p in (0.0, 0.3):
+        row = next(r for r in rows if r["model"] == "hjvin" and r["slip"] == p)
+        policy, marks, _ = shielded_policy(net, data, net, "risk", world_slip=p)
+        expected = evaluate_policy(policy, data, 2.0, p, 4, slip_rng(0, "test"), marks)
+        assert {k: row[k] for k in expected} == expected, p  # accuracy, path ratio, ... too

@@ -316,8 +316,8 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
             planned, marks, errors = {}, {}, {}
             for n, net in nets.items():
                 own = getattr(net, "shield", NO_SHIELD)
-                if own != NO_SHIELD:
-                    planned[n], marks[n], _ = shielded_policy(net, data, net, own)
+                if own != NO_SHIELD:  # the risk filter's moves read the world's slip
+                    planned[n], marks[n], _ = shielded_policy(net, data, net, own, world_slip=slip)
                 else:
                     planned[n] = greedy_policy(net, data)
                 margin = margin_table(net, data)
@@ -336,6 +336,9 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                         name = n + SHIELD_SUFFIX
                         planned[name], marks[name], _ = shielded_policy(net, data, guard, shield,
                                                                         world_slip=p)
+                for n, net in nets.items():  # an HJ-VIN's own risk filter, likewise
+                    if p != slip and getattr(net, "shield", NO_SHIELD) == RISK:
+                        planned[n], marks[n], _ = shielded_policy(net, data, net, RISK, world_slip=p)
                 tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
                           **planned}
                 cells = every_cell(data) if p == 0 else None
