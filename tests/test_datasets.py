@@ -152,17 +152,17 @@ def flip_bit(path: Path) -> None:
 
 @pytest.mark.parametrize("damage", [truncate, flip_bit])
 def test_damaged_cache_is_regenerated(params, tmp_path, monkeypatch, caplog, damage):
-    first = cache.load_split(params, "train", tmp_path / "data")
+    first = cache.load_splits(params, ("train",), tmp_path / "data")["train"]
     path = cache.cache_path(tmp_path / "data", params, "train")
     damage(path)
     with caplog.at_level(logging.WARNING, logger="hjvin.data.cache"):
-        again = cache.load_split(params, "train", tmp_path / "data")
+        again = cache.load_splits(params, ("train",), tmp_path / "data")["train"]
     assert any(str(path) in r.getMessage() and r.levelno == logging.WARNING
                for r in caplog.records)
     assert_same(first, again)
     caplog.clear()
     monkeypatch.setattr(cache, "generate_split", fail)  # the rewritten file is intact
-    assert_same(first, cache.load_split(params, "train", tmp_path / "data"))
+    assert_same(first, cache.load_splits(params, ("train",), tmp_path / "data")["train"])
     assert not caplog.records
 
 
@@ -173,7 +173,7 @@ def test_a_cache_file_copied_onto_another_splits_name_is_not_taken(params, tmp_p
     test = cache.cache_path(tmp_path / "data", params, "test")
     train.write_bytes(test.read_bytes())  # the test maps under the training split's name
     with caplog.at_level(logging.WARNING, logger="hjvin.data.cache"):
-        again = cache.load_split(params, "train", tmp_path / "data")
+        again = cache.load_splits(params, ("train",), tmp_path / "data")["train"]
     assert any("is not this split" in r.getMessage() for r in caplog.records)
     assert_same(splits["train"], again)
 
@@ -181,7 +181,7 @@ def test_a_cache_file_copied_onto_another_splits_name_is_not_taken(params, tmp_p
 def test_a_keyless_cache_file_is_checked_by_its_shapes(params, tmp_path, caplog):
     import dataclasses
 
-    data = cache.load_split(params, "train", tmp_path / "data")
+    data = cache.load_splits(params, ("train",), tmp_path / "data")["train"]
     other = dataclasses.replace(params, grid_size=params.grid_size + 2)
     path = cache.cache_path(tmp_path / "data", other, "train")
     cache.save_npz_atomic(path, data.arrays())  # as files were written before the key: none

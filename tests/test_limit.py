@@ -11,11 +11,13 @@ import numpy as np
 import pytest
 
 from hjvin.data.splits import DataParams, generate_split
-from hjvin.metrics.limit import MAX_REACH, max_reach_probabilities, max_reach_steps
+from hjvin.metrics.limit import max_reach_probabilities
 from hjvin.metrics.oracle import oracle_policy, slip_outcome_probabilities
 from hjvin.metrics.protocol import evaluate_planners, expert_table
 from hjvin.metrics.rollout import horizon_of
+from hjvin.metrics.schema import LIMIT
 from hjvin.worlds.gridworld import DELTAS, SLIP_NEIGHBOURS, World
+from hjvin.worlds.slip_experts import max_reach_steps
 
 E = 2
 
@@ -166,7 +168,7 @@ def test_slip_rows_include_the_limit():
     data = generate_split(DataParams(grid_size=8, n_test=6, max_obstacles=10), "test")
     rows = evaluate_planners({"vin": VIN(k=3, l_h=4)}, {"test": data}, 2.0, slips=(0.1,),
                              slip_samples=4)
-    limit = [r for r in rows if r["model"] == MAX_REACH]
+    limit = [r for r in rows if r["model"] == LIMIT]
     assert len(limit) == 1 and limit[0]["slip"] == 0.1
     row = limit[0]
     assert row["success_rate"] + row["violation_rate"] + row["timeout_rate"] == pytest.approx(1)

@@ -12,7 +12,8 @@ from test_slip import SLIP_TABLE, legal, tiny_split
 
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.metrics import oracle
-from hjvin.metrics.protocol import expert_table, oracle_report
+from hjvin.metrics.protocol import evaluate_policy, expert_table
+from hjvin.worlds import slip_experts
 from hjvin.worlds.experts import goal_distances
 from hjvin.worlds.gridworld import World
 
@@ -27,7 +28,7 @@ def walls(h, w):
 
 
 def safe_set(obs, goal, p, corner_cutting=True):
-    return oracle.robust_safe_set(obs[None], np.array([goal]), World(corner_cutting), p)[0]
+    return slip_experts.robust_safe_set(obs[None], np.array([goal]), World(corner_cutting), p)[0]
 
 
 def cells(mask):
@@ -191,9 +192,9 @@ def test_safe_set_costs_and_policy_match_plain_python(p, corner_cutting):
     obstacles = np.stack([m for m, _ in maps])
     goals = np.array([g for _, g in maps])
     world = World(corner_cutting)
-    safe = oracle.robust_safe_set(obstacles, goals, world, p)
-    costs = oracle.robust_costs(obstacles, goals, world, p)
-    policy = oracle.robust_policy(obstacles, goals, world, p)
+    safe = slip_experts.robust_safe_set(obstacles, goals, world, p)
+    costs = slip_experts.robust_costs(obstacles, goals, world, p)
+    policy = slip_experts.robust_policy(obstacles, goals, world, p)
     sizes = []
     for i, (obs, goal) in enumerate(maps):
         u, safe_actions = ref_safe_set(obs, goal, p, corner_cutting)
@@ -219,9 +220,9 @@ def test_no_slip_is_the_dijkstra_expert():
     data = generate_split(DataParams(grid_size=8, n_test=30, max_obstacles=12), "test")
     goals = data.goals.astype(np.int64)
     dist, _ = goal_distances(data.obstacles, goals, data.world)
-    np.testing.assert_array_equal(oracle.robust_safe_set(data.obstacles, goals, data.world, 0.0),
+    np.testing.assert_array_equal(slip_experts.robust_safe_set(data.obstacles, goals, data.world, 0.0),
                                   np.isfinite(dist))
-    np.testing.assert_allclose(oracle.robust_costs(data.obstacles, goals, data.world, 0.0), dist,
+    np.testing.assert_allclose(slip_experts.robust_costs(data.obstacles, goals, data.world, 0.0), dist,
                                rtol=1e-12)
     np.testing.assert_array_equal(oracle.oracle_policy(data, 0.0), expert_table(data))
     assert oracle.start_inside(data, 0.0).all()
@@ -255,8 +256,23 @@ def test_oracle_never_violates_from_the_robust_set(split, p):
     assert not (per_start[inside] == VIOLATION).any()
     # outside the set the oracle is the expert
     table = expert_table(split)
-    outside = ~oracle.robust_safe_set(split.obstacles, split.goals, split.world, p)
+    outside = ~slip_experts.robust_safe_set(split.obstacles, split.goals, split.world, p)
     np.testing.assert_array_equal(policy[outside], table[outside])
+
+
+def oracle_report(data, p: float, horizon_factor: float, samples: int, rng) -> dict:
+    """The oracle on a split under slip p: the fraction of starts in the robust safe set, its
+    policy's Monte Carlo metrics, and the exact probabilities (``exact_*``, means over starts),
+    also among the robust starts alone (``robust_exact_*``)."""
+    policy = oracle.oracle_policy(data, p)
+    inside = oracle.start_inside(data, p)
+    exact = oracle.slip_outcome_probabilities(policy, data, horizon_factor, p)
+    row = {"slip": float(p), "robust_start_fraction": float(inside.mean()),
+           **evaluate_policy(policy, data, horizon_factor, p, samples, rng)}
+    for i, name in enumerate(("success", "violation", "timeout")):
+        row[f"exact_{name}_rate"] = float(exact[:, i].mean())
+        row[f"robust_exact_{name}_rate"] = float(exact[inside, i].mean())
+    return row
 
 
 def test_oracle_report(split):
@@ -278,7 +294,7 @@ def test_oracle_report(split):
 def test_check_p():
     for bad in (-0.1, 1.1, True, "0.2", float("nan")):
         with pytest.raises(ValueError, match="slip p="):
-            oracle.slip_outcomes(World(), bad)
-    assert oracle.slip_outcomes(World(), 0).shape == (8, 1)
-    assert oracle.slip_outcomes(World(), 0.5).shape == (8, 3)
-    np.testing.assert_array_equal(oracle.slip_outcomes(World(), 1), World().slip_neighbours)
+            slip_experts.slip_outcomes(World(), bad)
+    assert slip_experts.slip_outcomes(World(), 0).shape == (8, 1)
+    assert slip_experts.slip_outcomes(World(), 0.5).shape == (8, 3)
+    np.testing.assert_array_equal(slip_experts.slip_outcomes(World(), 1), World().slip_neighbours)

@@ -116,14 +116,6 @@ def build_split(
     return data
 
 
-def load_split(
-    params: DataParams, split: str, data_dir: str | Path, exclude: set[bytes] = frozenset()
-) -> GridData:
-    """The cached split if it is intact, else a freshly generated one (then cached)."""
-    data = load_cached(params, split, data_dir)
-    return data if data is not None else build_split(params, split, data_dir, exclude)
-
-
 def load_splits(
     params: DataParams, splits: tuple[str, ...], data_dir: str | Path,
     trained_on: DataParams | None = None,

@@ -40,13 +40,6 @@ PARTS = {"train": 0, "test": 4}  # index of the part's X array
 CHUNK_BYTES = 64 << 20  # the export writes X this many bytes at a time
 
 
-def vin_arrays(data: GridData) -> list[np.ndarray]:
-    """X ``M x 2 x H x W`` float32, S1, S2, labels ``M x 1`` int64: one row per labelled pair,
-    in the split's pair order (grouped by trajectory, in path order). All in memory: for small
-    splits and tests; :func:`export_vin` streams the same arrays."""
-    return [np.concatenate(list(chunks)) for _, _, chunks in _part(data)]
-
-
 def _part(data: GridData) -> list[tuple[tuple[int, ...], np.dtype, Iterator[np.ndarray]]]:
     """The four arrays of one half as (shape, dtype, chunks): X is cut into pieces of about
     :data:`CHUNK_BYTES` from one image per map (the format's per-sample copies are made one

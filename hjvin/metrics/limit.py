@@ -27,9 +27,7 @@ import numpy as np
 from hjvin.data.splits import GridData
 from hjvin.metrics.oracle import at_horizons
 from hjvin.metrics.rollout import horizon_of
-from hjvin.worlds.slip_experts import TIE, max_reach_steps  # noqa: F401  re-exported
-
-MAX_REACH = "max_reach"  # the result rows' model key
+from hjvin.worlds.slip_experts import max_reach_steps
 
 
 def max_reach_probabilities(data: GridData, horizon_factor: float, p: float) -> np.ndarray:

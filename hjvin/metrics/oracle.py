@@ -4,8 +4,7 @@ computations on the true map, not networks. Pure numpy, vectorised across maps.
 The slip model, the robust safe set S_p and the robust policy (the shortest robustly safe
 route where one exists, the Dijkstra expert elsewhere) are dynamic programmes on the map alone,
 defined and computed in :mod:`hjvin.worlds.slip_experts` (which the data floor also labels
-splits with, ``data.expert=robust``); they are re-exported here under their old names. This
-module applies them to a split.
+splits with, ``data.expert=robust``). This module applies them to a split.
 
 :func:`slip_outcome_probabilities` gives any policy table's exact success, violation and
 timeout probabilities per start under slip p, by backward recursion over the horizon on the
@@ -18,18 +17,7 @@ import numpy as np
 
 from hjvin.data.splits import GridData
 from hjvin.metrics.rollout import horizon_of
-from hjvin.worlds.slip_experts import (  # noqa: F401  re-exported: the oracle's public names
-    MAP_CELLS,
-    PI_MAX_ROUNDS,
-    SOLVE_FLOATS,
-    map_chunks,
-    robust_choices,
-    robust_costs,
-    robust_policy,
-    robust_safe_set,
-    slip_outcomes,
-    step_table,
-)
+from hjvin.worlds.slip_experts import map_chunks, robust_policy, robust_safe_set, step_table
 
 
 def oracle_policy(data: GridData, p: float) -> np.ndarray:

@@ -15,7 +15,7 @@ import numpy as np
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import SPLITS, GridData
 from hjvin.metrics.limit import max_reach_row
-from hjvin.metrics.oracle import oracle_policy, slip_outcome_probabilities, start_inside
+from hjvin.metrics.oracle import oracle_policy, start_inside
 from hjvin.metrics.rollout import (
     SUCCESS,
     TIMEOUT,
@@ -183,26 +183,6 @@ def evaluate_policy(policy: np.ndarray, data: GridData, horizon_factor: float,
         "slip": float(slip),
         "slip_samples": ro.samples,
     }
-
-def oracle_report(data: GridData, p: float, horizon_factor: float = 2.0,
-                  samples: int = SLIP_SAMPLES, rng: np.random.Generator | None = None) -> dict:
-    """The oracle on a split under slip p: the fraction of starts in the robust safe set,
-    every metric of its policy table from the Monte Carlo slipping rollouts
-    (:func:`hjvin.metrics.protocol.evaluate_policy`: ``success_rate``, ``violation_rate``, their
-    ``*_se`` ...), and the exact probabilities (``exact_*``, means over starts), also among the
-    robust starts alone (``robust_exact_*``; NaN when there are none)."""
-    policy = oracle_policy(data, p)
-    inside = start_inside(data, p)
-    exact = slip_outcome_probabilities(policy, data, horizon_factor, p)
-    row = {"slip": float(p), "robust_start_fraction": float(inside.mean()) if len(inside) else 0.0,
-           **evaluate_policy(policy, data, horizon_factor, p, samples, rng)}
-    for i, name in enumerate(("success", "violation", "timeout")):
-        row[f"exact_{name}_rate"] = float(exact[:, i].mean()) if len(exact) else 0.0
-        row[f"robust_exact_{name}_rate"] = (float(exact[inside, i].mean()) if inside.any()
-                                            else float("nan"))
-    return row
-
-
 
 def every_cell(data: GridData) -> GridData:
     """The split's maps with every free cell that reaches its goal (the goal aside) as a start

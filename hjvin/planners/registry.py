@@ -169,7 +169,3 @@ def planner_specs(cfg: DictConfig) -> list[PlannerSpec]:
                               "planner=[...] or set stage2.vin_checkpoint")
     return sorted(specs, key=lambda s: ROLES.index(s.role))
 
-
-def display_names(cfg: DictConfig) -> dict[str, str]:
-    """{planner name: display name} of the run, in pipeline order."""
-    return {s.name: s.display for s in planner_specs(cfg)}

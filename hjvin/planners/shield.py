@@ -213,10 +213,6 @@ def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,
 
 # --- margin diagnostics (numpy): how well a safety value classifies the true map ---
 
-MARGIN_ERRORS = ("margin_false_safe", "margin_false_unsafe", "margin_false_safe_goal",
-                 "margin_false_unsafe_goal")
-
-
 def near_goal(obstacles: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """``N x H x W`` bool: the 8 cells around each map's goal (Chebyshev distance 1)."""
     n, h, w = obstacles.shape
