@@ -30,8 +30,9 @@ from hjvin.core.errors import FolderRefused
 from hjvin.data.cache import load_splits
 from hjvin.imitation.lit import load_module
 from hjvin.imitation.scoring import eval_options, evaluate_into
-from hjvin.metrics.protocol import headline, planning_k
+from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import EXPERT
+from hjvin.planners.contracts import planning_k
 from hjvin.reporting.collect import has_prefix
 from hjvin.reporting.provenance import NOT_DATA
 from hjvin.reporting.run_folder import (

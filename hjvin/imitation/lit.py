@@ -24,6 +24,7 @@ from hjvin.imitation.highway import highway_loss, hop_distances
 from hjvin.metrics.protocol import evaluate_policy
 from hjvin.metrics.rollout import greedy_policy, margin_table
 from hjvin.metrics.schema import HEADLINE
+from hjvin.planners.contracts import NO_FILTER, Diagnosed, Scheduled, own_filter
 from hjvin.planners.registry import build_net
 from hjvin.planners.shield import margin_errors
 from hjvin.worlds.gridworld import N_ACTIONS
@@ -56,17 +57,16 @@ class PlannerModule(L.LightningModule):
         self.first_loss = checkpoint.get("first_loss")
 
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
-        schedule = getattr(self.net, "schedule", None)  # e.g. HJ-VIN's lam annealing
-        if schedule is not None:
-            schedule(self.global_step)
+        if isinstance(self.net, Scheduled):  # e.g. HJ-VIN's lam annealing
+            self.net.schedule(self.global_step)
 
     def logits(self, batch: MapBatch, stage: str) -> torch.Tensor:
         """The planner's logits at the batch's labelled states. In validation, from the same
         plan, the greedy policy of the batch's maps is kept for the epoch's rollouts: one value
         iteration a map instead of two (at 64x64 that second pass was 4 s an epoch)."""
-        if getattr(self.net, "shield", "none") != "none":  # HJ-VIN's own filter: the label kept
+        if own_filter(self.net) != NO_FILTER:  # HJ-VIN's own filter: the label kept
             return self.net(batch.images, batch.map_index, batch.rows, batch.cols, batch.actions)
-        if stage != "val" or not hasattr(self.net, "logits_everywhere"):
+        if stage != "val":
             return self.net(batch.images, batch.map_index, batch.rows, batch.cols)
         plan = self.net.plan(batch.images)
         policy = self.net.logits_everywhere(plan).argmax(1).cpu().numpy()
@@ -171,7 +171,7 @@ class PlannerModule(L.LightningModule):
             m = rollouts(split)
             for key in HEADLINE:
                 self.log(f"monitor/{split}/{key}", m[key], sync_dist=True)
-        diagnostics = getattr(self.net, "diagnostics", dict)()  # e.g. HJ-VIN's lam and margin
+        diagnostics = self.net.diagnostics() if isinstance(self.net, Diagnosed) else {}  # lam, margin
         margin = margin_table(self.net, data["val"])
         if margin is not None:  # how the margin classifies the true maps (hjvin/planners/shield.py)
             errors = margin_errors(margin, data["val"].obstacles, data["val"].goals)

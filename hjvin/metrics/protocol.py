@@ -38,7 +38,8 @@ from hjvin.metrics.schema import (
     STANDARD_ERRORS,
     UNTRAINED_SUFFIX,
 )
-from hjvin.planners.shield import NO_SHIELD, RISK, SHIELDS, margin_errors
+from hjvin.planners.contracts import NO_FILTER, SafetyValued, own_filter, planning_k
+from hjvin.planners.shield import RISK, SHIELDS, margin_errors
 from hjvin.worlds.experts import (
     expert_cells,
     expert_policy,
@@ -216,12 +217,6 @@ def expert_table(data: GridData) -> np.ndarray:
     return np.maximum(expert_policy(optimal_actions(dist, allowed)), 0)
 
 
-def planning_k(net: torch.nn.Module) -> int | None:
-    """The K a planner plans with (its value-iteration or recurrence steps), None if it has none."""
-    k = getattr(net, "k", None)
-    return k if isinstance(k, int) and not isinstance(k, bool) else None
-
-
 @contextmanager
 def planning_with(nets: Mapping[str, torch.nn.Module], k: int | None) -> Iterator[None]:
     """Plan with ``k`` steps inside the block (None: each net's own K), then restore each K.
@@ -252,11 +247,11 @@ def shield_guard(nets: Mapping[str, torch.nn.Module], shield: str | None,
     if shield is None:
         return None
     if shield_from is not None:
-        if shield_from not in nets or not hasattr(nets[shield_from], "filter_value"):
+        if shield_from not in nets or not isinstance(nets[shield_from], SafetyValued):
             raise ConfigError(f"eval.shield_from={shield_from!r}: not an HJ-VIN of this "
                               f"evaluation ({', '.join(nets)})")
         return nets[shield_from]
-    guards = [net for net in nets.values() if hasattr(net, "filter_value")]
+    guards = [net for net in nets.values() if isinstance(net, SafetyValued)]
     if not guards:
         raise ConfigError(f"eval.shield={shield!r}: needs an HJ-VIN among the planners to read "
                           f"its safety value ({', '.join(nets)} have none)")
@@ -295,8 +290,8 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
             expert = expert_table(data)
             planned, marks, errors = {}, {}, {}
             for n, net in nets.items():
-                own = getattr(net, "shield", NO_SHIELD)
-                if own != NO_SHIELD:  # the risk filter's moves read the world's slip
+                own = own_filter(net)
+                if own != NO_FILTER:  # the risk filter's moves read the world's slip
                     planned[n], marks[n], _ = shielded_policy(net, data, net, own, world_slip=slip)
                 else:
                     planned[n] = greedy_policy(net, data)
@@ -317,7 +312,7 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                         planned[name], marks[name], _ = shielded_policy(net, data, guard, shield,
                                                                         world_slip=p)
                 for n, net in nets.items():  # an HJ-VIN's own risk filter, likewise
-                    if p != slip and getattr(net, "shield", NO_SHIELD) == RISK:
+                    if p != slip and own_filter(net) == RISK:
                         planned[n], marks[n], _ = shielded_policy(net, data, net, RISK, world_slip=p)
                 tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
                           **planned}

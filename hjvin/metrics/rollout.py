@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hjvin.data.splits import GridData
+from hjvin.planners.contracts import NO_FILTER, SafetyValued, own_filter
 from hjvin.worlds.gridworld import World, network_input
 
 if TYPE_CHECKING:
@@ -235,8 +236,8 @@ def greedy_policy(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -
 
 def _raw_logits(net: torch.nn.Module, images: torch.Tensor) -> torch.Tensor:
     """A planner's logits at every cell before any filter of its own."""
-    if getattr(net, "shield", "none") != "none":
-        return net.policy_logits(images, shield="none")
+    if own_filter(net) != NO_FILTER:
+        return net.policy_logits(images, shield=NO_FILTER)
     return net.policy_logits(images)
 
 
@@ -268,7 +269,7 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
 
 def margin_table(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -> np.ndarray | None:
     """The margin l a planner's own backup reads, ``N x H x W``; None for a planner without one."""
-    if not hasattr(net, "margin_of"):
+    if not isinstance(net, SafetyValued):
         return None
     return per_map_batch([net], data, lambda x: (net.margins(x, net.reward(x))["l"][:, 0],),
                          batch_maps=batch_maps)[0]

@@ -70,7 +70,14 @@ PLAIN = (bool, int, float, str, type(None))
 
 
 def register_net(cls: type[nn.Module]) -> type[nn.Module]:
-    """Class decorator: let net nodes name ``cls`` by its dotted path (``module.Class``)."""
+    """Class decorator: let net nodes name ``cls`` by its dotted path (``module.Class``). A
+    class that lacks a method of :class:`hjvin.planners.contracts.PlannerNet` is refused."""
+    from hjvin.planners.contracts import missing_methods
+
+    missing = missing_methods(cls)
+    if missing:
+        raise TypeError(f"{cls.__qualname__} is not a planner: it has no {', '.join(missing)} "
+                        "(hjvin/planners/contracts.py, PlannerNet)")
     NETS[f"{cls.__module__}.{cls.__qualname__}"] = cls
     return cls
 

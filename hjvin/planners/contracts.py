@@ -1,0 +1,109 @@
+"""What the trainer, the rollouts and the evaluation call on a planner, declared once.
+
+Every planner is a :class:`PlannerNet`: an ``nn.Module`` that plans on a batch of maps and gives
+action logits (VIN, HJ-VIN, GPPN). The rest are capabilities a planner may have, each a protocol
+of its own, asked with ``isinstance`` and never by probing attribute names:
+
+- :class:`Scheduled`: something changes with the training step (HJ-VIN's lambda annealing);
+- :class:`Diagnosed`: values worth logging each epoch (HJ-VIN's lambda and margin);
+- :class:`SafetyValued`: a safety value that filters can read, its margin and its own filter
+  (HJ-VIN). The filters are in :mod:`hjvin.planners.shield` (docs/method.md#the-safety-filter).
+
+The README's "Adding a planner" names these; tests/test_contracts.py checks that every
+registered net is a PlannerNet and has what it declares.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol, runtime_checkable
+
+import torch
+
+from hjvin.planners.shield import NO_SHIELD as NO_FILTER  # a planner's own filter when it has none
+
+
+@runtime_checkable
+class PlannerNet(Protocol):
+    """A planner: ``k`` planning steps (value iterations, recurrence steps), a plan of a batch
+    of maps, and action logits from it (``B x A`` at labelled states, ``B x A x H x W`` at
+    every cell)."""
+
+    k: int
+
+    def plan(self, images: torch.Tensor) -> dict[str, torch.Tensor]: ...
+
+    def logits_at(self, plan: dict, map_index: torch.Tensor, rows: torch.Tensor,
+                  cols: torch.Tensor) -> torch.Tensor: ...
+
+    def logits_everywhere(self, plan: dict) -> torch.Tensor: ...
+
+    def policy_logits(self, images: torch.Tensor) -> torch.Tensor: ...
+
+
+@runtime_checkable
+class Scheduled(Protocol):
+    """A planner that changes with the training step."""
+
+    def schedule(self, step: int) -> None: ...
+
+
+@runtime_checkable
+class Diagnosed(Protocol):
+    """A planner with values to log each validation epoch (``{name: scalar tensor}``)."""
+
+    def diagnostics(self) -> dict[str, torch.Tensor]: ...
+
+
+@runtime_checkable
+class SafetyValued(Protocol):
+    """A planner with a safety value: its margin l (``margins``), the safety value a filter of
+    each kind reads (``filter_value``), the moves that filter allows (``filter_moves``), and its
+    own filter ``shield`` (:data:`NO_FILTER` for none), which its ``policy_logits`` applies unless
+    told ``shield="none"``."""
+
+    shield: str
+
+    def reward(self, images: torch.Tensor) -> torch.Tensor: ...
+
+    def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict: ...
+
+    def margin_of(self, reward: torch.Tensor) -> torch.Tensor: ...
+
+    def filter_value(self, images: torch.Tensor, kind: str = "margin",
+                     corner_cutting: bool | None = None) -> torch.Tensor: ...
+
+    def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool,
+                     world_slip: float | None = None,
+                     goal: torch.Tensor | None = None) -> torch.Tensor: ...
+
+    def policy_logits(self, images: torch.Tensor, shield: str | None = None) -> torch.Tensor: ...
+
+
+def own_filter(net: object) -> str:
+    """The filter a planner applies to its own moves (:data:`NO_FILTER` for one without)."""
+    return net.shield if isinstance(net, SafetyValued) else NO_FILTER
+
+
+def planning_k(net: object) -> int | None:
+    """The K a planner plans with, None for a policy that does not plan (a test's table)."""
+    k = net.k if isinstance(net, PlannerNet) else None
+    return k if isinstance(k, int) and not isinstance(k, bool) else None
+
+
+def missing_methods(cls: type) -> list[str]:
+    """The methods of :class:`PlannerNet` a planner class does not define (its ``k`` is set per
+    instance, so it is checked on an instance, by ``isinstance``)."""
+    wanted = ("plan", "logits_at", "logits_everywhere", "policy_logits", "forward")
+    return [name for name in wanted if not callable(vars_of(cls).get(name))]
+
+
+def vars_of(cls: type) -> dict:
+    """The attributes ``cls`` and its bases define (``nn.Module`` and ``object`` left out: a
+    module's ``forward`` stub does not count)."""
+    import torch.nn as nn
+
+    out: dict = {}
+    for base in reversed(cls.__mro__):
+        if base not in (object, nn.Module):
+            out |= vars(base)
+    return out

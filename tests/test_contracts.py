@@ -1,0 +1,61 @@
+"""The planner contracts (hjvin/planners/contracts.py): every registered net is a PlannerNet
+with what the trainer and the evaluation call, HJ-VIN alone declares a safety value, and a class
+that lacks a planner method is refused at registration, naming it."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from hjvin.planners.contracts import (
+    NO_FILTER,
+    Diagnosed,
+    PlannerNet,
+    SafetyValued,
+    Scheduled,
+    own_filter,
+    planning_k,
+)
+from hjvin.planners.gppn import GPPN
+from hjvin.planners.networks import HJVIN, VIN
+from hjvin.planners.registry import register_net, registered_nets
+
+
+def instances() -> dict[str, nn.Module]:
+    return {"VIN": VIN(k=3, l_h=4), "HJVIN": HJVIN(k=3, l_h=4), "GPPN": GPPN(k=3, l_h=4)}
+
+
+def test_every_registered_net_is_a_planner_and_plans():
+    nets = instances()
+    assert {type(n) for n in nets.values()} <= set(registered_nets().values())
+    images = torch.zeros(2, 2, 6, 6)
+    images[:, 1, 2, 2] = 1.0
+    for name, net in nets.items():
+        assert isinstance(net, PlannerNet), name
+        assert planning_k(net) == 3
+        plan = net.plan(images)
+        assert net.logits_everywhere(plan).shape == (2, 8, 6, 6), name
+        assert net.policy_logits(images).shape == (2, 8, 6, 6), name
+        at = net.logits_at(plan, torch.tensor([0, 1]), torch.tensor([0, 5]), torch.tensor([1, 4]))
+        assert at.shape == (2, 8), name
+
+
+def test_capabilities_are_declared_not_probed():
+    nets = instances()
+    assert [n for n, net in nets.items() if isinstance(net, SafetyValued)] == ["HJVIN"]
+    assert isinstance(nets["HJVIN"], Scheduled) and isinstance(nets["HJVIN"], Diagnosed)
+    assert not isinstance(nets["VIN"], Scheduled) and not isinstance(nets["GPPN"], Diagnosed)
+    assert {n: own_filter(net) for n, net in nets.items()} == dict.fromkeys(nets, NO_FILTER)
+    assert own_filter(HJVIN(k=3, l_h=4, shield="margin")) == "margin"
+    assert planning_k(object()) is None  # a policy table that does not plan
+
+
+def test_a_class_without_a_planner_method_is_refused_at_registration():
+    class NotAPlanner(nn.Module):
+        def plan(self, images):
+            return {}
+
+    with pytest.raises(TypeError, match="NotAPlanner is not a planner: it has no logits_at, "
+                                        "logits_everywhere, policy_logits, forward"):
+        register_net(NotAPlanner)
