@@ -22,8 +22,10 @@ FLOORS = {
     "config": 4, "reporting": 4,              # config checks; run records, reading them
     "imitation": 5,                           # LightningModule, DataModule, transfer
     "train": 6, "evaluate": 6, "tables": 6, "figures": 6, "stage2_probe": 6, "bench": 6,
+    "route": 6, "pretrained": 6,
 }
-ENTRY_POINTS = ("train", "evaluate", "tables", "figures", "stage2_probe", "bench", "data.cli")
+ENTRY_POINTS = ("train", "evaluate", "tables", "figures", "stage2_probe", "bench", "data.cli",
+                "route", "pretrained")
 LOW_LEVEL = ("core", "worlds", "data", "planners", "metrics")
 CONFIG_AWARE = ("planners.registry",)  # builds a planner from its config node (hydra's instantiate)
 FORBIDDEN_LOW = ("hydra", "omegaconf", "hjvin.config", "lightning")

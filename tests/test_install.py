@@ -22,7 +22,7 @@ def test_the_package_list_is_the_tree():
     code = {str(p.parent.relative_to(ROOT)).replace(os.sep, ".")
             for p in (ROOT / "hjvin").rglob("__init__.py")}
     conf = {"hjvin.conf"} | {f"hjvin.conf.{d.name}" for d in (ROOT / "conf").iterdir() if d.is_dir()}
-    assert sorted(listed) == sorted(code | conf)
+    assert sorted(listed) == sorted(code | conf | {"hjvin.weights"})
 
 
 @pytest.fixture(scope="module")
@@ -46,11 +46,14 @@ def test_the_wheel_carries_the_code_the_configs_and_the_scripts(installed):
     names = set(wheel.namelist())
     code = {str(p.relative_to(ROOT)) for p in (ROOT / "hjvin").rglob("*.py")}
     configs = {"hjvin/" + str(p.relative_to(ROOT)) for p in (ROOT / "conf").rglob("*.yaml")}
-    assert code <= names and configs <= names
+    shipped = {str(p.relative_to(ROOT)) for p in (ROOT / "hjvin" / "weights").rglob("*")
+               if p.is_file()}
+    assert code <= names and configs <= names and shipped <= names and shipped
     meta = next(n for n in names if n.endswith(".dist-info/METADATA"))
     assert "License-Expression: MIT" in wheel.read(meta).decode()
     scripts = wheel.read(next(n for n in names if n.endswith("entry_points.txt"))).decode()
-    for name in ("hjvin-train", "hjvin-evaluate", "hjvin-data", "hjvin-tables", "hjvin-figures"):
+    for name in ("hjvin-train", "hjvin-evaluate", "hjvin-data", "hjvin-tables", "hjvin-figures",
+                 "hjvin-plan", "hjvin-pretrained"):
         assert f"{name} = " in scripts
 
 

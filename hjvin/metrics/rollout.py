@@ -250,21 +250,29 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
     filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
     ``N x H x W``). ``world_slip``: the slip the rollouts move under, which the ``risk`` filter
     reads (None: the slip ``guard`` assumes)."""
-    from hjvin.planners.shield import shield_logits
-
     cut = data.world.corner_cutting
 
     def filtered(x):
-        raw = _raw_logits(net, x)
-        value = guard.filter_value(x, kind, cut)
-        allowed = guard.filter_moves(value, kind, cut, world_slip, goal=x[:, 1] > 0)
-        masked, none = shield_logits(raw, allowed)
-        chosen = masked.argmax(1)
-        mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
-        return chosen, mark, value[:, 0]
+        return filtered_argmax(net, guard, kind, x, cut, world_slip)
 
     policy, marks, values = per_map_batch((net, guard), data, filtered, 3, batch_maps)
     return policy, marks.astype(np.uint8), values
+
+
+def filtered_argmax(net: torch.nn.Module, guard: torch.nn.Module, kind: str, x: torch.Tensor,
+                    corner_cutting: bool, world_slip: float | None = None) -> tuple:
+    """On input images ``x``: ``net``'s move at every cell under ``guard``'s filter of ``kind``
+    (``B x H x W``), its marks (bit 0: the filter changed the move; bit 1: it allowed none)
+    and the filter's safety value (``B x H x W``)."""
+    from hjvin.planners.shield import shield_logits
+
+    raw = _raw_logits(net, x)
+    value = guard.filter_value(x, kind, corner_cutting)
+    allowed = guard.filter_moves(value, kind, corner_cutting, world_slip, goal=x[:, 1] > 0)
+    masked, none = shield_logits(raw, allowed)
+    chosen = masked.argmax(1)
+    mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
+    return chosen, mark, value[:, 0]
 
 
 def margin_table(net: torch.nn.Module, data: GridData, batch_maps: int = 256) -> np.ndarray | None:
