@@ -501,6 +501,22 @@ def monitor_splits(cfg: DictConfig) -> tuple[str, ...]:
     return check_splits(OmegaConf.select(cfg, "eval.monitor_splits"), "eval.monitor_splits", True)
 
 
+HELP_FOOTER = """
+Every key, its default and meaning: docs/configuration.md; the presets: conf/experiment/.
+Config groups (group=option): {groups}.
+Hydra's own flags: --hydra-help; the composed config: --cfg job."""
+
+
+def answer_help(argv: list[str], text: str) -> None:
+    """``--help`` / ``-h`` on a Hydra entry point: what the command does (``text``: a few lines
+    and two examples), then where its keys are, instead of Hydra's 200-line template; exit 0."""
+    if not {"--help", "-h"} & set(argv):
+        return
+    groups = ", ".join(sorted(d.name for d in CONF.iterdir() if d.is_dir()))
+    print(text.strip() + "\n" + HELP_FOOTER.format(groups=groups))
+    sys.exit(0)
+
+
 def one_line_errors(fn: Callable) -> Callable:
     """Wrap an entry point: a ConfigError or a missing file becomes one line on stderr, exit 2;
     Ctrl-C one line too, exit 130 (its files are written atomically: none is left half-done)."""

@@ -27,6 +27,7 @@ from omegaconf import DictConfig, OmegaConf
 from hjvin import config as C
 from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
+from hjvin.core.logfile import to_log_file
 from hjvin.data.cache import load_splits
 from hjvin.imitation.lit import load_module
 from hjvin.imitation.scoring import eval_options, evaluate_into
@@ -395,9 +396,11 @@ def evaluate_run(cfg: DictConfig) -> None:
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
             note_npz_size(record, trained, int(data["test"].obstacles.shape[-1]), cfg.eval.npz)
         evaluate_into(record, options, nets, data, k)
-        print(headline(record.display_rows()))
+        summary = headline(record.display_rows())
+        print(summary)
         record.finish()
         print(f"wrote {record.path}")
+        to_log_file(f"results ({record.path}):\n{summary}")
     except KeyboardInterrupt as err:  # Ctrl-C: not a failure of the run or of its evaluation
         record.finish(err, status="interrupted")
         raise
@@ -474,9 +477,21 @@ def before_hydra(argv: list[str]):
     return check
 
 
+HELP = """usage: python -m hjvin.evaluate eval.run=RUN | eval.checkpoint=CKPT [KEY=VALUE ...]
+       (hjvin-evaluate)
+
+Evaluate a training run's planners (or one checkpoint) again, under the run's own config, on
+its splits or on others (data.*, eval.*), and write the record into RUN/eval/<time>/.
+
+examples:
+  python -m hjvin.evaluate eval.run=outputs/case1/<run> eval.shield=margin   # filtered rows too
+  python -m hjvin.evaluate eval.run=outputs/case1/<run> eval.slips=[0.1,0.2]   # under slip"""
+
+
 def cli() -> None:
     """The command line (``python -m hjvin.evaluate``, ``hjvin-evaluate``): its folder and config checked
     before Hydra starts."""
+    C.answer_help(sys.argv[1:], HELP)
     with C.interruptible():
         for extra in (evaluation_folder(sys.argv[1:]), sweep_folders(sys.argv[1:])):
             if extra is not None:

@@ -24,6 +24,7 @@ from omegaconf import DictConfig, OmegaConf
 from hjvin import config as C
 from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
+from hjvin.core.logfile import to_log_file
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.checks import validate
 from hjvin.imitation.fitting import (
@@ -294,8 +295,9 @@ def run(cfg: DictConfig) -> float:
         if not multirun:  # a sweep's jobs log, the tables summarise
             rows = record.display_rows()
             gains = training_gains(rows)
-            print(f"\n{headline(rows)}" + (f"\n{gains}" if gains else "")
-                  + f"\n\nresults: {record.path}")
+            summary = f"\n{headline(rows)}" + (f"\n{gains}" if gains else "")
+            print(summary + f"\n\nresults: {record.path}")
+            to_log_file(f"results ({record.path}):{summary}")
             if logs is not None:
                 print(f"TensorBoard: {tensorboard_command(logs)}" if writes_tensorboard(cfg)
                       else f"logs: {logs}")
@@ -370,9 +372,21 @@ def before_hydra(argv: list[str]):
     return check
 
 
+HELP = """usage: python -m hjvin.train [KEY=VALUE ...]   (hjvin-train)
+
+Train the run's planners by imitation of the Dijkstra expert (stage 1: the VIN; stage 2: the
+HJ-VINs built on it), evaluate them on the test and detour splits, and write the run folder
+(metrics.json, checkpoints, TensorBoard logs) under outputs/<name>/<time>/.
+
+examples:
+  python -m hjvin.train +experiment=case1 seed=1          # Table 4.1, one seed
+  python -m hjvin.train -m +experiment=paper recipe=thesis seed=0,1,2   # a sweep"""
+
+
 def cli() -> None:
     """The command line (``python -m hjvin.train``, ``hjvin-train``): its folder and config checked
     before Hydra starts."""
+    C.answer_help(sys.argv[1:], HELP)
     with C.interruptible():
         C.check_argv(sys.argv[1:], then=before_hydra(sys.argv[1:]))
         main()

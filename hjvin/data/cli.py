@@ -19,6 +19,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf
 import hjvin.config  # noqa: F401  registers the resolvers before main() composes the tree
 from hjvin.config import (
     CONF,
+    answer_help,
     check_argv,
     check_bool,
     check_choice,
@@ -126,7 +127,18 @@ def main(cfg: DictConfig) -> None:
 
 
 
+HELP = """usage: python -m hjvin.data [KEY=VALUE ...]   (hjvin-data)
+
+Draw the splits a config asks for (train, val, test, detour) into the data cache, print their
+statistics, and export one to the VIN format (export.path=FILE.npz).
+
+examples:
+  python -m hjvin.data +experiment=case2                      # build and cache the splits
+  python -m hjvin.data export.split=test export.path=test.npz  # the test split as a VIN file"""
+
+
 def cli() -> None:
     """The command line (``python -m hjvin.data``, ``hjvin-data``)."""
+    answer_help(sys.argv[1:], HELP)
     check_argv(sys.argv[1:])
     main()

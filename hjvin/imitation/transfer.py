@@ -25,6 +25,22 @@ FROZEN = ("h", "r")  # the layers that map the input image to the reward R
 VI_PARTS = ("vi.q", "vi.w", "vi.w_logits", "fc")  # optionally initialised from the VIN, left trainable
 
 
+def transfer_line(report: dict) -> str:
+    """The stage-2 report in one readable line: what was loaded and frozen, then the margin's
+    calibration, numbers to 4 significant digits (the record and transfer.json keep them all)."""
+    def say(value):
+        if isinstance(value, float):
+            return f"{value:.4g}"
+        if isinstance(value, list | tuple):
+            return ",".join(map(str, value))
+        return str(value)
+
+    calibration = report.get("calibration") or {}
+    words = [f"{k}={say(v)}" for k, v in report.items() if k != "calibration"]
+    words += [f"{k}={say(v)}" for k, v in calibration.items()]
+    return " ".join(words)
+
+
 def load_source(path: str | Path) -> VIN:
     """The stage-1 VIN a transfer starts from, or a one-line ConfigError saying what is wrong."""
     from hjvin.imitation.lit import load_module
@@ -199,7 +215,7 @@ class RewardTransfer(L.Callback):
         self.report = start_stage2(pl_module.net, load_source(self.source_checkpoint),
                                    trainer.datamodule.data["train"], self.transfer_vi,
                                    self.calibration_maps, **self.calibration)
-        log.info("stage 2 transfer from %s: %s", self.source_checkpoint, self.report)
+        log.info("stage 2 from %s: %s", self.source_checkpoint, transfer_line(self.report))
         if trainer.logger is not None and "calibration" in self.report:  # any logger (tb, csv)
             trainer.logger.log_metrics({f"calibration/{key}": value for key, value
                                         in self.report["calibration"].items()
