@@ -90,10 +90,29 @@ class Table:
         return "\n".join(lines) + "\n"
 
     def latex(self) -> str:
-        body = self.shown.to_latex(index=False, escape=True)
+        """A booktabs table with the title as its caption and ``tab:<name>`` as its label; columns
+        of numbers right-aligned, of text left-aligned."""
+        columns = "".join("r" if numeric(self.shown[c]) else "l" for c in self.shown.columns)
+        body = self.shown.to_latex(index=False, escape=True, column_format=columns,
+                                   caption=self.title, label=f"tab:{self.name.replace('/', ':')}",
+                                   position="t")
         # Escaping first keeps "_" and "%" safe; the plus-minus sign is then typeset as maths.
         comments = "".join(f"% {note}\n" for note in self.notes)
         return f"% {self.title}\n{comments}" + body.replace("±", r"$\pm$")
+
+
+def numeric(column: pd.Series) -> bool:
+    """True for a column of numbers as the tables show them ("99.50 ± 0.20", "12", blanks)."""
+    cells = [str(c) for c in column if str(c).strip()]
+    return bool(cells) and all(re.fullmatch(r"[-+]?[0-9.]+( ± [0-9.]+)?( \(n=\d+\))?", c)
+                               for c in cells)
+
+
+def without_empty_columns(frame: pd.DataFrame) -> pd.DataFrame:
+    """``frame`` less the columns whose every cell is blank (the thesis' numbers beside rows of
+    another setting, a filter's columns in a run without one, the worst seed of one seed)."""
+    blank = [c for c in frame.columns if frame[c].astype(str).str.strip().eq("").all()]
+    return frame.drop(columns=blank)
 
 
 # A note and the experiment it belongs to (None: no run's, e.g. an unreadable file)
@@ -185,8 +204,8 @@ def _table(name: str, title: str, stats: pd.DataFrame, keys: Sequence[str],
                 cells[THESIS_HEADERS[i]] = f"{paper[i]:.2f}" if paper else ""
             if i == len(MAIN) - 1 and tuple(shown_metrics[: len(MAIN)]) == MAIN:
                 for worst, m, end in WORST:  # after the headline columns, before the rest
-                    value = row[f"{m}_{end}"]
-                    cells[worst] = "" if pd.isna(value) else f"{100 * value:.2f}"
+                    value = row[f"{m}_{end}"]  # one seed: its worst is its mean, left blank
+                    cells[worst] = "" if pd.isna(value) or row["n"] <= 1 else f"{100 * value:.2f}"
         shown.append({**cells, "n": int(row["n"])})
         number = {"label": row["label"], "model": row["model"], "split": row["split"],
                   **{key: row[key] for key in keys}, "n": int(row["n"])}
@@ -196,7 +215,8 @@ def _table(name: str, title: str, stats: pd.DataFrame, keys: Sequence[str],
             for i, (_, metric) in enumerate(MAIN):
                 number[f"thesis_{metric}"] = paper[i] / 100 if paper else None
         numbers.append(number)
-    return Table(name, title, pd.DataFrame(shown), pd.DataFrame(numbers), notes)
+    return Table(name, title, without_empty_columns(pd.DataFrame(shown)), pd.DataFrame(numbers),
+                 notes)
 
 
 def build_tables(df: pd.DataFrame, problems: Sequence[Problem] = ()) -> dict[str, Table]:
@@ -264,8 +284,10 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
         return rows.assign(context=labels)
 
     tables = {}
-    for name, split, title in (("table_4_1", "test", "Table 4.1: general case (test split)"),
-                               ("table_4_2", "detour", "Table 4.2: detour case (detour split)")):
+    for name, split, title in (("table_4_1", "test", "Table 4.1: general case (test split), "
+                                "% (mean ± std over seeds)"),
+                               ("table_4_2", "detour", "Table 4.2: detour case (detour split), "
+                                "% (mean ± std over seeds)")):
         rows = stats[stats["split"] == split].assign(context=lambda s: s["label"])
         tables[name] = _table(name, title, rows, [], MAIN + EXTRA,
                               training_gains(rows) + notes(rows), THESIS[name])
@@ -274,7 +296,8 @@ def experiment_tables(runs: pd.DataFrame, ok: pd.DataFrame, run_notes: list[str]
         rows = rows.assign(_v=pd.to_numeric(rows[key], errors="coerce"))
         rows = rows.sort_values(["context", "_v"], kind="stable")
         name = "sweep_" + key.split(".")[-1]
-        title = f"Sweep over {key}" + (f" ({', '.join(follow)} following it)" if follow else "")
+        title = f"Sweep over {key}" + (f" ({', '.join(follow)} following it)" if follow else "") \
+            + ", % (mean ± std over seeds)"
         tables[name] = _table(name, title, rows, [key, *follow], MAIN, notes(rows))
     if shown := variants(spec, varying):
         rows = context(stats[~stats["model"].isin(list(REFERENCES))], shown)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import json
+import re
 import statistics
 import subprocess
 import sys
@@ -118,7 +119,7 @@ def test_the_thesis_numbers_sit_only_beside_rows_at_its_setting(tmp_path, change
     rows = [{**r, "slip": change.get("eval.slip", 0.0)} for r in results(0)]
     write_run(tmp_path, "run0", 0, cfg, rows)
     shown = built(tmp_path)["table_4_1"].shown.set_index("Model")
-    assert set(shown["Thesis accuracy"]) == {""}
+    assert "Thesis accuracy" not in shown.columns  # a column that would be empty is left out
 
 
 def test_single_seed_has_blank_std(tmp_path):
@@ -798,3 +799,17 @@ def test_an_early_stopped_run_is_not_a_repeat_of_a_full_one(tmp_path):
     df, _ = tables.load_runs([tmp_path])
     groups = df.groupby("group")["seed"].apply(lambda s: sorted(set(s))).tolist()
     assert sorted(groups) == [[0], [0, 1]]  # full and moved repeat; the early-stopped run stands apart
+
+
+def test_paper_ready_tables_say_their_unit_leave_out_empty_columns_and_align_numbers(tmp_path):
+    write_run(tmp_path, "one", 0, config())
+    table = built(tmp_path)["table_4_1"]
+    assert "%" in table.title
+    assert not [c for c in table.shown.columns if c.startswith(("Thesis", "Worst"))]  # one seed
+    tex = table.latex()
+    assert r"\caption{" in tex and r"\label{tab:table_4_1}" in tex and r"\toprule" in tex
+    spec = re.search(r"\\begin\{tabular\}\{(\w+)\}", tex).group(1)
+    assert spec[list(table.shown.columns).index("Model")] == "l"
+    assert spec[list(table.shown.columns).index("Success rate")] == "r"
+    write_run(tmp_path, "two", 1, config())
+    assert "Worst success" in built(tmp_path)["table_4_1"].shown.columns
