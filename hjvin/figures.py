@@ -50,14 +50,34 @@ EXPERT_LINE = {"linewidth": 6, "alpha": 0.45}  # wide and pale: a network path o
 SPLIT_STYLE = {"test": "-", "detour": "--"}
 SWEEP_METRICS = tuple((m, METRIC[m].display) for m in HEADLINE)
 TICK_NAMES = {"model.k": "K", "data.max_obstacles": "obstacles"}  # keys that follow the swept one
+AXIS_NAMES = {"model.k": "K (value-iteration steps)", "model.lam": "λ (HJ discount)",
+              "data.grid_size": "grid size", "eval.slip": "slip probability p",
+              "data.max_obstacles": "obstacles a map"}  # a swept key's axis label
 TRAIN_HINT = "python -m hjvin.train +experiment=case1"
 
 
-def save(fig, path: Path) -> Path:
-    """PNG beside the target, then renamed: a reader never sees half an image."""
+def two_sided_ticks(low: float, high: float) -> list[float]:
+    """Round colorbar ticks for a scale from ``low`` < 0 to ``high`` > 0 around 0 (a margin's):
+    a couple a side, at round numbers, with 0 itself."""
+    from matplotlib.ticker import MaxNLocator
+
+    below = [t for t in MaxNLocator(2).tick_values(low, 0.0) if low <= t < 0]
+    above = [t for t in MaxNLocator(3).tick_values(0.0, high) if 0 < t <= high]
+    return [*below, 0.0, *above]
+
+
+def save(fig, path: Path, source: str | None = None) -> Path:
+    """The figure as PNG (200 dpi) and as PDF beside it, each written beside its target and then
+    renamed: a reader never sees half an image. ``source`` (the run or sweep drawn) goes into
+    the PDF's metadata and the PNG's text chunk, not into any title."""
+    meta = {"Creator": "hjvin", **({"Subject": source} if source else {})}
     try:
-        with atomic_path(path) as tmp:
-            fig.savefig(tmp, format="png", dpi=150, bbox_inches="tight")
+        for suffix, dpi in ((".png", 200), (".pdf", None)):
+            target = path.with_suffix(suffix)
+            info = meta if suffix == ".pdf" else {"Software": "hjvin",
+                                                   **({"Source": source} if source else {})}
+            with atomic_path(target) as tmp:
+                fig.savefig(tmp, format=suffix[1:], dpi=dpi, bbox_inches="tight", metadata=info)
     finally:
         plt.close(fig)
     print(path)
@@ -159,7 +179,7 @@ def fig_reward(nets: RunPlanners, data: GridData, map_index: int, start) -> plt.
                    bbox_to_anchor=(0, -0.02), ncol=3, frameon=False)
     low, high = min(l_margin.min(), -1e-6), max(l_margin.max(), 1e-6)
     panels = ((reward, "viridis", None, None, f"{nets.display[with_r[0]]}: learned reward R"),
-              (l_margin, "RdBu", TwoSlopeNorm(0.0, low, high), [low, low / 2, 0, high / 2, high],
+              (l_margin, "RdBu", TwoSlopeNorm(0.0, low, high), two_sided_ticks(low, high),
                f"{nets.display[with_l[0]]}: safety margin l  (red, l < 0: failure)"))
     for ax, (image, cmap, norm, ticks, title) in zip(axes[1:], panels, strict=True):
         shown = ax.imshow(image, cmap=cmap, norm=norm, interpolation="nearest")
@@ -264,11 +284,11 @@ def trajectory_figures(run_dir: Path, out: Path, data_dir: str | None = None) ->
     if trajs:
         fig = fig_reward(nets, data["test"], int(sub.traj_map[trajs[0]]), sub.traj_start[trajs[0]])
         if fig is not None:
-            written.append(save(fig, out / "fig_3_1_reward.png"))
+            written.append(save(fig, out / "fig_3_1_reward.png", str(run_dir)))
         title = (f"Fig. 4.1: general case, {size}x{size} test maps {_maps(sub, trajs)}\n(the first "
-                 f"with an expert path of at least {3 * size // 4} moves; run {run_dir.name})")
+                 f"with an expert path of at least {3 * size // 4} moves)")
         fig = fig_rollouts(nets, sub, policies, runs, trajs, title)
-        written.append(save(fig, out / "fig_4_1_general.png"))
+        written.append(save(fig, out / "fig_4_1_general.png", str(run_dir)))
     sub, policies, runs = rollouts(nets, data["detour"], factor)
     safe = [k for k in nets.nets if nets.roles[k] == "transfer"] or list(nets.nets)
     others = [k for k in nets.nets if k not in safe] or list(nets.nets)
@@ -282,10 +302,9 @@ def trajectory_figures(run_dir: Path, out: Path, data_dir: str | None = None) ->
     if n_wanted < len(trajs):
         why = f"{who} on {n_wanted} of the first {sub.n_maps} maps; filled up with the first detour maps"
     if trajs:
-        title = (f"Fig. 4.2: detour case, {size}x{size} detour maps {_maps(sub, trajs)}\n({why}; "
-                 f"run {run_dir.name})")
+        title = (f"Fig. 4.2: detour case, {size}x{size} detour maps {_maps(sub, trajs)}\n({why})")
         fig = fig_rollouts(nets, sub, policies, runs, trajs, title)
-        written.append(save(fig, out / "fig_4_2_detour.png"))
+        written.append(save(fig, out / "fig_4_2_detour.png", str(run_dir)))
     for split, name in (("test", "3.1 and 4.1"), ("detour", "4.2")):
         if not len(data[split].traj_map):
             print(f"The {split} split of {run_dir} has no trajectories: no fig. {name}.")
@@ -361,12 +380,13 @@ def sweep_figure(rows: pd.DataFrame, key: str, context: str,
                                       f"{collect.text(first.loc[x, k])}" for k in follow)])
               for x in ticks]
     for ax, (_, label) in zip(axes, SWEEP_METRICS, strict=True):
-        ax.set(xlabel=key, ylabel="%", title=label)
+        ax.set(xlabel=AXIS_NAMES.get(key, key), ylabel="%", title=label)
         ax.set_xticks(ticks, labels, fontsize=7 if follow else None)
         ax.grid(alpha=0.3)
     low, high = int(rows["n"].min()), int(rows["n"].max())
-    seeds = f"n = {low} seeds" if low == high else f"n = {low} to {high} seeds per point"
-    fig.suptitle(f"Sweep over {key}: mean ± std over seeds ({seeds})"
+    seeds = (f"n = {low} seed{'s' * (low > 1)}" if low == high
+             else f"n = {low} to {high} seeds per point")
+    fig.suptitle(f"Sweep over {AXIS_NAMES.get(key, key)}: mean ± std over seeds ({seeds})"
                  + (f"; fixed {context}" if context else ""), fontsize=10)
     entries = {}  # every panel's legend entries, once (the anchors are on one panel only)
     for ax in axes:

@@ -77,7 +77,7 @@ def planner_figure(net: torch.nn.Module, data: GridData, maps: Iterable[int],
     fig, axes = plt.subplots(sub.n_maps, cols, figsize=(2.75 * cols, 2.8 * sub.n_maps), squeeze=False)
     for i in range(sub.n_maps):
         goal = sub.goals[i]
-        draw_map(axes[i, 0], sub.obstacles[i], goal, "map (black: obstacle, star: goal)")
+        draw_map(axes[i, 0], sub.obstacles[i], goal, "map (grey: obstacle, star: goal)")
         for j, (key, name) in enumerate(panels, 1):
             im = axes[i, j].imshow(out[key][i, 0].numpy(), cmap="viridis")
             axes[i, j].set_title(name, fontsize=9)
