@@ -24,7 +24,7 @@ from hjvin.imitation.highway import highway_loss, hop_distances
 from hjvin.metrics.protocol import evaluate_policy
 from hjvin.metrics.rollout import greedy_policy, margin_table
 from hjvin.metrics.schema import HEADLINE
-from hjvin.planners.contracts import NO_FILTER, Diagnosed, Scheduled, own_filter
+from hjvin.planners.contracts import NO_FILTER, Diagnosed, PlannerNet, Scheduled, own_filter
 from hjvin.planners.registry import build_net
 from hjvin.planners.shield import margin_errors
 from hjvin.worlds.gridworld import N_ACTIONS
@@ -66,7 +66,7 @@ class PlannerModule(L.LightningModule):
         iteration a map instead of two (at 64x64 that second pass was 4 s an epoch)."""
         if own_filter(self.net) != NO_FILTER:  # HJ-VIN's own filter: the label kept
             return self.net(batch.images, batch.map_index, batch.rows, batch.cols, batch.actions)
-        if stage != "val":
+        if stage != "val" or not isinstance(self.net, PlannerNet):  # a bare net: forward only
             return self.net(batch.images, batch.map_index, batch.rows, batch.cols)
         plan = self.net.plan(batch.images)
         policy = self.net.logits_everywhere(plan).argmax(1).cpu().numpy()
