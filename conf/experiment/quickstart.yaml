@@ -1,6 +1,6 @@
 # @package _global_
-# The quick start (`make run`): both stages on 16x16, data and evaluation included: 1-3 minutes on 2 cores
-# on 2 idle CPU cores, 2-3 beside two training jobs. VIN gets 8 epochs of 5000 maps (~5000 Adam steps,
+# The quick start (`make run`): both stages on 16x16, data and evaluation included: 1-3 minutes
+# on 2 CPU cores (about 1 idle, 2-3 beside two training jobs). VIN gets 8 epochs of 5000 maps (~5000 Adam steps,
 # ~99 % test accuracy), HJ-VIN one epoch on top of it; small val/test/detour splits keep the rollouts cheap.
 # Short training leaves this VIN far less safe on detours than the paper-scale one (case1).
 name: quickstart
