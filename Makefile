@@ -19,7 +19,7 @@ $(STAMP): pyproject.toml constraints.txt
 	$(VENV)/bin/pip install -q --upgrade pip
 	# torch first and pinned: a bare requirement would pull a multi-GB CUDA build
 	$(VENV)/bin/pip install -q -c constraints.txt torch==2.13.0
-	$(VENV)/bin/pip install -q -c constraints.txt -e '.[dev,slurm]'
+	$(VENV)/bin/pip install -q -c constraints.txt -e '.[dev,slurm,search]'
 	touch $(STAMP)
 
 install: $(STAMP) ## create .venv and install hjvin with its pinned dependencies

@@ -6,6 +6,7 @@ Restarted in the same folder, a run resumes where it stopped.
 
 from __future__ import annotations
 
+import json
 import logging
 import shlex
 import signal
@@ -232,7 +233,7 @@ def resume_command(out: Path) -> str:
 
 
 def run(cfg: DictConfig) -> float:
-    """One job: returns the last planner's success rate on the first eval split (for sweepers)."""
+    """One job: returns the best validation accuracy of the last planner (:func:`objective`)."""
     out = run_dir()
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
     progress = Progress()
@@ -336,8 +337,17 @@ def run(cfg: DictConfig) -> float:
         signal.signal(signal.SIGTERM, previous)
         if release is not None:
             release()
-    last = [r for r in record.payload["results"] if r["model"] == specs[-1].name]
-    return last[0]["success_rate"] if last else float("nan")
+    return objective(out, specs[-1].name)
+
+
+def objective(out: Path, planner: str) -> float:
+    """What a sweeper (``+hparams_search=...``) maximises: the best validation accuracy of the
+    run's last planner (its done.json), never a test or detour number; NaN where it has none."""
+    try:
+        score = json.loads((out / planner / DONE).read_text()).get("best_val_acc")
+    except (OSError, ValueError, AttributeError):
+        score = None
+    return float(score) if isinstance(score, int | float) else float("nan")
 
 
 @hydra.main(config_path=str(C.CONF), config_name="config", version_base="1.3")

@@ -2,8 +2,9 @@
 
 Every registered planner is a :class:`PlannerNet`: an ``nn.Module`` that plans on a batch of maps
 and gives action logits (VIN, HJ-VIN, GPPN). The trainer also takes a bare net with ``forward``
-and ``policy_logits`` only (a test's stub), and then plans twice a validation batch. The rest are capabilities a planner may have, each a protocol
-of its own, asked with ``isinstance`` and never by probing attribute names:
+and ``policy_logits`` only (a test's stub), and then plans twice a validation batch. The rest
+are capabilities a planner may have, each a protocol of its own, asked with ``isinstance`` and
+never by probing attribute names:
 
 - :class:`Scheduled`: something changes with the training step (HJ-VIN's lambda annealing);
 - :class:`Diagnosed`: values worth logging each epoch (HJ-VIN's lambda and margin);

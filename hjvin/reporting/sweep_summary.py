@@ -94,7 +94,7 @@ def summary(sweep: Path, jobs: Sequence[SweepJob]) -> str:
         return "  ".join(cells).rstrip()
 
     ok = sum(job.status == "ok" for job in jobs)
-    inside = all(job.folder.parent == sweep for job in jobs)
+    inside = all(job.folder.resolve().parent == Path(sweep).resolve() for job in jobs)
     # make expands $ in a command-line variable, so a folder's $ is written $$ for it
     then = (shlex.join(["make", "tables", "OUT=" + str(sweep).replace("$", "$$")]) if inside else
             shlex.join(["python", "-m", "hjvin.tables", *(str(j.folder) for j in jobs)]))
