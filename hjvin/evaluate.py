@@ -30,7 +30,7 @@ from hjvin.core.errors import FolderRefused
 from hjvin.core.logfile import to_log_file
 from hjvin.data.cache import load_splits
 from hjvin.imitation.lit import load_module
-from hjvin.imitation.scoring import eval_options, evaluate_into
+from hjvin.imitation.scoring import eval_options, evaluate_into, other_sizes
 from hjvin.metrics.protocol import headline
 from hjvin.metrics.schema import EXPERT
 from hjvin.planners.contracts import planning_k
@@ -393,9 +393,12 @@ def evaluate_run(cfg: DictConfig) -> None:
         record.planners = {m.hparams.name: m.display for m in modules}
         options = eval_options(cfg, list(nets))
         data = datasets(cfg, trained)
+        sizes = ()  # eval.plan_sizes: the same planners on maps of other sizes, as training does
         if cfg.eval.npz is not None:  # the file's maps, whatever data.grid_size says
             note_npz_size(record, trained, int(data["test"].obstacles.shape[-1]), cfg.eval.npz)
-        evaluate_into(record, options, nets, data, k)
+        else:
+            sizes = other_sizes(cfg, data, C.data_params(cfg))
+        evaluate_into(record, options, nets, data, k, other_sizes=sizes)
         summary = headline(record.display_rows())
         print(summary)
         record.finish()

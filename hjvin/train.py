@@ -36,7 +36,7 @@ from hjvin.imitation.fitting import (
 )
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
-from hjvin.imitation.scoring import eval_options, evaluate_into
+from hjvin.imitation.scoring import eval_options, evaluate_into, other_sizes
 from hjvin.imitation.untrained import untrained_nets
 from hjvin.metrics.protocol import headline, training_gains
 from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
@@ -166,16 +166,6 @@ def lr_key(spec: PlannerSpec) -> str:
     return "stage2.lr" if spec.role == "transfer" else "optim.lr"
 
 
-def plan_data(plan: C.PlanSize, dm: GridDataModule, splits) -> dict:
-    """The evaluation splits at an ``eval.plan_sizes`` entry's grid size (the run's own when
-    its data config is the run's)."""
-    if C.data_params(plan.cfg) == dm.params:
-        return {s: dm.data[s] for s in splits}
-    at_size = GridDataModule(plan.cfg, splits=tuple(splits))
-    at_size.setup()
-    return at_size.data
-
-
 def tensorboard_command(logs: Path) -> str:
     """The command that serves a run's logs, quoted for a shell (a name may hold $(...)): the
     ``tensorboard`` beside this Python (the project's .venv, or wherever hjvin is installed),
@@ -279,10 +269,9 @@ def run(cfg: DictConfig) -> float:
         modules = {n: load_module(checkpoints[n]) for n in order}
         nets = {n: m.net for n, m in modules.items()}
         record.planners = {n: displays.get(n, m.display) for n, m in modules.items()}  # a source
-        other_sizes = ((p.k, plan_data(p, dm, cfg.eval.splits)) for p in C.plan_sizes(cfg)
-                       if not p.own)  # each size's maps made when its turn comes
         evaluate_into(record, eval_options(cfg, list(nets)), nets,
-                      {s: dm.data[s] for s in cfg.eval.splits}, other_sizes=other_sizes)
+                      {s: dm.data[s] for s in cfg.eval.splits},
+                      other_sizes=other_sizes(cfg, dm.data, dm.params))
         if cfg.eval.get("untrained", False):  # what the init (and transfer) alone achieve
             external = {n: nets[n] for n in nets if n not in displays}
             start = untrained_nets(cfg, specs, dm.data["train"], external)

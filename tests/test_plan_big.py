@@ -177,3 +177,24 @@ def test_evaluate_a_stage2_only_run_brings_its_source_vin(trained, tmp_path):
     finally:
         moved.rename(vin)
     assert not (tmp_path / "gone" / "metrics.json").exists()
+
+
+def test_an_evaluation_takes_plan_sizes_as_training_does(trained, tmp_path):
+    """``hjvin.evaluate eval.run=RUN eval.plan_sizes=[...]``: rows at each other size, on the
+    maps training with that eval.plan_sizes planned on, and the expert's rows equal."""
+    out, _ = trained
+    sizes = "[{grid_size:12,k:15,max_maps:3},{grid_size:8,k:6}]"
+    trained_with = run_in(tmp_path / "run", "trainer.max_epochs=1", SPLITS,
+                          f"eval.plan_sizes={sizes}")
+    record = evaluate_in(tmp_path / "ev", out.parent / "data", f"eval.run={tmp_path / 'run'}",
+                         SPLITS, f"eval.plan_sizes={sizes}")
+    assert record["status"] == "ok", record["error"]
+    at = {(r["model"], r["split"], r["grid_size"], r["k"]): r for r in record["results"]}
+    assert {k[2:] for k in at} == {(r["grid_size"], r["k"]) for r in trained_with["results"]}
+    for row in trained_with["results"]:  # the test maps and starts are training's
+        got = at[row["model"], row["split"], row["grid_size"], row["k"]]
+        if row["split"] == "test":
+            assert (got["data_hash"], got["n_trajectories"]) == (row["data_hash"],
+                                                                 row["n_trajectories"])
+        if row["split"] == "test" and (row["model"] == "expert" or row["grid_size"] == 8):
+            assert got["success_rate"] == row["success_rate"], row

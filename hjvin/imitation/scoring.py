@@ -13,7 +13,8 @@ import torch
 from omegaconf import DictConfig
 
 from hjvin import config as C
-from hjvin.data.splits import GridData
+from hjvin.data.cache import load_splits
+from hjvin.data.splits import DataParams, GridData
 from hjvin.metrics.protocol import check_shield, check_slip, check_slips, evaluate_planners, shield_displays
 from hjvin.metrics.schema import EXPERT, LIMIT, ORACLE
 from hjvin.reporting.run_record import RunRecord
@@ -47,6 +48,19 @@ def eval_options(cfg: DictConfig, planners: Sequence[str] = ()) -> EvalOptions:
     slips = check_slips(cfg.eval)
     shield = check_shield(cfg.eval, list(planners))
     return EvalOptions(horizon, **slip, slips=slips, **shield)
+
+
+def other_sizes(cfg: DictConfig, own: Mapping[str, GridData], own_params: DataParams
+                ) -> Iterable[tuple[int, Mapping[str, GridData]]]:
+    """``eval.plan_sizes`` but the run's own setting: each entry's K and its evaluation splits
+    (``eval.splits``), drawn (or read from the cache) when its turn comes; an entry whose data
+    config is the run's own plans on the run's own maps (``own``)."""
+    for plan in C.plan_sizes(cfg):
+        if plan.own:
+            continue
+        params = C.data_params(plan.cfg)
+        yield plan.k, ({s: own[s] for s in cfg.eval.splits} if params == own_params else
+                       load_splits(params, tuple(cfg.eval.splits), cfg.data.dir))
 
 
 def evaluate_into(record: RunRecord, options: EvalOptions, nets: Mapping[str, torch.nn.Module],
