@@ -197,3 +197,13 @@ def test_every_number_the_readmes_results_quote_is_on_a_page_they_cite():
     quoted = set(re.findall(r"(?<![\d.\w])\d+\.\d+(?![\d.])", section))
     missing = sorted(quoted - on_pages, key=float)
     assert not missing, f"README Results quote {missing}, found on none of {sorted(p.name for p in cited)}"
+
+
+def test_the_readme_layout_names_every_module():
+    """README's Layout names each module (bench/ as one: its benchmarks), so that it cannot
+    fall behind the code."""
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout"):readme.index("## Citing")]
+    missing = sorted(m for m, path in modules().items() if not m.startswith("bench.")
+                     and path.name != "__main__.py" and path.name not in layout)
+    assert not missing, f"README's Layout does not name {missing}"
