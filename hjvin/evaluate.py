@@ -412,6 +412,24 @@ def evaluate_run(cfg: DictConfig) -> None:
         raise
 
 
+def shipped_run(argv: list[str]) -> list[str]:
+    """``eval.run=NAME`` for a shipped run (``python -m hjvin.pretrained``): its folder in the
+    package, and, unless the line names one, the evaluation's folder under
+    ``outputs/pretrained/NAME/eval/<time>`` (the package's folder is not for writing)."""
+    from hjvin.core.shipped import SHIPPED, names
+
+    name = C.argv_value(argv, "eval.run")
+    if name not in names():
+        return argv
+    words = [w for w in argv if w.lstrip("+~").partition("=")[0] != "eval.run"]
+    words.append(f"eval.run={C.hydra_quoted(str(SHIPPED / name))}")
+    if not any(w.lstrip("+~").partition("=")[0] == "hydra.run.dir" for w in argv):
+        out = C.argv_value(argv, "paths.output_dir") or "outputs"
+        folder = Path(out) / "pretrained" / name / "eval" / stamp()
+        words.append(f"hydra.run.dir={C.hydra_quoted(str(folder))}")
+    return words
+
+
 def evaluation_folder(argv: list[str]) -> str | None:
     """``hydra.run.dir=RUN/eval/<timestamp>`` for a command line that evaluates a run (or one
     of its checkpoints) and names no folder of its own, else None: an evaluation's record lives
@@ -488,13 +506,15 @@ its splits or on others (data.*, eval.*), and write the record into RUN/eval/<ti
 
 examples:
   python -m hjvin.evaluate eval.run=outputs/case1/<run> eval.shield=margin   # filtered rows too
-  python -m hjvin.evaluate eval.run=outputs/case1/<run> eval.slips=[0.1,0.2]   # under slip"""
+  python -m hjvin.evaluate eval.run=outputs/case1/<run> eval.slips=[0.1,0.2]   # under slip
+  python -m hjvin.evaluate eval.run=thesis-16x16-seed0   # a shipped run (python -m hjvin.pretrained)"""
 
 
 def cli() -> None:
     """The command line (``python -m hjvin.evaluate``, ``hjvin-evaluate``): its folder and config checked
     before Hydra starts."""
     C.answer_help(sys.argv[1:], HELP)
+    sys.argv[1:] = shipped_run(sys.argv[1:])
     with C.interruptible():
         for extra in (evaluation_folder(sys.argv[1:]), sweep_folders(sys.argv[1:])):
             if extra is not None:

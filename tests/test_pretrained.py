@@ -34,3 +34,17 @@ def test_a_shipped_run_is_what_its_manifest_says(name):
     for planner, said in m["check"]["rows"].items():  # the last digits may differ across CPUs
         for key, value in said.items():
             assert again[planner][key] == pytest.approx(value, abs=0.02), (planner, key)
+
+
+def test_a_shipped_run_is_evaluated_by_its_name_into_outputs(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "hjvin.evaluate", "eval.run=prior-16x16-seed0",
+                           "data.n_train=20", "data.n_val=5", "data.n_test=6", "eval.splits=[test]"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    written = list((tmp_path / "outputs" / "pretrained" / "prior-16x16-seed0" / "eval").glob(
+        "*/metrics.json"))
+    assert len(written) == 1 and json.loads(written[0].read_text())["status"] == "ok"
+    assert not list(SHIPPED.rglob("eval"))  # nothing written into the package
