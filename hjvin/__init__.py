@@ -21,3 +21,33 @@ def __getattr__(name: str):
 
         return getattr(importlib.import_module(API[name]), name)
     raise AttributeError(f"module 'hjvin' has no attribute {name!r}")
+
+
+def _started_from_the_command_line() -> bool:
+    """True when this process is one of hjvin's commands (``python -m hjvin.X``, ``hjvin-X``)."""
+    import os
+    import sys
+
+    argv = getattr(sys, "orig_argv", [])
+    module = len(argv) > 2 and argv[1] == "-m" and argv[2].startswith("hjvin")
+    return module or (len(argv) > 1 and os.path.basename(argv[1]).startswith("hjvin-"))
+
+
+def _one_line_interrupt() -> None:
+    """Ctrl-C while a command is still importing torch and Lightning (its first seconds): one
+    line, not a traceback from inside an import. Nothing has been written yet."""
+    import sys
+
+    shown = sys.excepthook
+
+    def hook(kind, value, tb):
+        if issubclass(kind, KeyboardInterrupt):
+            print("interrupted (SIGINT) while starting: nothing was written", file=sys.stderr)
+            return
+        shown(kind, value, tb)
+
+    sys.excepthook = hook
+
+
+if _started_from_the_command_line():
+    _one_line_interrupt()
