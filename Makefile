@@ -31,6 +31,7 @@ run: $(STAMP) ## the main job: VIN then HJ-VIN on 16x16 with a detour split (1-3
 	@echo ""
 	@echo "Paper scale, one seed (Table 4.1, ~7 min): $(PY) -m hjvin.train +experiment=case1"
 	@echo "Tables 4.1 + 4.2 over 3 seeds, tables and figures (~15 min on 2 cores): make reproduce"
+	@echo "Plan on a map of your own (docs/plan.md): $(PY) -m hjvin.route docs/maps/detour.txt --planner thesis-16x16-seed0"
 
 test: $(STAMP) ## the fast test suite (about 3.5 minutes on 2 cores: one pytest worker a core)
 	$(PY) -m pytest -n $(TEST_WORKERS)
