@@ -1,14 +1,19 @@
 # @package _global_
 # recipe=thesis: the papers' start, with nothing of the map or the moves in any initial weight:
 # the value kernel w at zeros and q, h, r and the head fc at PyTorch's random init (the public
-# PyTorch VIN's). What makes it learn on every seed is the curriculum (optim.curriculum: the
-# training states enter by hop distance to the goal, near ones first, over the first 20 of 45
-# epochs), a schedule of the loss, not a weight (docs/method.md#recipes). Stage 2: 30 epochs at
-# the stage-1 lr on every state.
+# PyTorch VIN's), with 20 Q channels. What makes it learn is the curriculum (optim.curriculum:
+# the training states enter by hop distance to the goal, near ones first, over the first 20 of
+# 45 epochs), a schedule of the loss, not a weight, and the Q channels to spare
+# (docs/method.md#recipes). Stage 2: 30 epochs at the stage-1 lr on every state.
 # HJ-VIN's margin is calibrated from the VIN's own reward and value (no label read); planner
 # hjvin_obs fits it to the obstacle channel instead, hjvin_lit is the literal l = theta * R.
 recipe: thesis
 model:
+  # 20 Q channels, twice the public VIN's 10: with 10 for 8 moves the random head put two pairs
+  # of moves on shared channels on seeds 3 and 9, whose VINs then planned badly or marked each
+  # obstacle a cell off; with 20, 9 seeds of 10 learn 8 distinct moves (seed 9's channels read
+  # 6 neighbours, and its margin fails as seed 3's did; docs/results/learning.md)
+  l_q: 20
   w_init: zeros
   reward_init: default
   fc_init: random
