@@ -59,3 +59,20 @@ def test_a_class_without_a_planner_method_is_refused_at_registration():
     with pytest.raises(TypeError, match="NotAPlanner is not a planner: it has no logits_at, "
                                         "logits_everywhere, policy_logits, forward"):
         register_net(NotAPlanner)
+
+
+def test_distinct_moves_counts_the_moves_a_planner_has_learned():
+    """The prior's VIN (shift kernels, the identity head) has 8 moves of its own; a head that
+    reads one channel for two moves has 7, and kernels that read one neighbour for two have 7."""
+    net = VIN(k=3, l_h=4)  # the prior: w_init=shift, fc_init=identity
+    assert net.distinct_moves() == (8, 8)
+    assert {k: float(v) for k, v in net.diagnostics().items()} == {"moves/channels": 8.0,
+                                                                  "moves/neighbours": 8.0}
+    with torch.no_grad():
+        net.fc.weight[1] = net.fc.weight[0]
+    assert net.distinct_moves() == (7, 7)
+    net = VIN(k=3, l_h=4)
+    with torch.no_grad():
+        net.vi.w[1] = net.vi.w[0]  # move 1's channel weighs move 0's neighbour
+    assert net.distinct_moves() == (8, 7)
+    assert "moves/channels" in HJVIN(k=3, l_h=4).diagnostics()

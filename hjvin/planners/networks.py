@@ -305,8 +305,22 @@ class Planner(nn.Module):
         return {}
 
     def diagnostics(self) -> dict[str, torch.Tensor]:
-        """Scalars the LightningModule logs after each validation (none for VIN)."""
-        return {}
+        """Scalars the LightningModule logs after each validation: how many distinct moves the
+        planner has learned (:meth:`distinct_moves`)."""
+        channels, neighbours = self.distinct_moves()
+        return {"moves/channels": torch.tensor(float(channels)),
+                "moves/neighbours": torch.tensor(float(neighbours))}
+
+    @torch.no_grad()
+    def distinct_moves(self) -> tuple[int, int]:
+        """(the distinct Q channels the 8 moves' logits read most, by the head's largest weight;
+        the distinct neighbours those channels' value kernels weigh most). 8 and 8 where every
+        move has a channel and a neighbour of its own. Fewer: two moves are planned through one,
+        and the reward learned with them may mark each obstacle a cell off
+        (docs/results/learning.md). Read from the weights alone, no label."""
+        chosen = self.fc.weight.argmax(1)  # A: each move's channel
+        taps = self.vi.kernel()[chosen, 0].flatten(1).argmax(1)  # its kernel's strongest tap
+        return len(set(chosen.tolist())), len(set(taps.tolist()))
 
     def plan(self, images: torch.Tensor, iterates: bool = False) -> dict[str, torch.Tensor]:
         """Run the VI module once per map: Q ``B x l_q x H x W``, V and R ``B x 1 x H x W``
@@ -428,8 +442,8 @@ class HJVIN(Planner):
 
     def diagnostics(self) -> dict[str, torch.Tensor]:
         """Scalars worth watching in training: lam and the margin l = theta * R + bias."""
-        return {"train/lam": self.vi.lam.detach(), "margin/theta": self.theta.detach(),
-                "margin/bias": self.margin_bias().detach()}
+        return {**super().diagnostics(), "train/lam": self.vi.lam.detach(),
+                "margin/theta": self.theta.detach(), "margin/bias": self.margin_bias().detach()}
 
     def _load_from_state_dict(self, state_dict, prefix, *args, **kwargs):
         for name, value in (("l_kernel", torch.zeros(1, 1, FIT, FIT)),
