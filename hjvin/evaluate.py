@@ -412,6 +412,11 @@ def evaluate_run(cfg: DictConfig) -> None:
         raise
 
 
+def names_run_dir(argv: list[str]) -> bool:
+    """True where the command line names the job's folder (``hydra.run.dir=...``)."""
+    return any(w.lstrip("+~").partition("=")[0] == "hydra.run.dir" for w in argv)
+
+
 def shipped_run(argv: list[str]) -> list[str]:
     """``eval.run=NAME`` for a shipped run (``python -m hjvin.pretrained``): its folder in the
     package, and, unless the line names one, the evaluation's folder under
@@ -423,7 +428,7 @@ def shipped_run(argv: list[str]) -> list[str]:
         return argv
     words = [w for w in argv if w.lstrip("+~").partition("=")[0] != "eval.run"]
     words.append(f"eval.run={C.hydra_quoted(str(SHIPPED / name))}")
-    if not any(w.lstrip("+~").partition("=")[0] == "hydra.run.dir" for w in argv):
+    if not names_run_dir(argv):
         out = C.argv_value(argv, "paths.output_dir") or "outputs"
         folder = Path(out) / "pretrained" / name / "eval" / stamp()
         words.append(f"hydra.run.dir={C.hydra_quoted(str(folder))}")
@@ -434,7 +439,7 @@ def evaluation_folder(argv: list[str]) -> str | None:
     """``hydra.run.dir=RUN/eval/<timestamp>`` for a command line that evaluates a run (or one
     of its checkpoints) and names no folder of its own, else None: an evaluation's record lives
     beside its run, each in a folder of its own."""
-    if any(w.lstrip("+~").partition("=")[0] == "hydra.run.dir" for w in argv):
+    if names_run_dir(argv):
         return None
     run, checkpoint = C.argv_value(argv, "eval.run"), C.argv_value(argv, "eval.checkpoint")
     folder = Path(run) if run else checkpoint_run(checkpoint) if checkpoint else None

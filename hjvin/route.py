@@ -166,7 +166,7 @@ def plan(planner: LoadedPlanner, obstacles: np.ndarray, start, goal, k: int | No
     from hjvin.metrics.rollout import filtered_argmax, rollout
     from hjvin.planners.contracts import SafetyValued
     from hjvin.worlds.experts import expert_policy, goal_distances, optimal_actions
-    from hjvin.worlds.gridworld import World, network_input
+    from hjvin.worlds.gridworld import DELTAS, World, network_input
 
     obstacles = np.asarray(obstacles, dtype=bool)
     s, g = _cell(start, "start", obstacles), _cell(goal, "goal", obstacles)
@@ -195,8 +195,6 @@ def plan(planner: LoadedPlanner, obstacles: np.ndarray, start, goal, k: int | No
     shown = rollout(maps, goals, np.maximum(expert, 0), zero, s[None], long, world, keep_paths=True)
     horizon = np.ceil(horizon_factor * shown.steps.astype(float)).astype(np.int64)
     ran = rollout(maps, goals, policy, zero, s[None], horizon, world, keep_paths=True, marks=marks)
-    from hjvin.worlds.gridworld import DELTAS
-
     last = ran.paths[0][-1]
     attempted = (tuple(int(v) for v in last + DELTAS[policy[0][tuple(last)]])
                  if ran.outcome[0] == 1 else None)

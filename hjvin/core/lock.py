@@ -47,20 +47,28 @@ def process_start(pid: int) -> str | None:
         return None
 
 
+def this_process() -> dict:
+    """This process: its pid, start time and host (what tells it from any other)."""
+    pid = os.getpid()
+    return {"pid": pid, "start": process_start(pid), "host": socket.gethostname()}
+
+
 def me() -> dict:
     """This process, as a lock names it (and its SLURM job, where it runs in one)."""
-    pid = os.getpid()
-    return {"pid": pid, "start": process_start(pid), "host": socket.gethostname(),
-            "job": os.environ.get("SLURM_JOB_ID")}
+    return {**this_process(), "job": os.environ.get("SLURM_JOB_ID")}
+
+
+def holds(holder: dict) -> bool:
+    """True where the lock ``holder`` names this very process."""
+    mine = this_process()
+    return {k: holder.get(k) for k in mine} == mine
 
 
 def earlier_start_of_my_job(holder: dict) -> bool:
     """True for a lock an earlier start of this SLURM job took (a requeued job keeps its job id,
     and SLURM runs one start of a job at a time: that start has ended)."""
     job = os.environ.get("SLURM_JOB_ID")
-    return bool(job) and holder.get("job") == job and \
-        {k: holder.get(k) for k in ("pid", "start", "host")} != \
-        {k: v for k, v in me().items() if k != "job"}
+    return bool(job) and holder.get("job") == job and not holds(holder)
 
 
 def alive(holder: dict) -> bool:
@@ -108,8 +116,7 @@ class FolderLock:
 
     def mine(self) -> bool:
         held = self.holder()
-        mine = {k: v for k, v in me().items() if k != "job"}
-        return bool(held) and {k: held.get(k) for k in mine} == mine
+        return bool(held) and holds(held)
 
     def acquire(self) -> bool:
         """Take the lock: True if this call took it, False if this process holds it already. A

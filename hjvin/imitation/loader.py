@@ -4,7 +4,6 @@ half of ``from hjvin import load_planners, plan`` (:mod:`hjvin.route`)."""
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -29,6 +28,7 @@ def load_planners(source: str | Path, name: str | None = None) -> list[LoadedPla
     one planner of a run. A one-line ConfigError where there is none."""
     from hjvin.core.shipped import path_of
     from hjvin.imitation.lit import load_module
+    from hjvin.reporting.run_folder import read_json_object
     from hjvin.reporting.run_record import best_checkpoint
 
     given, source = str(source), path_of(str(source))
@@ -36,17 +36,13 @@ def load_planners(source: str | Path, name: str | None = None) -> list[LoadedPla
         module = load_module(source, "--planner")
         found = [LoadedPlanner(module.hparams.name, module.display, module.net, str(source), given)]
     elif source.is_dir():
-        try:
-            order = list(json.loads((source / "metrics.json").read_text()).get("planners") or {})
-        except (OSError, ValueError, AttributeError):
-            order = []
-        names = [n for n in dict.fromkeys([*order, *sorted(p.name for p in source.iterdir())])
-                 if (source / n).is_dir() and best_checkpoint(source, n) is not None]
+        order = list(read_json_object(source / "metrics.json").get("planners") or {})
         found = []
-        for n in names:
-            module = load_module(best_checkpoint(source, n), "--planner")
-            found.append(LoadedPlanner(n, module.display, module.net, str(best_checkpoint(source, n)),
-                                       given))
+        for n in dict.fromkeys([*order, *sorted(p.name for p in source.iterdir())]):
+            best = best_checkpoint(source, n) if (source / n).is_dir() else None
+            if best is not None:
+                module = load_module(best, "--planner")
+                found.append(LoadedPlanner(n, module.display, module.net, str(best), given))
     else:
         raise ConfigError(f"--planner={str(source)!r}: no such run folder, checkpoint or "
                           "shipped checkpoint name")
