@@ -2,6 +2,7 @@
 # by every planner; docs/method.md explains each choice.
 k: ${k_for_grid:${data.grid_size}}  # value-iteration steps K: 10 / 20 / 36 for 8 / 16 / 28
 l_h: 150                 # channels of the hidden conv h
+h_kernel: 3              # h's kernel: 3 (the public VIN's: R of a cell reads its 3x3 neighbourhood) | 1 (R of a cell from that cell alone)
 # channels of Q (l_q), from the world: one per move its maps can make (channel a is move a, as
 # the shift init fills them), plus 2 free channels where all 8 moves are usable: 10 on obstacle
 # and rooms maps, 4 in a maze without corner cutting (hjvin/config.py q_channels)

@@ -8,6 +8,7 @@ net:
   _target_: hjvin.planners.networks.HJVIN
   k: ${model.k}
   l_h: ${model.l_h}
+  h_kernel: ${model.h_kernel}
   l_q: ${model.l_q}
   w_init: ${model.w_init}
   w_form: ${model.w_form}

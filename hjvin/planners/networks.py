@@ -247,12 +247,16 @@ class Planner(nn.Module):
     def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10,
                  reward_init: str = "obstacle",
                  cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
-                 fc_init: str = "identity"):
+                 fc_init: str = "identity", h_kernel: int = 3):
         super().__init__()
         if k < 1:
             raise ValueError(f"model.k={k}: must be >= 1")
+        if h_kernel not in (1, 3):
+            raise ValueError(f"model.h_kernel={h_kernel!r}: must be 3 (the public VIN's) or 1")
         self.k = k
-        self.h = nn.Conv2d(2, l_h, 3, padding=1, bias=True)
+        # h: the public VIN's 3x3 conv, or 1x1 (h_kernel=1): R of a cell read from that cell alone,
+        # so the reward cannot mark an obstacle one cell off (docs/results/learning.md)
+        self.h = nn.Conv2d(2, l_h, h_kernel, padding=h_kernel // 2, bias=True)
         self.r = nn.Conv2d(l_h, 1, 1, bias=False)
         self.vi = vi
         self.fc = nn.Linear(l_q, N_ACTIONS, bias=False)
@@ -283,9 +287,10 @@ class Planner(nn.Module):
         on obstacles, ``goal`` times the goal channel, ``step`` elsewhere; the scale of a trained
         public VIN's reward (docs/method.md#initialisation). Channel 0 of h carries it, r reads
         only channel 0; h's other channels keep their random init and matter as r learns."""
+        centre = self.h.kernel_size[0] // 2
         self.h.weight[0].zero_()
-        self.h.weight[0, 0, 1, 1] = obstacle - step
-        self.h.weight[0, 1, 1, 1] = goal
+        self.h.weight[0, 0, centre, centre] = obstacle - step
+        self.h.weight[0, 1, centre, centre] = goal
         self.h.bias[0] = step
         self.r.weight.zero_()
         self.r.weight[0, 0] = 1.0
@@ -295,10 +300,13 @@ class Planner(nn.Module):
 
         VIN has no nonlinearity between h and r, so r(h(X)) is one 3x3 conv with kernel
         r . h and bias r . b_h: the same function and, through autograd, the same gradients
-        for h and r, without materialising the 150-channel feature map.
+        for h and r, without materialising the 150-channel feature map. A 1x1 h
+        (``h_kernel=1``) is the centre tap of that 3x3 kernel, the others held at 0.
         """
         r = self.r.weight[:, :, 0, 0]  # 1 x l_h
         kernel = torch.einsum("oc,cikl->oikl", r, self.h.weight)
+        ring = (3 - self.h.kernel_size[0]) // 2
+        kernel = torch.nn.functional.pad(kernel, (ring,) * 4)
         return reward_conv(images, kernel, r @ self.h.bias)
 
     def margins(self, images: torch.Tensor, reward: torch.Tensor) -> dict:
@@ -361,9 +369,9 @@ class VIN(Planner):
     def __init__(self, k: int, l_h: int = 150, l_q: int = 10, w_init: str = "shift",
                  reward_init: str = "obstacle",
                  cell_reward: tuple[float, float, float] = (-10.0, 1.0, -0.5),
-                 fc_init: str = "identity", w_form: str = "free"):
+                 fc_init: str = "identity", w_form: str = "free", h_kernel: int = 3):
         super().__init__(ValueIteration(l_q, w_init, w_form), k, l_h, l_q, reward_init,
-                         cell_reward, fc_init)
+                         cell_reward, fc_init, h_kernel)
 
 
 class HJVIN(Planner):
@@ -392,7 +400,8 @@ class HJVIN(Planner):
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
                  lam_halving_steps: int = 2000, margin_reward: str = "full",
                  backup_slip: float = ASSUMED_SLIP, shield: str = NO_SHIELD,
-                 corner_cutting: bool = True, w_form: str = "free", fc_init: str = "identity"):
+                 corner_cutting: bool = True, w_form: str = "free", fc_init: str = "identity",
+                 h_kernel: int = 3):
         if shield not in (NO_SHIELD, *SHIELDS):
             raise ValueError(f"model.shield={shield!r}: must be {NO_SHIELD}, {', '.join(SHIELDS)}")
         if margin not in ("calibrated", "thesis"):
@@ -406,7 +415,7 @@ class HJVIN(Planner):
         first_lam = lam if lam_schedule == "fixed" else min(lam_start, lam)
         super().__init__(HJValueIteration(l_q, w_init, backup, failure_padding, first_lam,
                                           backup_slip, w_form), k, l_h,
-                         l_q, reward_init, cell_reward, fc_init)
+                         l_q, reward_init, cell_reward, fc_init, h_kernel)
         self.failure_gap = float(failure_gap)
         self.shield = shield
         self.corner_cutting = bool(corner_cutting)  # the world's rule the filter judges moves by
