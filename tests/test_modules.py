@@ -559,8 +559,9 @@ def test_planners_reject_k_below_one(k):
         VIN(k=k, l_h=4)
 
 
+@pytest.mark.parametrize("h_kernel", [3, 1])
 @pytest.mark.parametrize("cls", [VIN, HJVIN])
-def test_obstacle_reward_init_is_a_per_cell_reward(cls):
+def test_obstacle_reward_init_is_a_per_cell_reward(cls, h_kernel):
     # R = r(h(X)) at init, against the reward written out cell by cell: -10 on obstacles,
     # -0.5 + 10 (the goal channel's value) at the goal, -0.5 elsewhere; off-grid cells add nothing
     rng = np.random.default_rng(0)
@@ -570,7 +571,7 @@ def test_obstacle_reward_init_is_a_per_cell_reward(cls):
     images = np.zeros((3, 2, 7, 6), dtype=np.float32)
     images[:, 0] = obstacles
     images[np.arange(3), 1, goals[:, 0], goals[:, 1]] = 10.0
-    net = cls(k=2, l_h=6, reward_init="obstacle")
+    net = cls(k=2, l_h=6, reward_init="obstacle", h_kernel=h_kernel)
     with torch.no_grad():
         reward = net.reward(torch.from_numpy(images))[:, 0].numpy()
     expected = np.full((3, 7, 6), -0.5)
@@ -579,6 +580,31 @@ def test_obstacle_reward_init_is_a_per_cell_reward(cls):
     np.testing.assert_allclose(reward, expected, atol=1e-5)
     with pytest.raises(ValueError, match="model.reward_init"):
         cls(k=2, l_h=6, reward_init="ones")
+
+
+@pytest.mark.parametrize("cls", [VIN, HJVIN])
+def test_a_1x1_h_reads_each_cell_alone(cls):
+    # h_kernel=1 at the random init: R of a cell is an affine function of that cell's own two
+    # input channels, computed here from h and r's weights cell by cell, and its gradient
+    # reaches a 1x1 h
+    torch.manual_seed(3)
+    net = cls(k=2, l_h=5, w_init="zeros", reward_init="default", fc_init="random", h_kernel=1)
+    images = (torch.rand(2, 2, 6, 5) < 0.3).float()
+    images[:, 1] *= 10.0
+    reward = net.reward(images)[:, 0]
+    weights = net.h.weight[:, :, 0, 0].detach().numpy()  # l_h x 2
+    r = net.r.weight[0, :, 0, 0].detach().numpy()
+    bias = net.h.bias.detach().numpy()
+    expected = np.zeros((2, 6, 5))
+    for b in range(2):
+        for i in range(6):
+            for j in range(5):
+                expected[b, i, j] = r @ (weights @ images[b, :, i, j].numpy() + bias)
+    np.testing.assert_allclose(reward.detach().numpy(), expected, atol=1e-5)
+    reward.sum().backward()
+    assert net.h.weight.grad.shape == (5, 2, 1, 1) and net.h.weight.grad.abs().sum() > 0
+    with pytest.raises(ValueError, match="model.h_kernel"):
+        cls(k=2, l_h=5, h_kernel=5)
 
 
 def test_hjvin_loads_a_state_dict_from_before_the_fixed_zero_level():
