@@ -210,6 +210,11 @@ def test_grid_sweep_plot_marks_the_published_success_rates(tmp_path, monkeypatch
     assert np.allclose(data_line.get_ydata(),
                        [100 * statistics.mean(success[("hjvin", "detour", g)]) for g in follow])
     assert {c.get_label() for c in violations.containers} == set(lines)
+    # a colour per planner, a line style per split: no two series look alike
+    colours = {label.split(", ")[0]: tuple(c[0].get_color()) for label, c in lines.items()}
+    assert len(set(colours.values())) == 3
+    assert len({(colours[label.split(", ")[0]], c[0].get_linestyle())
+                for label, c in lines.items()}) == len(lines)
     anchors = {line.get_label(): line for line in success_panel.get_lines()
                if line.get_label().endswith(", success")}
     paper = anchors["VIN paper (Tamar et al. 2016), success"]
@@ -295,6 +300,15 @@ def test_slip_figure_plots_violations_against_p_with_the_references(tmp_path, mo
     assert limit.get_linestyle() == "--" and oracle.get_linestyle() == ":"
     assert lines["Expert"].get_linestyle() == ":"
     assert lines["VIN"].get_linestyle() != lines["VIN (max-reach labels)"].get_linestyle()
+    # a colour per planner (its filtered twin the light one of its pair), a line style per labels
+    # kind: no two of the 9 series share both
+    from matplotlib.colors import to_rgba
+    looks = {(to_rgba(line.get_color()), str(line.get_linestyle())) for line in lines.values()}
+    assert len(looks) == len(lines)
+    planners = {to_rgba(lines[label].get_color()) for label in ("VIN", "HJ-VIN", "VIN + filter",
+                                                                 "Expert", "Robust oracle",
+                                                                 "Max-reach limit")}
+    assert len(planners) == 6
     assert list(panel.get_xticks()) == measured  # ticks at the measured p only
     assert [t.get_text() for t in panel.get_xticklabels()] == ["0", "0.05", "0.1", "0.2"]
     assert panel.get_ylim()[0] == 0  # no negative probabilities
