@@ -29,6 +29,7 @@ from hjvin.core.logfile import to_log_file
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.checks import validate
 from hjvin.imitation.fitting import (
+    PendingInterrupt,
     logger_folder,
     stage_trainer,
     trainer_error,
@@ -77,10 +78,15 @@ class Progress:
         self.planner: str | None = None
         self.epoch: int | None = None
         self.in_fit = False
+        self.sigint = False  # a Ctrl-C arrived in fit (PendingInterrupt raises it again if lost)
 
     def on_sigterm(self, signum, frame) -> None:
         if not self.in_fit:
             raise Interrupted("SIGTERM")
+
+    def on_sigint(self, signum, frame) -> None:
+        self.sigint = True
+        raise KeyboardInterrupt
 
     def where(self) -> dict:
         return {"planner": self.planner, "epoch": self.epoch}
@@ -124,14 +130,18 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
     module.lr_key = lr_key(spec)  # what a blow-up blames
-    trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs, callbacks)
+    trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs,
+                                       [*callbacks, PendingInterrupt(lambda: progress.sigint)])
     last = out / spec.name / "checkpoints" / "last.ckpt"
     if last.exists():
         readable_checkpoint(last, spec.name)
     else:  # a planner that starts over: no best of an earlier start may stand for this one
         for stale in (out / spec.name / "checkpoints").glob("best*.ckpt"):
             stale.unlink()
-    progress.in_fit = True
+    progress.in_fit, progress.sigint = True, False
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.SIG_IGN:  # a job started with SIGINT ignored keeps ignoring it
+        signal.signal(signal.SIGINT, progress.on_sigint)
     try:
         trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None,
                     weights_only=True)
@@ -140,12 +150,12 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     except MisconfigurationException as err:  # e.g. limit_train_batches=0.001 of 2: no batch
         raise trainer_error(cfg, err) from None
     except SystemExit:  # Lightning turns Ctrl-C into sys.exit(1), and then ignores SIGINT
-        signal.signal(signal.SIGINT, signal.default_int_handler)
         raise Interrupted("SIGINT") from None
     finally:
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
         progress.in_fit = False
         progress.epoch = trainer.current_epoch + 1  # 1-based: the epoch it was in
-    if trainer.interrupted:
+    if trainer.interrupted or progress.sigint:
         raise Interrupted("SIGINT")
     best = Path(best_ckpt.best_model_path or last) if best_ckpt is not None else last
     if not best.is_file():  # e.g. no training batch ran: nothing to resume or evaluate

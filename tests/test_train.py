@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import signal
+import weakref
 from pathlib import Path
 
 import pytest
@@ -62,6 +64,30 @@ class InterruptAt(EpochSummary):
         super().on_train_epoch_end(trainer, module)
         if (self.display, trainer.current_epoch + 1) == self.at:
             raise KeyboardInterrupt
+
+
+class SwallowedCtrlC(EpochSummary):
+    """Presses Ctrl-C at the end of VIN's epoch 1 while a weakref callback runs: Python prints
+    the KeyboardInterrupt as "Exception ignored in ..." and drops it."""
+
+    def on_train_epoch_end(self, trainer, module):
+        super().on_train_epoch_end(trainer, module)
+        if (self.display, trainer.current_epoch + 1) == ("VIN", 1):
+            box = type("Box", (), {})()
+            weakref.finalize(box, signal.getsignal(signal.SIGINT), signal.SIGINT, None)
+            del box  # the finalizer runs here, and its exception is swallowed
+
+
+@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
+def test_a_ctrl_c_python_swallowed_still_stops_the_run(tmp_path, monkeypatch):
+    monkeypatch.setattr(hjvin.imitation.lit, "EpochSummary", SwallowedCtrlC)
+    out = tmp_path / "cut"
+    with pytest.raises(SystemExit) as stopped:
+        run_in(out, "trainer.max_epochs=3")
+    assert stopped.value.code == 130
+    record = json.loads((out / "metrics.json").read_text())
+    assert record["status"] == "interrupted"
+    assert record["interrupted"] == {"planner": "vin", "epoch": 1}
 
 
 @pytest.mark.parametrize("planner,epoch", [("VIN", 2), ("HJ-VIN", 2)])

@@ -179,6 +179,22 @@ def quiet_lightning() -> None:
     warnings.filterwarnings("ignore", message=r".*treespec.*LeafSpec.*")
 
 
+class PendingInterrupt(L.Callback):
+    """Raise a Ctrl-C again at the next batch where Python swallowed it: a KeyboardInterrupt
+    raised while a weakref callback runs (torch's WeakKeyDictionary) is printed as "Exception
+    ignored in ..." and lost, and the run would train on to its last epoch. ``pending()`` says
+    whether a SIGINT arrived (the handler of train's Progress sets it)."""
+
+    def __init__(self, pending):
+        self.pending = pending
+
+    def check(self, *args, **kwargs) -> None:
+        if self.pending():
+            raise KeyboardInterrupt
+
+    on_train_batch_end = on_validation_batch_end = on_train_epoch_end = check
+
+
 def stage_trainer(cfg: DictConfig, out: Path, planner: str, max_epochs: int,
                   extra: Sequence[L.Callback] = ()) -> tuple[L.Trainer, ModelCheckpoint | None]:
     """The Trainer of ``planner`` in the run folder ``out``: the ``trainer`` node with the
