@@ -344,8 +344,11 @@ def main(cfg: DictConfig) -> None:
             release()
     except KeyboardInterrupt as err:
         written = run_dir() / "metrics.json"
-        said = f" (recorded in {written})" if written.is_file() else ""
         name = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
+        if getattr(err, "after_results", False):  # the record was complete: say so, keep it
+            said = f" after the evaluation finished: its results are complete in {written}"
+        else:
+            said = f" (recorded in {written})" if written.is_file() else ""
         print(f"error: interrupted by {name}{said}", file=sys.stderr)
         sys.exit(143 if name == "SIGTERM" else 130)
     except (C.ConfigError, OSError) as err:  # a bad value or file; a disk error (exit 1)
@@ -402,13 +405,17 @@ def evaluate_run(cfg: DictConfig) -> None:
         summary = headline(record.display_rows())
         print(summary)
         record.finish()
-        print(f"wrote {record.path}")
-        to_log_file(f"results ({record.path}):\n{summary}")
     except KeyboardInterrupt as err:  # Ctrl-C: not a failure of the run or of its evaluation
         record.finish(err, status="interrupted")
         raise
     except BaseException as err:
         record.finish(err)
+        raise
+    try:  # the record is written: a Ctrl-C from here on leaves it as it is, and says so
+        print(f"wrote {record.path}")
+        to_log_file(f"results ({record.path}):\n{summary}")
+    except KeyboardInterrupt as err:
+        err.after_results = True
         raise
 
 

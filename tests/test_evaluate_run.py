@@ -120,6 +120,24 @@ def unfinished_copy(run: Path, where: Path, status: str | None) -> Path:
     return copy
 
 
+def test_a_ctrl_c_after_the_record_keeps_it_and_says_it_is_complete(run, tmp_path, monkeypatch,
+                                                                   capsys):
+    # pressed while the results go into evaluate.log, after metrics.json was written "ok"
+    def pressed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(evaluate, "to_log_file", pressed)
+    out = tmp_path / "late"
+    with pytest.raises(SystemExit) as stopped:
+        evaluate_in(out, f"eval.run={run[0]}")
+    assert stopped.value.code == 130
+    assert json.loads((out / "metrics.json").read_text())["status"] == "ok"
+    assert not (out / "metrics.interrupted.json").exists()
+    err = capsys.readouterr().err.strip()
+    assert err == ("error: interrupted by SIGINT after the evaluation finished: its results are "
+                   f"complete in {out / 'metrics.json'}")
+
+
 def test_an_unfinished_run_is_refused_in_one_line_before_hydra_makes_a_folder(run, tmp_path):
     copy = unfinished_copy(run[0], tmp_path, "interrupted")
     done = cli("evaluate", f"eval.run={copy}")
