@@ -1,7 +1,7 @@
 # @package _global_
 # recipe=thesis: the papers' start, with nothing of the map or the moves in any initial weight:
 # the value kernel w at zeros and q, h, r and the head fc at PyTorch's random init (the public
-# PyTorch VIN's), with 20 Q channels. What makes it learn is the curriculum (optim.curriculum:
+# PyTorch VIN's), with 20 Q channels and a 1x1 h. What makes it learn is the curriculum (optim.curriculum:
 # the training states enter by hop distance to the goal, near ones first, over the first 20 of
 # 45 epochs), a schedule of the loss, not a weight, and the Q channels to spare
 # (docs/method.md#recipes). Stage 2: 30 epochs at the stage-1 lr on every state.
@@ -14,6 +14,11 @@ model:
   # obstacle a cell off; with 20, 9 seeds of 10 learn 8 distinct moves (seed 9's channels read
   # 6 neighbours, and its margin fails as seed 3's did; docs/results/learning.md)
   l_q: 20
+  # h as a 1x1 conv: R of a cell read from that cell alone. With the public VIN's 3x3 h, a
+  # reward shifted by one cell and a value kernel shifted back plan alike, and seed 9's VIN
+  # (and seed 3's with 10 channels) learned exactly that: a margin a cell off the obstacles.
+  # With 1x1 the margin can only be off if R does not tell obstacles from free cells at all
+  h_kernel: 1
   w_init: zeros
   reward_init: default
   fc_init: random
