@@ -225,7 +225,7 @@ def test_recipe_thesis_sets_no_weight_by_hand():
         torch.manual_seed(0)  # the same layers, PyTorch's init, in the order VIN makes them
         l_q, l_h = net.vi.q.out_channels, net.h.out_channels
         q = nn.Conv2d(1, l_q, 3, padding=1, bias=False)
-        h = nn.Conv2d(2, l_h, 3, padding=1)
+        h = nn.Conv2d(2, l_h, 1)  # the recipe's 1x1 h (model.h_kernel)
         r = nn.Conv2d(l_h, 1, 1, bias=False)
         fc = nn.Linear(l_q, 8, bias=False)
         for mine, plain in ((net.vi.q, q), (net.h, h), (net.r, r), (net.fc, fc)):
