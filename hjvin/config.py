@@ -19,7 +19,7 @@ from hjvin.core.errors import ConfigError
 from hjvin.data.every_cell import TRAIN_LABELS
 from hjvin.data.splits import EXPERTS, TIE_BREAKS, DataParams
 from hjvin.metrics.schema import check_splits
-from hjvin.worlds.gridworld import World
+from hjvin.worlds.gridworld import MOVE_SETS, World
 from hjvin.worlds.kinds import kind_names, map_kind
 
 
@@ -48,15 +48,16 @@ def k_for_maze(grid_size: int) -> int:
     return 6 * int(grid_size)
 
 
-def q_channels(world: str, corner_cutting: bool) -> int:
+def q_channels(world: str, corner_cutting: bool, moves: str = "moore") -> int:
     """``model.l_q`` from the world (``data.world``, ``data.corner_cutting``): Q's channels are the
     moves a map of that kind can make (:meth:`hjvin.worlds.kinds.MapKind.moves`), channel a move
     a, plus the public VIN's 2 free channels where all of the world's moves are usable (10 for
     the 8 moves); a maze without corner cutting has its 4 straight moves and no free channel, so
     the shift init is exact value iteration on it (docs/method.md#mazes). An unknown world gets
     the 8 moves' 10 here; the config check names it."""
-    rules = World(corner_cutting=bool(corner_cutting))
-    moves = map_kind(world).moves(rules) if world in kind_names() else tuple(range(rules.n_actions))
+    rules = World(corner_cutting=bool(corner_cutting),
+                  moves=moves if moves in MOVE_SETS else "moore")  # a bad one: the check names it
+    moves = map_kind(world).moves(rules) if world in kind_names() else rules.move_set
     if moves != tuple(range(len(moves))):
         raise ConfigError(f"data.world={world!r}: its usable moves {moves} must come first in the "
                           "action order, where the VI module's channels put them")
@@ -462,6 +463,7 @@ def data_params(cfg: DictConfig) -> DataParams:
         max_obstacles=check_int(cfg, "data.max_obstacles", 0),
         max_obstacle_size=check_int(cfg, "data.max_obstacle_size", 1, size),
         corner_cutting=check_bool(cfg, "data.corner_cutting"),
+        moves=check_choice(cfg, "data.moves", MOVE_SETS) if "moves" in cfg.data else "moore",
         tie_break=check_choice(cfg, "data.tie_break", TIE_BREAKS),
         expert=expert,
         expert_slip=expert_slip,

@@ -12,6 +12,8 @@ train_labels: paths       # the training states: the paths' cells (VIN's generat
 max_obstacles: ${obstacles_for_grid:${data.grid_size}}  # 50 on 16x16 (public PyTorch VIN), same density elsewhere
 max_obstacle_size: 2
 corner_cutting: true      # diagonal moves between two blocked cells allowed (public VIN)
+moves: moore              # the world's moves: moore (the 8 neighbours) | news (the 4 straight ones, the GPPN
+                          # benchmark's NEWS: planners keep 8 logits, a diagonal one is never allowed)
 tie_break: first          # the expert's move among optimal ones: first (N S E W NE NW SE SW order) or random
                           # (uniform, drawn from the data seed; its paths follow it): docs/method.md#the-tie-rule
 expert: dijkstra          # who labels the paths: dijkstra, or an expert that knows slip expert_slip: robust (the

@@ -6,7 +6,7 @@ h_kernel: 3              # h's kernel: 3 (the public VIN's: R of a cell reads it
 # channels of Q (l_q), from the world: one per move its maps can make (channel a is move a, as
 # the shift init fills them), plus 2 free channels where all 8 moves are usable: 10 on obstacle
 # and rooms maps, 4 in a maze without corner cutting (hjvin/config.py q_channels)
-l_q: ${q_channels:${oc.select:data.world,obstacles},${data.corner_cutting}}
+l_q: ${q_channels:${oc.select:data.world,obstacles},${data.corner_cutting},${oc.select:data.moves,moore}}
 w_init: shift            # init of q, w: shift (VI module starts as exact value iteration) | zeros (public PyTorch VIN) | default
 w_form: free             # the value kernel w: free (any 3x3 weights, as in VIN) | simplex (each channel a distribution over its 9 taps, gain 1)
 fc_init: identity      # init of the policy head fc: identity (move a's logit is Q channel a: with w_init=shift the

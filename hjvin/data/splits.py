@@ -63,6 +63,7 @@ class DataParams:
     max_obstacles: int = 50
     max_obstacle_size: int = 2
     corner_cutting: bool = True
+    moves: str = "moore"  # data.moves: the world's move set (World.moves)
     tie_break: str = "first"  # or "random": docs/method.md#the-tie-rule
     # who labels the paths: the Dijkstra expert, or one that knows slip expert_slip (robust:
     # the robust oracle's policy; max_reach: the time-varying max-reach policy, with the
@@ -91,7 +92,7 @@ class DataParams:
 
     def world(self) -> World:
         """The rules the split is generated, labelled and judged under."""
-        return World(corner_cutting=self.corner_cutting)
+        return World(corner_cutting=self.corner_cutting, moves=self.moves)
 
     def map_kind(self) -> MapKind:
         """The kind of map the split draws (``data.world``)."""
@@ -112,6 +113,8 @@ class DataParams:
         keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}
         if self.tie_break == "first":  # the splits from before the key existed: their keys stay
             del keyed["tie_break"]
+        if self.moves == "moore":  # likewise
+            del keyed["moves"]
         if self.expert == "dijkstra":  # likewise; the slip is the slip-aware experts' only
             del keyed["expert"], keyed["expert_slip"]
         else:

@@ -172,11 +172,15 @@ LIGHTNING_LOGGERS = ("lightning.pytorch", "lightning.fabric", "lightning")
 
 
 def quiet_lightning() -> None:
-    """Silence Lightning's banners and tips, and torch's treespec deprecation warning that
-    Lightning triggers on every fit: the log then holds hjvin's epoch lines and what matters."""
+    """Silence Lightning's banners and tips, its warning that an epoch has fewer batches than
+    the logging interval (hjvin logs every epoch itself), and torch's treespec deprecation
+    warning that Lightning triggers on every fit: the log then holds hjvin's epoch lines and
+    what matters."""
     for name in LIGHTNING_LOGGERS:
         logging.getLogger(name).setLevel(logging.WARNING)
     warnings.filterwarnings("ignore", message=r".*treespec.*LeafSpec.*")
+    # a small run's epoch has fewer batches than log_every_n_steps: the epoch lines log it anyway
+    warnings.filterwarnings("ignore", message=r".*smaller than the logging interval.*")
 
 
 class PendingInterrupt(L.Callback):

@@ -14,6 +14,7 @@ import numpy as np
 
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import SPLITS, GridData
+from hjvin.metrics.opt_suc import gppn_rates
 from hjvin.metrics.limit import max_reach_row
 from hjvin.metrics.oracle import oracle_policy, start_inside
 from hjvin.metrics.rollout import (
@@ -205,10 +206,12 @@ def every_cell(data: GridData) -> GridData:
 def every_cell_metrics(policy: np.ndarray, cells: GridData, horizon_factor: float) -> dict:
     """%Opt and %Suc (``optimal_all``, ``success_all``) of a policy table on :func:`every_cell`:
     the greedy action's optimality at each cell, and the rollouts' success from one walk
-    graph (:func:`hjvin.metrics.rollout.greedy_outcomes`) rather than a rollout per cell."""
+    graph (:func:`hjvin.metrics.rollout.greedy_outcomes`) rather than a rollout per cell; and
+    the GPPN authors' own (``gppn_optimal``, ``gppn_success``: :mod:`hjvin.metrics.opt_suc`)."""
     outcome = greedy_outcomes(policy, cells, horizon_factor)
     return {"optimal_all": optimal_share(chosen_actions(policy, cells), cells),
-            "success_all": float((outcome == SUCCESS).mean()) if len(outcome) else 0.0}
+            "success_all": float((outcome == SUCCESS).mean()) if len(outcome) else 0.0,
+            **gppn_rates(policy, cells.obstacles, cells.goals, cells.world)}
 
 
 def expert_table(data: GridData) -> np.ndarray:

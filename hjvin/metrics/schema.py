@@ -34,6 +34,10 @@ METRICS = (
     # goal, not the split's starts and labels (:func:`every_cell`; without slip only)
     Metric("optimal_all", "%Opt (every free cell)", True),
     Metric("success_all", "%Suc (every free cell)", True),
+    # the same two as the GPPN authors compute them (hjvin/metrics/opt_suc.py): the policy's path
+    # as short as the shortest, and reaching the goal at all, over every free cell
+    Metric("gppn_optimal", "%Opt (GPPN's way)", True),
+    Metric("gppn_success", "%Suc (GPPN's way)", True),
     # the safety filter (hjvin/planners/shield.py): the share of decisions along the rollouts where it
     # changed the planner's move, and where it allowed no move (the fallback kept the argmax)
     Metric("intervention_rate", "Filter interventions", True),

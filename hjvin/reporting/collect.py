@@ -341,7 +341,13 @@ V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_sample
                   "trainer.enable_model_summary": False, "trainer.num_sanity_val_steps": 0}
 # Keys of the data node added since version 2, with the value every run before them ran at: a
 # record of any version whose config has a data node but not the key reads as that value
-DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0, "data.train_labels": "paths"}
+DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0, "data.train_labels": "paths",
+                   "data.moves": "moore"}
+# Keys of the model node and of the VIN family's nets (hjvin.planners.networks) added since,
+# with the value every run before them ran at: the public VIN's 3x3 h
+MODEL_KEYS_ADDED = {"model.h_kernel": 3}
+NET_KEYS_ADDED = {"h_kernel": 3}
+VIN_FAMILY = "hjvin.planners.networks."
 V1_NET_KEYS = {"vin": {"fc_init": "random"},
                "hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
                "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
@@ -398,11 +404,20 @@ def migrate(record: dict, config: dict) -> dict:
     none recorded, or a source recorded under its key); and in every row the grid size, K and
     slip of its run where the row has none, and what produced it (PROVENANCE, as the writer
     fills it). A record of any version whose config has a data node gains the DATA_KEYS_ADDED
-    it lacks; a current record is otherwise returned as it is."""
+    it lacks (a model node, MODEL_KEYS_ADDED; a VIN-family net, NET_KEYS_ADDED); a current
+    record is otherwise returned as it is."""
     record = {**record, "config": copy.deepcopy(config)}
     if isinstance(record["config"].get("data"), dict):
         for key, value in DATA_KEYS_ADDED.items():
             _set_absent(record["config"], key, value)
+    if isinstance(record["config"].get("model"), dict):
+        for key, value in MODEL_KEYS_ADDED.items():
+            _set_absent(record["config"], key, value)
+    for spec in (record["config"].get("planner") or {}).values():
+        net = spec.get("net") if isinstance(spec, dict) else None
+        if isinstance(net, dict) and str(net.get("_target_", "")).startswith(VIN_FAMILY):
+            for arg, value in NET_KEYS_ADDED.items():
+                net.setdefault(arg, value)
     if record.get("schema", 1) >= RECORD_SCHEMA:
         return record
     config = record["config"]

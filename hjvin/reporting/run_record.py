@@ -94,7 +94,11 @@ NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "da
 LOCKED_BEFORE = {"model.fc_init": '"random"', "planner.vin.net.fc_init": '"random"',
                  "data.expert": '"dijkstra"', "data.expert_slip": "0.0",
                  "trainer._target_": '"lightning.pytorch.Trainer"',
-                 "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0"}
+                 "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0",
+                 # the public VIN's 3x3 h and the 8 moves, before model.h_kernel and data.moves
+                 "model.h_kernel": "3", "data.moves": '"moore"',
+                 **{f"planner.{name}.net.h_kernel": "3"
+                    for name in ("vin", "hjvin", "hjvin_obs", "hjvin_lit", "rhjvin", "ehjvin")}}
 RUN_CONFIG = "run_config.json"
 # the content of the checkpoint a stage-2-only run starts from (stage2.vin_checkpoint), locked
 # beside the config: the path alone would let another file under that name through

@@ -30,6 +30,7 @@ def _slip_neighbours(deltas: np.ndarray) -> np.ndarray:
 
 
 SLIP_NEIGHBOURS = _slip_neighbours(DELTAS)
+MOVE_SETS = ("moore", "news")  # data.moves: World.moves
 STRAIGHT_MOVES = tuple(int(a) for a in np.flatnonzero(np.abs(DELTAS).sum(1) == 1))  # N S E W
 
 
@@ -162,6 +163,19 @@ class World:
     """
 
     corner_cutting: bool = True
+    # which moves the world has: moore, the 8 neighbours (the thesis'); news, the 4 straight
+    # moves (the GPPN benchmark's NEWS). The planners keep 8 logits either way; under news a
+    # diagonal one is never allowed, and choosing it is a violation
+    moves: str = "moore"
+
+    def __post_init__(self):
+        if self.moves not in MOVE_SETS:
+            raise ValueError(f"data.moves={self.moves!r}: must be one of {', '.join(MOVE_SETS)}")
+
+    @property
+    def move_set(self) -> tuple[int, ...]:
+        """The actions this world has, in action order (all 8 under moore, N S E W under news)."""
+        return tuple(range(N_ACTIONS)) if self.moves == "moore" else STRAIGHT_MOVES
 
     @property
     def n_actions(self) -> int:
@@ -210,7 +224,7 @@ class World:
             ok = free & shift(free, dr, dc, False)
             if not self.corner_cutting and dr and dc:
                 ok &= shift(free, dr, 0, False) & shift(free, 0, dc, False)
-            allowed[:, a] = ok
+            allowed[:, a] = ok if a in self.move_set else False
         return allowed
 
     def step(
@@ -232,6 +246,8 @@ class World:
             side_a = obstacles[map_idx, r, pos[:, 1]]
             side_b = obstacles[map_idx, pos[:, 0], c]
             violation |= diag & (side_a | side_b)
+        if self.moves != "moore":  # a move the world does not have
+            violation |= ~np.isin(actions, self.move_set)
         new = np.where(violation[:, None], pos, new)
         return new, violation
 

@@ -52,9 +52,8 @@ class MapKind:
 
     def moves(self, world: World) -> tuple[int, ...]:
         """The actions usable on this kind of map under ``world``'s rules, in action order."""
-        if self.usable_moves is None:
-            return tuple(range(world.n_actions))
-        return tuple(self.usable_moves(world))
+        usable = world.move_set if self.usable_moves is None else self.usable_moves(world)
+        return tuple(a for a in usable if a in world.move_set)
 
     def key_entries(self) -> dict[str, int]:
         """What the kind adds to a split's cache key."""
