@@ -168,3 +168,33 @@ def test_a_cell_no_path_reaches_counts_as_optimal_and_failed_as_theirs_does():
 def test_deltas_put_the_straight_moves_first():
     # the maze kinds' Q channels are the first 4 actions: N S E W
     assert [tuple(DELTAS[a]) for a in STRAIGHT_MOVES] == [(-1, 0), (1, 0), (0, 1), (0, -1)]
+
+
+def test_records_and_folders_from_before_data_moves_and_h_kernel_read_as_their_defaults():
+    """An old record's config gains data.moves=moore and model.h_kernel=3 (and its VIN-family
+    nets h_kernel=3, not GPPN's); its data hash is that of moves=moore; a folder locked
+    before the keys resumes under a default run."""
+    from hydra import compose, initialize_config_dir
+
+    import hjvin.config  # noqa: F401  (resolvers)
+    from hjvin.reporting import collect
+    from hjvin.reporting.provenance import data_hash
+    from hjvin.reporting.run_record import LOCKED_BEFORE, training_config
+    from tests.test_train import CONF
+
+    old = {"data": {"seed": 0, "grid_size": 16}, "model": {"k": 20},
+           "planner": {"vin": {"net": {"_target_": "hjvin.planners.networks.VIN"}},
+                       "gppn": {"net": {"_target_": "hjvin.planners.gppn.GPPN"}}}}
+    config = collect.migrate({"schema": 2}, old)["config"]
+    assert config["data"]["moves"] == "moore" and config["model"]["h_kernel"] == 3
+    assert config["planner"]["vin"]["net"]["h_kernel"] == 3
+    assert "h_kernel" not in config["planner"]["gppn"]["net"]
+    news = {"data": {**old["data"], "moves": "news"}}
+    assert data_hash(old) == data_hash({"data": {**old["data"], "moves": "moore"}}) \
+        != data_hash(news)
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        locked_now = training_config(compose("config"))
+    keys = [k for k in LOCKED_BEFORE if k in locked_now and ("h_kernel" in k or k == "data.moves")]
+    assert {"model.h_kernel", "data.moves", "planner.vin.net.h_kernel",
+            "planner.hjvin.net.h_kernel"} <= set(keys)
+    assert {k: locked_now[k] for k in keys} == {k: LOCKED_BEFORE[k] for k in keys}

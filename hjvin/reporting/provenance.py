@@ -21,7 +21,7 @@ NOT_DATA = ("dir", "batch_size", "max_draws_factor")
 # keys of the ``data`` node added after runs were recorded, and the value those runs ran at: left
 # out of the hash at that value, so a run that sets it and one from before the key hash alike
 # (data.expert_slip only matters with a slip-aware data.expert)
-DATA_ADDED = {"expert": "dijkstra"}
+DATA_ADDED = {"expert": "dijkstra", "moves": "moore"}
 DATA_ADDED_WITH = {"expert_slip": "expert"}
 
 
