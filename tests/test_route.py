@@ -4,6 +4,8 @@ hand-drawn detour of docs/maps/detour.txt, checked move by move against the map.
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -95,3 +97,15 @@ def test_the_command_line_prints_each_planners_path_and_draws_them(tmp_path, cap
     assert err.startswith("error: --planner='nowhere': no such run folder") and "\n" not in err
     assert main([str(DETOUR), "--planner", "thesis-16x16-seed0", "--start", "0,0"]) == 2
     assert "--start=0,0: an obstacle cell" in capsys.readouterr().err
+
+
+def test_planning_from_a_shipped_run_does_not_import_lightning():
+    # Lightning costs seconds to import and planning needs the networks alone (issue: under 10 s)
+    code = ("import sys; from hjvin import load_planners, plan, read_map; "
+            "grid = read_map('docs/maps/detour.txt'); "
+            "[plan(p, grid.obstacles, grid.start, grid.goal) for p in load_planners('thesis-16x16-seed0')]; "
+            "print(sorted(m for m in sys.modules if m.split('.')[0] in ('lightning', 'pytorch_lightning')))")
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "[]"

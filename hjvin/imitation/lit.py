@@ -21,6 +21,7 @@ from tqdm import tqdm
 from hjvin.core.errors import ConfigError
 from hjvin.imitation.batches import MapBatch
 from hjvin.imitation.highway import highway_loss, hop_distances
+from hjvin.imitation.loader import not_a_checkpoint, read_checkpoint
 from hjvin.metrics.protocol import evaluate_policy
 from hjvin.metrics.rollout import greedy_policy, margin_table
 from hjvin.metrics.schema import HEADLINE
@@ -242,31 +243,17 @@ def bar_aside(trainer: L.Trainer):
 def load_module(path, key: str = "eval.checkpoint") -> PlannerModule:
     """A trained planner from a checkpoint, or a one-line ConfigError naming ``key``.
 
-    The file is read with ``weights_only=True`` (said, so that TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD
-    cannot turn pickle back on), and the module is rebuilt by hand rather than by Lightning's
-    ``load_from_checkpoint``: its net node goes through the registry (``build_net``), which
-    instantiates nothing a file names."""
-    path = Path(path)
-    if not path.is_file():
-        raise ConfigError(f"{key}={str(path)!r}: no such checkpoint file")
-
-    def refuse(why: str) -> ConfigError:
-        return ConfigError(f"{key}={str(path)!r}: not a hjvin checkpoint ({why})")
-
-    try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as err:
-        raise refuse(str(err).splitlines()[0] if str(err) else type(err).__name__) from None
-    hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
-    if not isinstance(hp, dict) or not all(isinstance(hp.get(k), dict) for k in ("net", "optim", "eval")) \
-            or not isinstance(hp.get("name"), str) or not isinstance(ckpt.get("state_dict"), dict):
-        raise refuse("no planner hyper_parameters and state_dict")
+    The file is read by :func:`hjvin.imitation.loader.read_checkpoint` (``weights_only=True``),
+    and the module is rebuilt by hand rather than by Lightning's ``load_from_checkpoint``: its
+    net node goes through the registry (``build_net``), which instantiates nothing a file
+    names."""
+    hp, ckpt = read_checkpoint(path, key)
     display = hp.get("display")
     module = PlannerModule(hp["name"], hp["net"], hp["optim"], hp["eval"],
                            display if isinstance(display, str) else None)
     try:
         module.load_state_dict(ckpt["state_dict"])
     except RuntimeError as err:
-        raise refuse(" ".join(str(err).split())[:300]) from None
+        raise not_a_checkpoint(Path(path), key, " ".join(str(err).split())[:300]) from None
     module.on_load_checkpoint(ckpt)
     return module
