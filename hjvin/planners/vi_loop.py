@@ -14,7 +14,7 @@ The gradients are the subgradients autograd takes through the plain loop: the ma
 gradient to the first maximal channel (as ``torch.max(dim)``), ``minimum`` and ``maximum``
 half to each side of a tie. tests/test_vi_loop.py checks forward and gradients against the
 plain loop, with ties, for every backup, and the plain loop is checked against tabular value
-iteration and the tabular HJ backups in tests/test_modules.py.
+iteration and the tabular HJ backups in tests/test_networks.py.
 
 Backups are coded by number: 0 VIN (V = m), 1 HJ safety (eq. 3.7), 2 HJ reach-avoid (eq. 3.8).
 A module whose backup is not one of these runs the plain loop.
