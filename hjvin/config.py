@@ -18,7 +18,7 @@ from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 from hjvin.core.errors import ConfigError
 from hjvin.data.every_cell import TRAIN_LABELS
 from hjvin.data.splits import EXPERTS, TIE_BREAKS, DataParams
-from hjvin.metrics.schema import check_splits
+from hjvin.metrics.schema import check_eval_splits
 from hjvin.worlds.gridworld import MOVE_SETS, World
 from hjvin.worlds.kinds import kind_names, map_kind
 
@@ -495,12 +495,12 @@ def data_params(cfg: DictConfig) -> DataParams:
 
 def eval_splits(cfg: DictConfig) -> tuple[str, ...]:
     """``eval.splits``: a non-empty list of test, detour."""
-    return check_splits(OmegaConf.select(cfg, "eval.splits"), "eval.splits")
+    return check_eval_splits(OmegaConf.select(cfg, "eval.splits"), "eval.splits")
 
 
 def monitor_splits(cfg: DictConfig) -> tuple[str, ...]:
     """``eval.monitor_splits``: a (possibly empty) list of test, detour."""
-    return check_splits(OmegaConf.select(cfg, "eval.monitor_splits"), "eval.monitor_splits", True)
+    return check_eval_splits(OmegaConf.select(cfg, "eval.monitor_splits"), "eval.monitor_splits", True)
 
 
 HELP_FOOTER = """

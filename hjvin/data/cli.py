@@ -47,7 +47,7 @@ STATS = (  # (row label, GridData.stats() key, format)
 )
 
 
-def check_splits(cfg: DictConfig) -> tuple[str, ...]:
+def data_splits(cfg: DictConfig) -> tuple[str, ...]:
     """``data.splits`` (a list, or one name), in SPLITS order; all four when it is absent."""
     value = OmegaConf.select(cfg, "data.splits", default=None)
     if value is None:
@@ -91,7 +91,7 @@ def stats_table(data: dict[str, GridData]) -> str:
 def run(cfg: DictConfig) -> dict[str, GridData]:
     params = data_params(cfg)
     labels = train_labels(cfg)
-    shown = check_splits(cfg)
+    shown = data_splits(cfg)
     export_path = OmegaConf.select(cfg, "export.path", default=None)
     wanted = set(shown)
     if export_path is not None:

@@ -18,7 +18,6 @@ import torch.nn.functional as F
 from lightning.pytorch.callbacks import TQDMProgressBar
 from tqdm import tqdm
 
-from hjvin.core.errors import ConfigError
 from hjvin.imitation.batches import MapBatch
 from hjvin.imitation.highway import highway_loss, hop_distances
 from hjvin.imitation.loader import not_a_checkpoint, read_checkpoint

@@ -1,4 +1,5 @@
-"""The GPPN authors' %Opt and %Suc (Lee et al. 2018), computed their way (docs/method.md#the-gppn-authors-metrics).
+"""The GPPN authors' %Opt and %Suc (Lee et al. 2018), computed their way
+(docs/method.md#the-gppn-authors-metrics).
 
 For every free cell of a maze, the greedy policy is followed deterministically, and a move
 the world does not allow (into a wall, off the grid, a move it does not have) leaves the agent

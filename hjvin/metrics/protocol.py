@@ -14,8 +14,8 @@ import numpy as np
 
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import SPLITS, GridData
-from hjvin.metrics.opt_suc import gppn_rates
 from hjvin.metrics.limit import max_reach_row
+from hjvin.metrics.opt_suc import gppn_rates
 from hjvin.metrics.oracle import oracle_policy, start_inside
 from hjvin.metrics.rollout import (
     SUCCESS,

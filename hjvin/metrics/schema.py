@@ -77,7 +77,7 @@ UNTRAINED_SUFFIX = "@init"  # a planner as its training starts (eval.untrained):
 SHIELD_SUFFIX = "+shield"  # a planner under eval.shield: its result rows' model key is name + this
 
 
-def check_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) -> tuple[str, ...]:
+def check_eval_splits(value: Iterable[str] | None, key: str, empty_ok: bool = False) -> tuple[str, ...]:
     """A list of evaluation splits from config key ``key``, checked (one-line ConfigError)."""
     splits = tuple(value or ())
     if (not splits and not empty_ok) or any(s not in EVAL_SPLITS for s in splits):
