@@ -131,7 +131,7 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
                            spec.display)
     module.lr_key = lr_key(spec)  # what a blow-up blames
     trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs,
-                                       [*callbacks, PendingInterrupt(lambda: progress.sigint)])
+                                       [*callbacks, PendingInterrupt(progress)])
     last = out / spec.name / "checkpoints" / "last.ckpt"
     if last.exists():
         readable_checkpoint(last, spec.name)

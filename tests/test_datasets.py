@@ -191,6 +191,29 @@ def test_a_keyless_cache_file_is_checked_by_its_shapes(params, tmp_path, caplog)
     assert cache.load_cached(params, "train", tmp_path / "data") is not None
 
 
+def test_a_cache_file_with_a_valid_checksum_but_half_its_maps_is_drawn_again(params, tmp_path,
+                                                                             caplog):
+    # its key and checksum are right (rewritten after the cut), its map count is not
+    full = cache.load_splits(params, ("train",), tmp_path / "data")["train"]
+    path = cache.cache_path(tmp_path / "data", params, "train")
+    with np.load(path, allow_pickle=False) as f:
+        arrays = {k: f[k] for k in f.files if k != "checksum"}
+    n = len(arrays["obstacles"]) // 2
+    kept_paths, kept_pairs = arrays["traj_map"] < n, arrays["pair_map"] < n
+    for k in ("obstacles", "goals"):
+        arrays[k] = arrays[k][:n]
+    for k in ("traj_map", "traj_start", "traj_steps", "traj_cost"):
+        arrays[k] = arrays[k][kept_paths]
+    for k in ("pair_map", "pair_pos", "pair_action", "pair_opt", "pair_traj"):
+        arrays[k] = arrays[k][kept_pairs]
+    cache.save_npz_atomic(path, arrays)
+    with caplog.at_level(logging.WARNING, logger="hjvin.data.cache"):
+        assert cache.load_cached(params, "train", tmp_path / "data") is None
+    assert any(f"{n} maps, not {params.n_train}" in r.getMessage() for r in caplog.records)
+    again = cache.load_splits(params, ("train",), tmp_path / "data")["train"]
+    assert again.n_maps == full.n_maps == params.n_train
+
+
 # ---------------------------------------------------------------- config errors
 
 

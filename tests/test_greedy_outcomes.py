@@ -54,8 +54,11 @@ def test_every_cell_metrics_equal_the_rollouts_metrics():
     cells = split("obstacles", True)
     policy = policies(cells, np.random.default_rng(0))["noisy"]
     row = evaluate_policy(policy, cells, 2.0)
-    assert every_cell_metrics(policy, cells, 2.0) == {
+    metrics = every_cell_metrics(policy, cells, 2.0)
+    assert {k: metrics[k] for k in ("optimal_all", "success_all")} == {
         "optimal_all": row["optimal_accuracy"], "success_all": row["success_rate"]}
+    # and the GPPN authors' own pair, tested in tests/test_decimated_mazes.py
+    assert set(metrics) == {"optimal_all", "success_all", "gppn_optimal", "gppn_success"}
 
 
 def test_path_ends_by_hand():

@@ -182,7 +182,9 @@ def test_records_without_later_keys_read_as_their_defaults():
     maze = collect.migrate({}, {**old, "data": {"corner_cutting": False}})["config"]
     assert maze["planner"]["hjvin"]["net"]["corner_cutting"] is False
     current = {"schema": RECORD_SCHEMA, "results": [{"model": "vin", "split": "test"}]}
-    assert collect.migrate(current, old) == {**current, "config": old}  # nothing to do
+    # nothing to do but the keys added since the schema (model.h_kernel: the public VIN's 3x3)
+    assert collect.migrate(current, old) == {
+        **current, "config": {**old, "model": {"k": 20, "h_kernel": 3}}}
 
 
 def test_old_rows_gain_their_setting_and_what_produced_them():

@@ -61,7 +61,7 @@ def test_slip_neighbours_are_45_degrees_away():
 
 
 def test_world_stays_frozen_and_equal():
-    assert [f.name for f in dataclasses.fields(World)] == ["corner_cutting"]
+    assert [f.name for f in dataclasses.fields(World)] == ["corner_cutting", "moves"]
     assert World() == World(True) and World(False) != World(True)
     assert hash(World()) == hash(World(True))
     with pytest.raises(dataclasses.FrozenInstanceError):

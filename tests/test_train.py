@@ -207,3 +207,19 @@ def test_eval_shield_on_a_vin_only_run_is_refused_before_training(tmp_path, caps
     err = capsys.readouterr().err.strip().splitlines()
     assert "eval.shield='margin': needs an HJ-VIN" in err[-1]
     assert not (tmp_path / "run" / "vin").exists()  # nothing trained
+
+
+def test_the_interrupt_callback_pickles_for_ddp_workers():
+    # ddp's spawn pickles every callback: a closure here broke trainer=ddp (tests/test_ddp.py,
+    # marked slow, caught it; this is the fast guard)
+    import pickle
+
+    from hjvin.imitation.fitting import PendingInterrupt
+    from hjvin.train import Progress
+
+    progress = Progress()
+    copy = pickle.loads(pickle.dumps(PendingInterrupt(progress)))
+    copy.check()  # no Ctrl-C: nothing raised
+    copy.progress.sigint = True
+    with pytest.raises(KeyboardInterrupt):
+        copy.check()

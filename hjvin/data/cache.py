@@ -79,8 +79,8 @@ def mismatch(arrays: dict[str, np.ndarray], params: DataParams, split: str) -> s
     g = params.grid_size
     if obstacles is None or obstacles.ndim != 3 or obstacles.shape[1:] != (g, g):
         return f"its maps are not {g}x{g}"
-    if not 0 < len(obstacles) <= params.split_size(split):
-        return f"{len(obstacles)} maps, not 1 to {params.split_size(split)}"
+    if len(obstacles) != params.split_size(split):  # a split is drawn whole, or not at all
+        return f"{len(obstacles)} maps, not {params.split_size(split)}"
     return None
 
 

@@ -186,14 +186,15 @@ def quiet_lightning() -> None:
 class PendingInterrupt(L.Callback):
     """Raise a Ctrl-C again at the next batch where Python swallowed it: a KeyboardInterrupt
     raised while a weakref callback runs (torch's WeakKeyDictionary) is printed as "Exception
-    ignored in ..." and lost, and the run would train on to its last epoch. ``pending()`` says
-    whether a SIGINT arrived (the handler of train's Progress sets it)."""
+    ignored in ..." and lost, and the run would train on to its last epoch. It reads
+    whether a SIGINT arrived: ``progress.sigint``, which the handler of train's Progress sets
+    (an object, not a closure, so that the callback pickles for ddp's workers)."""
 
-    def __init__(self, pending):
-        self.pending = pending
+    def __init__(self, progress):
+        self.progress = progress
 
     def check(self, *args, **kwargs) -> None:
-        if self.pending():
+        if getattr(self.progress, "sigint", False):
             raise KeyboardInterrupt
 
     on_train_batch_end = on_validation_batch_end = on_train_epoch_end = check

@@ -1,4 +1,4 @@
-"""``python -m hjvin.bench.train_memory``: the memory and time of one training step (forward and
+"""``python -m hjvin.bench.step_memory``: the memory and time of one training step (forward and
 backward) at a large K, our fused loop against a plain conv2d value iteration under autograd.
 
 One step: a VIN and an HJ-VIN of the thesis recipe's random init (10 Q channels) on ``--batch``
@@ -60,7 +60,7 @@ def one(loop: str, planner: str, size: int, n: int, k: int) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m hjvin.bench.train_memory",
+    p = argparse.ArgumentParser(prog="python -m hjvin.bench.step_memory",
                                 description=__doc__.split("\n\n")[0])
     p.add_argument("--size", type=int, default=35)
     p.add_argument("--batch", type=int, default=8)
@@ -79,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
             if loop == "plain" and k > args.plain_max_k:
                 continue
             for planner in ("VIN", "HJ-VIN") if loop == "fused" else ("VIN",):
-                done = subprocess.run([sys.executable, "-m", "hjvin.bench.train_memory",
+                done = subprocess.run([sys.executable, "-m", "hjvin.bench.step_memory",
                                        "--size", str(args.size), "--batch", str(args.batch),
                                        "--one", loop, planner, str(k)],
                                       capture_output=True, text=True, check=True)
