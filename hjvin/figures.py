@@ -39,7 +39,6 @@ from hjvin.metrics.schema import (
 )
 from hjvin.reporting import collect, under_slip
 from hjvin.reporting.pictures import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
-from hjvin.reporting.run_record import best_checkpoint
 from hjvin.reporting.specs import spec_for, table_sweeps
 from hjvin.worlds.gridworld import DELTAS, network_input
 
@@ -107,9 +106,34 @@ def run_problem(run_dir: Path) -> str | None:
     models = planner_names(metrics)
     if metrics.get("status") != "ok" or not models:
         return "not an ok run with planner results"
-    missing = [k for k in models if best_checkpoint(run_dir, k) is None]
+    try:
+        found = planner_checkpoints(run_dir, metrics)
+    except ConfigError as err:  # a source VIN gone or changed: say so; else nothing is there
+        why = str(err).partition(": ")[2]
+        if "stage2.vin_checkpoint" in why or "no longer the file" in why:
+            return why
+        found = {}
+    missing = [k for k in models if k not in found]
     return (f"no best checkpoint of {' or '.join(missing)} (<planner>/done.json)" if missing
             else None)
+
+
+def planner_checkpoints(run_dir: Path, metrics: dict) -> dict[str, Path]:
+    """Each planner's checkpoint, as an evaluation of the run reads them
+    (:func:`hjvin.evaluate.run_checkpoints`): its own best ones, a reused stage-1 VIN, and the
+    source VIN of a stage-2-only run (``stage2.vin_checkpoint``), still the file it read."""
+    from hjvin.evaluate import run_checkpoints
+
+    paths = [Path(p) for p in run_checkpoints(run_dir, metrics)]
+    found = {p.parent.parent.name: p for p in paths if run_dir in p.parents}
+    for name, entry in (metrics.get("reused") or {}).items():  # reused from another run
+        if isinstance(entry, dict) and Path(entry.get("checkpoint", "")) in paths:
+            found.setdefault(name, Path(entry["checkpoint"]))
+    outside = [p for p in paths if p not in found.values()]
+    external = [n for n in (metrics.get("planners") or {}) if n not in found and n != EXPERT]
+    if len(outside) == 1 and len(external) == 1:  # a stage-2-only run's source VIN
+        found[external[0]] = outside[0]
+    return found
 
 
 def pick_run(roots: Sequence[str]) -> Path | None:
@@ -146,7 +170,8 @@ def load_run(run_dir: Path, data_dir: str | None = None):
     if data_dir:
         cfg.data.dir = data_dir
     names = planner_names(metrics)
-    modules = {k: load_module(best_checkpoint(run_dir, k), "checkpoint") for k in names}
+    paths = planner_checkpoints(run_dir, metrics)
+    modules = {k: load_module(paths[k], "checkpoint") for k in names}
     nets = RunPlanners({k: m.net.eval() for k, m in modules.items()},
                        {k: m.display for k, m in modules.items()},
                        {k: OmegaConf.select(cfg, f"planner.{k}.role", default="scratch")

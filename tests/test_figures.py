@@ -322,3 +322,21 @@ def test_slip_figure_plots_violations_against_p_with_the_references(tmp_path, mo
     assert np.isclose(first.min(), 0.0) and np.isclose(first.max(), max(v.max() for v in vin))
 
 
+
+
+def test_a_stage2_only_run_is_drawn_with_its_source_vin(tmp_path):
+    # a run trained with stage2.vin_checkpoint=... has no vin/ of its own: the figures read its
+    # source VIN as its evaluation does, and refuse in one line once that file is gone
+    shipped = ROOT / "hjvin" / "weights" / "thesis-16x16-seed0"
+    run = tmp_path / "stage2_only"
+    shutil.copytree(shipped, run, ignore=shutil.ignore_patterns("vin"))
+    source = tmp_path / "source.ckpt"
+    shutil.copy(shipped / "vin" / "checkpoints" / "best.ckpt", source)
+    record = json.loads((run / "metrics.json").read_text())
+    record["config"].setdefault("stage2", {})["vin_checkpoint"] = str(source)
+    (run / "metrics.json").write_text(json.dumps(record))
+    assert figures.run_problem(run) is None
+    found = figures.planner_checkpoints(run, record)
+    assert found == {"vin": source, "hjvin": run / "hjvin" / "checkpoints" / "best.ckpt"}
+    source.unlink()
+    assert "is gone" in figures.run_problem(run)  # one line, naming the key
