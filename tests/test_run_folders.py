@@ -254,3 +254,27 @@ def test_a_requeued_slurm_job_takes_over_its_earlier_starts_lock(tmp_path, monke
         else:
             with pytest.raises(FolderRefused, match="on node-a"):
                 lock.acquire()
+
+
+@pytest.mark.parametrize("kept", [None, "metrics.json", "evaluate.log"])
+def test_a_folder_claimed_and_left_with_hydras_files_only_is_removed_at_exit(tmp_path, kept):
+    # a Ctrl-C (or an error) after the folder was claimed and Hydra wrote into it, before the run
+    # wrote anything of its own: the folder goes; a record, or a log with lines, keeps it
+    folder = tmp_path / "eval" / "2026-12-24_12-00-00"
+    code = "\n".join([
+        "import os, sys",
+        "from hjvin.reporting.run_folder import EVALUATION, claim",
+        f"folder = {str(folder)!r}",
+        "claim(folder, EVALUATION)",
+        "os.makedirs(folder + '/.hydra')",
+        "open(folder + '/.hydra/config.yaml', 'w').write('a: 1')",
+        "open(folder + '/evaluate.log', 'w').close()",
+        f"kept = {kept!r}",
+        "if kept: open(folder + '/' + kept, 'w').write('{}')",
+        "raise KeyboardInterrupt"])
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                          timeout=120)
+    assert done.returncode != 0
+    assert folder.exists() == (kept is not None)
+    if kept:
+        assert not (folder / ".lock").exists() and (folder / kept).is_file()

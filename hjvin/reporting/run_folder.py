@@ -101,11 +101,28 @@ def hold(folder: str | Path, kind: str) -> Callable[[], None]:
 
 
 def claim(folder: str | Path, kind: str) -> None:
-    """:func:`hold` before Hydra writes into ``folder``, for this process's lifetime."""
+    """:func:`hold` before Hydra writes into ``folder``, for this process's lifetime. A folder
+    this makes is removed at exit if nothing but Hydra's own files landed in it (a Ctrl-C or an
+    error before the run wrote its record): no empty run folder is left behind."""
+    created = not Path(folder).exists()
     check_kind(folder, kind)
     lock = FolderLock(folder, A_RUN_OF[kind], RECORD)
     if lock.acquire():
+        if created:  # registered first, so it runs last: after the lock is given back
+            atexit.register(remove_if_unused, Path(folder))
         atexit.register(lock.release)
+
+
+def remove_if_unused(folder: Path) -> None:
+    """Remove ``folder`` if it holds nothing a run wrote: only ``.hydra/`` files and empty logs
+    (a lock left by another process keeps it)."""
+    try:
+        files = [p for p in folder.rglob("*") if p.is_file() or p.is_symlink()]
+        if any(p.relative_to(folder).parts[0] != ".hydra" and p.stat().st_size > 0 for p in files):
+            return
+        shutil.rmtree(folder)
+    except OSError:  # gone already, or not ours to remove: leave it
+        pass
 
 
 ACCEPTED = Path(".hydra") / "accepted"  # the .hydra/ files of the last start a folder accepted
