@@ -25,29 +25,27 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
-from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
 from hjvin.core.logfile import to_log_file
 from hjvin.data.cache import load_splits
 from hjvin.imitation.lit import load_module
 from hjvin.imitation.scoring import eval_options, evaluate_into, other_sizes
 from hjvin.metrics.protocol import headline
-from hjvin.metrics.schema import EXPERT
 from hjvin.planners.contracts import planning_k
 from hjvin.reporting.collect import has_prefix
 from hjvin.reporting.provenance import NOT_DATA
 from hjvin.reporting.run_folder import (
     EVALUATION,
     TrainedRun,
+    checkpoint_run,
     claim,
     hold,
     keep_hydra_files,
-    read_json_object,
+    run_checkpoints,
     trained_run,
 )
 from hjvin.reporting.run_record import (
     RunRecord,
-    best_checkpoint,
     mark_refused,
     overrides,
     run_dir,
@@ -135,54 +133,6 @@ def training_only(config: dict) -> dict:
     nets = [set((p or {}).get("net") or {}) for p in (config.get("planner") or {}).values()]
     return {k: v for k, v in (config.get("model") or {}).items()
             if not any(k in net for net in nets)}
-
-
-def run_checkpoints(run: str | Path, record: dict | None = None) -> list[str]:
-    """The planner checkpoints of a training run folder, in the run's planner order (its
-    ``record``, its metrics.json by default); a folder without any is a ConfigError.
-
-    A stage-2-only run (``stage2.vin_checkpoint=...``) evaluated its source VIN beside its own
-    planners: that source is one of its planners here too, read from where the run read it."""
-    folder = Path(run)
-    if not folder.is_dir():
-        raise C.ConfigError(f"eval.run={str(run)!r}: no such run folder")
-    record = read_json_object(folder / "metrics.json") if record is None else record
-    found = {d.name: best for d in sorted(folder.iterdir()) if d.is_dir()
-             and (best := best_checkpoint(folder, d.name)) is not None}  # as done.json says
-    for name, entry in (record.get("reused") or {}).items():  # a stage-1 planner it reused
-        if name not in found and isinstance(entry, dict) and Path(entry.get("checkpoint", "")).is_file():
-            found[name] = same_file(run, "its reused " + name, entry["checkpoint"], entry)
-    source = ((record.get("config") or {}).get("stage2") or {}).get("vin_checkpoint")
-    external = [n for n in (record.get("planners") or {}) if n not in found and n != EXPERT]
-    if found and source and len(external) == 1:
-        if not Path(source).is_file():
-            raise C.ConfigError(f"eval.run={str(run)!r}: its stage2.vin_checkpoint={source!r} "
-                                f"is gone; evaluate its planners one by one with eval.checkpoint")
-        said = (record.get("sources") or {}).get(external[0])
-        found = {external[0]: same_file(run, "its stage2.vin_checkpoint", source, said), **found}
-    order = [n for n in (record.get("planners") or {}) if n in found] + sorted(found)
-    paths = [str(found[n]) for n in dict.fromkeys(order)]
-    if not paths:
-        raise C.ConfigError(f"eval.run={str(run)!r}: no finished planner in that folder "
-                            "(<planner>/done.json naming its best checkpoint)")
-    return paths
-
-
-def same_file(run, what: str, path: str, said) -> Path:
-    """``path``, a checkpoint a run read from outside its folder, where it is still the file
-    the run's record names by its SHA-256 (``said``: {"sha256": ...}; none in records from
-    before it was recorded), else a one-line ConfigError."""
-    sha = said.get("sha256") if isinstance(said, dict) else None
-    if sha and file_sha256(path) != sha:
-        raise C.ConfigError(f"eval.run={str(run)!r}: {what}={str(path)!r} is no longer the file "
-                            f"the run read (SHA-256 {sha[:12]} then); put that checkpoint back")
-    return Path(path)
-
-
-def checkpoint_run(checkpoint: str | Path) -> Path | None:
-    """The training run a checkpoint belongs to: the folder above ``<planner>/checkpoints/``."""
-    path = Path(checkpoint)
-    return path.parent.parent.parent if path.parent.name == "checkpoints" else None
 
 
 def evaluated_run(cfg: DictConfig) -> tuple[TrainedRun, list[str]]:

@@ -120,9 +120,9 @@ def run_problem(run_dir: Path) -> str | None:
 
 def planner_checkpoints(run_dir: Path, metrics: dict) -> dict[str, Path]:
     """Each planner's checkpoint, as an evaluation of the run reads them
-    (:func:`hjvin.evaluate.run_checkpoints`): its own best ones, a reused stage-1 VIN, and the
+    (:func:`hjvin.reporting.run_folder.run_checkpoints`): its own best ones, a reused stage-1 VIN, and the
     source VIN of a stage-2-only run (``stage2.vin_checkpoint``), still the file it read."""
-    from hjvin.evaluate import run_checkpoints
+    from hjvin.reporting.run_folder import run_checkpoints
 
     paths = [Path(p) for p in run_checkpoints(run_dir, metrics)]
     found = {p.parent.parent.name: p for p in paths if run_dir in p.parents}

@@ -38,8 +38,8 @@ def plant(path: Path, marker: Path) -> Path:
 @pytest.mark.filterwarnings("ignore:Detected pickle protocol")
 def test_a_planted_pickle_never_runs_where_checkpoints_are_read(tmp_path):
     from hjvin.imitation.lit import load_module
+    from hjvin.imitation.stages import readable_checkpoint
     from hjvin.imitation.transfer import load_source
-    from hjvin.train import readable_checkpoint
 
     marker = tmp_path / "ran"
     last = plant(tmp_path / "run" / "vin" / "checkpoints" / "last.ckpt", marker)
@@ -143,7 +143,7 @@ def test_a_copied_old_run_reads_its_own_checkpoint_not_the_original(tmp_path):
 
 
 def test_eval_run_takes_the_checkpoints_done_json_names(tmp_path):
-    from hjvin.evaluate import run_checkpoints
+    from hjvin.reporting.run_folder import run_checkpoints
 
     run = fake_run(tmp_path, "vin/checkpoints/best-v1.ckpt", files=("best.ckpt", "best-v1.ckpt"))
     paths = run_checkpoints(str(run))

@@ -215,7 +215,7 @@ def test_the_interrupt_callback_pickles_for_ddp_workers():
     import pickle
 
     from hjvin.imitation.fitting import PendingInterrupt
-    from hjvin.train import Progress
+    from hjvin.imitation.stages import Progress
 
     progress = Progress()
     copy = pickle.loads(pickle.dumps(PendingInterrupt(progress)))

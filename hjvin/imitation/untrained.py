@@ -1,7 +1,7 @@
 """The untrained row: every planner of a run as its training starts, before any step.
 
 A claim about learning is only as good as what the start already does. Each scratch planner is
-built exactly as :func:`hjvin.train.fit_planner` builds it (the same seed, the same
+built exactly as :func:`hjvin.imitation.stages.fit_planner` builds it (the same seed, the same
 constructor), and each transfer planner (HJ-VIN) is built from the untrained source with the
 same transfer and margin calibration as stage 2 (:func:`hjvin.imitation.transfer.start_stage2`).
 So an evaluation of these nets is what the run's init and transfer alone achieve; rows carry the
@@ -24,7 +24,7 @@ TRANSFER_KEYS = ("transfer_vi", "calibration_maps")  # start_stage2's own argume
 
 
 def initial_module(cfg: DictConfig, spec: PlannerSpec) -> PlannerModule:
-    """``spec``'s LightningModule as :func:`hjvin.train.fit_planner` makes it before fitting."""
+    """``spec``'s LightningModule as :func:`hjvin.imitation.stages.fit_planner` makes it before fitting."""
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     optim = OmegaConf.to_container(cfg.optim, resolve=True) | spec.optim  # (no step is taken)
     return PlannerModule(spec.name, spec.net, optim,

@@ -1,0 +1,139 @@
+"""One planner's stage of a training run: fit it (stage 1 from scratch, stage 2 from its
+source's checkpoint, thesis 3.3) in the run folder, resuming from its ``last.ckpt``, and the
+signals that stop it (:class:`Interrupted`, :class:`Progress`). ``hjvin.train`` runs the stages
+in order."""
+
+from __future__ import annotations
+
+import signal
+from pathlib import Path
+
+import lightning as L
+import torch
+from lightning.fabric.utilities.exceptions import MisconfigurationException
+from lightning.pytorch.utilities.exceptions import SIGTERMException
+from omegaconf import DictConfig, OmegaConf
+
+from hjvin import config as C
+from hjvin.imitation.batches import GridDataModule
+from hjvin.imitation.fitting import PendingInterrupt, stage_trainer, trainer_error
+from hjvin.imitation.lit import PlannerModule, load_module
+from hjvin.planners.registry import PlannerSpec, build_transfer
+from hjvin.reporting.run_record import DONE, best_checkpoint, done_record, write_json_atomic
+
+
+class Interrupted(Exception):
+    """Training stopped by a signal before the run ended: Ctrl-C (SIGINT) or SIGTERM (what
+    SLURM sends before a time limit). The run folder can be resumed."""
+
+    EXIT_CODES = {"SIGINT": 130, "SIGTERM": 143}
+
+    def __init__(self, signal_name: str):
+        super().__init__(f"interrupted by {signal_name}")
+        self.signal_name = signal_name
+
+
+class Progress:
+    """Where a run is, for the record of an interrupted one, and the SIGTERM handler outside
+    Lightning's fit (inside it Lightning's own handler stops at the next safe point)."""
+
+    def __init__(self):
+        self.planner: str | None = None
+        self.epoch: int | None = None
+        self.in_fit = False
+        self.sigint = False  # a Ctrl-C arrived in fit (PendingInterrupt raises it again if lost)
+
+    def on_sigterm(self, signum, frame) -> None:
+        if not self.in_fit:
+            raise Interrupted("SIGTERM")
+
+    def on_sigint(self, signum, frame) -> None:
+        self.sigint = True
+        raise KeyboardInterrupt
+
+    def where(self) -> dict:
+        return {"planner": self.planner, "epoch": self.epoch}
+
+
+def readable_checkpoint(path: Path, planner: str) -> None:
+    """A ``last.ckpt`` to resume from that cannot be read (a run killed while writing it) is a
+    one-line error naming the file and the ways out, not an OSError deep inside torch."""
+    try:
+        # weights only: a run folder's file must never run code (a pickle placed as last.ckpt)
+        torch.load(path, map_location="cpu", weights_only=True, mmap=True)
+    except Exception as err:
+        raise C.ConfigError(
+            f"{path}: cannot resume {planner} from it ({type(err).__name__}: "
+            f"{' '.join(str(err).split())[:120]}); delete it to train {planner} again from epoch "
+            "1 in this folder, or delete the run folder to start fresh") from None
+
+
+def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec,
+                checkpoints: dict[str, Path], progress: Progress) -> Path:
+    """Train one planner (resuming from ``last.ckpt`` if present); return its best checkpoint.
+    Scratch planners train for ``trainer.max_epochs`` at ``optim.lr``; transfer planners (stage
+    2) for ``stage2.max_epochs`` at ``stage2.lr``, from their source's checkpoint."""
+    done = out / spec.name / DONE
+    progress.planner, progress.epoch = spec.name, None
+    if done.exists():  # finished before an interruption: keep it
+        best = best_checkpoint(out, spec.name)
+        if best is not None:
+            return best
+    optim = OmegaConf.to_container(cfg.optim, resolve=True) | spec.optim
+    callbacks, max_epochs = [], cfg.trainer.max_epochs
+    if spec.role == "transfer":
+        optim["lr"] = spec.optim.get("lr", cfg.stage2.lr)
+        optim["curriculum"] = spec.optim.get("curriculum", cfg.stage2.get("curriculum", 0))
+        max_epochs = cfg.stage2.max_epochs
+        source = checkpoints[spec.source]
+        load_module(source, "stage2.vin_checkpoint")  # a bad checkpoint fails here, before training
+        callbacks.append(build_transfer(spec.transfer, f"planner.{spec.name}.transfer",
+                                        source_checkpoint=str(source)))
+    L.seed_everything(cfg.seed, workers=True, verbose=False)
+    module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
+                           spec.display)
+    module.lr_key = lr_key(spec)  # what a blow-up blames
+    trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs,
+                                       [*callbacks, PendingInterrupt(progress)])
+    last = out / spec.name / "checkpoints" / "last.ckpt"
+    if last.exists():
+        readable_checkpoint(last, spec.name)
+    else:  # a planner that starts over: no best of an earlier start may stand for this one
+        for stale in (out / spec.name / "checkpoints").glob("best*.ckpt"):
+            stale.unlink()
+    progress.in_fit, progress.sigint = True, False
+    previous = signal.getsignal(signal.SIGINT)
+    if previous is not signal.SIG_IGN:  # a job started with SIGINT ignored keeps ignoring it
+        signal.signal(signal.SIGINT, progress.on_sigint)
+    try:
+        trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None,
+                    weights_only=True)
+    except SIGTERMException:  # Lightning stops at a safe point and raises it (a SystemExit)
+        raise Interrupted("SIGTERM") from None
+    except MisconfigurationException as err:  # e.g. limit_train_batches=0.001 of 2: no batch
+        raise trainer_error(cfg, err) from None
+    except SystemExit:  # Lightning turns Ctrl-C into sys.exit(1), and then ignores SIGINT
+        raise Interrupted("SIGINT") from None
+    finally:
+        signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
+        progress.in_fit = False
+        progress.epoch = trainer.current_epoch + 1  # 1-based: the epoch it was in
+    if trainer.interrupted or progress.sigint:
+        raise Interrupted("SIGINT")
+    best = Path(best_ckpt.best_model_path or last) if best_ckpt is not None else last
+    if not best.is_file():  # e.g. no training batch ran: nothing to resume or evaluate
+        raise C.ConfigError(f"{spec.name}: training wrote no checkpoint ({best})")
+    if callbacks:
+        write_json_atomic(out / spec.name / "transfer.json", getattr(callbacks[0], "report", {}))
+    score = getattr(best_ckpt, "best_model_score", None)
+    score = float(score) if score is not None else None
+    write_json_atomic(done, done_record(out, best, score))
+    return best
+
+
+def lr_key(spec: PlannerSpec) -> str:
+    """The key of the learning rate ``spec`` trains at: its own node's, else stage 2's for a
+    transfer planner, else ``optim.lr``."""
+    if "lr" in spec.optim:
+        return f"planner.{spec.name}.optim.lr"
+    return "stage2.lr" if spec.role == "transfer" else "optim.lr"
