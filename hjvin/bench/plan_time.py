@@ -7,6 +7,8 @@ depend on the weights): ``policy_logits`` under ``torch.no_grad``, median of ``-
 beside ``conv2d``: ``conv2d(cat[R, V], [q; w])`` and a max, K times, the public way, with the
 same weights. Peak resident memory is measured in a fresh process per K (``--memory``), so that
 one K's buffers do not hide another's: without an autograd graph, memory should not grow with K.
+Each row also gives the loop's GFLOP/s (:func:`vi_flops`) beside a float32 matmul's on the same
+threads, this CPU's dense peak.
 """
 
 from __future__ import annotations
@@ -62,6 +64,21 @@ def timed(fn, repeats: int) -> float:
     return statistics.median(times)
 
 
+def vi_flops(net, size: int, k: int) -> float:
+    """The multiply-adds of K value-iteration steps, counted as 2 FLOPs each: per step and
+    cell, every Q channel reads 9 taps of V (the conv(R, q) term is computed once), then a max
+    over the channels (not counted)."""
+    return 2.0 * net.vi.q.out_channels * 9 * size * size * k
+
+
+def matmul_gflops(n: int = 1024, repeats: int = 5) -> float:
+    """This CPU's float32 matmul rate on the current torch threads (GFLOP/s, median): the
+    peak a dense kernel can reach here, to read the VI loop's rate against."""
+    a, b = torch.randn(n, n), torch.randn(n, n)
+    torch.mm(a, b)
+    return 2.0 * n ** 3 / timed(lambda: torch.mm(a, b), repeats) / 1e9
+
+
 def peak_mb(size: int, k: int) -> float:
     """Peak resident memory (MB) of a fresh process that plans once with each net (one thread)."""
     done = subprocess.run([sys.executable, "-m", "hjvin.bench.plan_time", "--size", str(size),
@@ -102,12 +119,13 @@ def main(argv: list[str] | None = None) -> None:
                 net.policy_logits(x)  # compile and warm up
                 ours = timed(lambda net=net: net.policy_logits(x), args.repeats)
             row = {"net": name, "threads": threads, "size": args.size, "k": args.k,
-                   "ours_s": ours}
+                   "ours_s": ours, "gflops": vi_flops(net, args.size, args.k) / ours / 1e9}
             if name == "VIN":
                 row["conv2d_s"] = timed(lambda net=net: conv2d_plan(net, x, args.k), args.repeats)
                 row["ratio"] = row["conv2d_s"] / ours
             results.append(row)
             print(json.dumps(row))
+        print(json.dumps({"threads": threads, "matmul_gflops": matmul_gflops()}))
     for k in (int(v) for v in args.memory.split(",")):
         print(json.dumps({"peak_mb": round(peak_mb(args.size, k)), "size": args.size, "k": k}))
     print(f"(this process: {resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024:.0f} MB peak)")
