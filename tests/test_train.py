@@ -78,13 +78,13 @@ class SwallowedCtrlC(EpochSummary):
             del box  # the finalizer runs here, and its exception is swallowed
 
 
-@pytest.mark.filterwarnings("ignore::pytest.PytestUnraisableExceptionWarning")
-def test_a_ctrl_c_python_swallowed_still_stops_the_run(tmp_path, monkeypatch):
+def test_a_ctrl_c_python_swallowed_still_stops_the_run(tmp_path, monkeypatch, capfd):
     monkeypatch.setattr(hjvin.imitation.lit, "EpochSummary", SwallowedCtrlC)
     out = tmp_path / "cut"
     with pytest.raises(SystemExit) as stopped:
         run_in(out, "trainer.max_epochs=3")
     assert stopped.value.code == 130
+    assert "Exception ignored" not in capfd.readouterr().err  # no traceback for it either
     record = json.loads((out / "metrics.json").read_text())
     assert record["status"] == "interrupted"
     assert record["interrupted"] == {"planner": "vin", "epoch": 1}

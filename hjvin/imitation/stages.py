@@ -6,6 +6,7 @@ in order."""
 from __future__ import annotations
 
 import signal
+import sys
 from pathlib import Path
 
 import lightning as L
@@ -105,6 +106,17 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     previous = signal.getsignal(signal.SIGINT)
     if previous is not signal.SIG_IGN:  # a job started with SIGINT ignored keeps ignoring it
         signal.signal(signal.SIGINT, progress.on_sigint)
+    shown = sys.unraisablehook
+
+    def unraisable(info) -> None:
+        """A Ctrl-C Python could not raise (it arrived in a weakref callback) is noted for
+        PendingInterrupt, without the traceback Python would print; the rest as before."""
+        if isinstance(info.exc_value, KeyboardInterrupt):
+            progress.sigint = True
+        else:
+            shown(info)
+
+    sys.unraisablehook = unraisable
     try:
         trainer.fit(module, datamodule=dm, ckpt_path=str(last) if last.exists() else None,
                     weights_only=True)
@@ -115,6 +127,7 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     except SystemExit:  # Lightning turns Ctrl-C into sys.exit(1), and then ignores SIGINT
         raise Interrupted("SIGINT") from None
     finally:
+        sys.unraisablehook = shown
         signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
         progress.in_fit = False
         progress.epoch = trainer.current_epoch + 1  # 1-based: the epoch it was in
