@@ -23,3 +23,37 @@ def test_smoke_trains_on_two_cpu_processes(tmp_path):
     assert record["config"]["trainer"]["strategy"] == "ddp_spawn"
     assert {r["model"] for r in record["results"]} == {"expert", "vin", "hjvin"}
     assert (tmp_path / "run" / "hjvin" / "checkpoints" / "best.ckpt").is_file()
+    # the workers' epoch lines reach the run's train.log (they log nowhere of their own)
+    log = (tmp_path / "run" / "train.log").read_text()
+    assert "VIN epoch 1/" in log and "HJ-VIN epoch 1/" in log
+
+
+def test_a_spawned_worker_logs_where_its_launcher_logs(tmp_path):
+    # a fresh interpreter (as ddp_spawn starts its workers) with no handler: the launcher's
+    # files and format, captured in the launcher when the callback was made
+    log = tmp_path / "train.log"
+    code = "\n".join([
+        "import logging",
+        "from hjvin.imitation.lit import log_like_the_launcher",
+        f"log_like_the_launcher([{str(log)!r}], '%(levelname)s|%(message)s')",
+        "logging.getLogger('hjvin.imitation.lit').info('VIN epoch 3/30: ok')",
+        "log_like_the_launcher([], None)  # handlers there now: nothing added twice",
+        "print(len(logging.getLogger().handlers))"])
+    done = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 0, done.stderr
+    assert log.read_text() == "INFO|VIN epoch 3/30: ok\n"
+    assert done.stdout.strip() == "2"  # its file and the console
+
+
+def test_the_epoch_of_an_interruption_comes_from_last_ckpt_when_workers_trained(tmp_path):
+    import torch
+
+    from hjvin.imitation.stages import epoch_after
+
+    last = tmp_path / "last.ckpt"
+    assert epoch_after(last) == 1  # none yet: the first epoch
+    torch.save({"epoch": 23, "global_step": 312}, last)  # ended 0-based epoch 23: in epoch 25
+    assert epoch_after(last) == 25
+    last.write_bytes(b"truncated")
+    assert epoch_after(last) == 1

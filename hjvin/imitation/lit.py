@@ -8,6 +8,7 @@ import logging
 import math
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -211,10 +212,13 @@ class EpochSummary(L.Callback):
     def __init__(self, display: str | None = None):
         self.display = display
         self.started = 0.0
+        self.log_to = log_destinations()  # where the launching process logs (for ddp's workers)
 
     def setup(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
         if self.display is None:
             self.display = getattr(pl_module, "display", type(pl_module).__name__)
+        if trainer.global_rank == 0:  # a worker ddp spawned logs nowhere until told
+            log_like_the_launcher(*self.log_to)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self.started = time.perf_counter()
@@ -227,6 +231,32 @@ class EpochSummary(L.Callback):
         with bar_aside(trainer):
             log.info("%s epoch %d/%d: %s (%.1f s)", self.display, trainer.current_epoch + 1,
                      trainer.max_epochs, shown, time.perf_counter() - self.started)
+
+
+def log_destinations() -> tuple[list[str], str | None]:
+    """The root logger's files (Hydra's ``train.log``) and its format, in this process."""
+    handlers = logging.getLogger().handlers
+    files = [h.baseFilename for h in handlers if isinstance(h, logging.FileHandler)]
+    shown = next((h.formatter for h in handlers if h.formatter is not None), None)
+    return files, getattr(shown, "_fmt", None)
+
+
+def log_like_the_launcher(files: list[str], fmt: str | None) -> None:
+    """In a process whose root logger has no handler (a worker that ``trainer=ddp`` spawned, a
+    fresh interpreter): log as the process that launched it did, to its files and the console,
+    so that the epoch lines reach ``train.log``. Elsewhere nothing changes."""
+    root = logging.getLogger()
+    if root.handlers:
+        return
+    formatter = logging.Formatter(fmt) if fmt else None
+    for handler in [*(logging.FileHandler(f, mode="a") for f in files), logging.StreamHandler()]:
+        handler.setFormatter(formatter)
+        root.addHandler(handler)
+    root.setLevel(logging.INFO)
+    for name in ("lightning.pytorch", "lightning.fabric", "lightning"):  # as fitting.quiet_lightning
+        logging.getLogger(name).setLevel(logging.WARNING)
+    warnings.filterwarnings("ignore", message=r".*treespec.*LeafSpec.*")
+    warnings.filterwarnings("ignore", message=r".*smaller than the logging interval.*")
 
 
 def bar_aside(trainer: L.Trainer):

@@ -69,6 +69,16 @@ def readable_checkpoint(path: Path, planner: str) -> None:
             "1 in this folder, or delete the run folder to start fresh") from None
 
 
+def epoch_after(last: Path) -> int:
+    """The 1-based epoch after the one ``last.ckpt`` saved (1 without a readable one): where a
+    run stopped in it was, when its epochs ran in other processes."""
+    try:
+        saved = torch.load(last, map_location="cpu", weights_only=True, mmap=True)["epoch"]
+    except Exception:
+        return 1
+    return int(saved) + 2  # "epoch" is the 0-based epoch the checkpoint ended
+
+
 def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec,
                 checkpoints: dict[str, Path], progress: Progress) -> Path:
     """Train one planner (resuming from ``last.ckpt`` if present); return its best checkpoint.
@@ -131,6 +141,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
         progress.in_fit = False
         progress.epoch = trainer.current_epoch + 1  # 1-based: the epoch it was in
+        if trainer.world_size > 1:  # ddp's spawned workers trained, not this process's trainer
+            progress.epoch = max(progress.epoch, epoch_after(last))
     if trainer.interrupted or progress.sigint:
         raise Interrupted("SIGINT")
     best = Path(best_ckpt.best_model_path or last) if best_ckpt is not None else last
