@@ -179,8 +179,9 @@ class PlannerModule(L.LightningModule):
             diagnostics |= {f"margin/{k.removeprefix('margin_')}": v for k, v in errors.items()}
         for key, value in diagnostics.items():
             self.log(key, value, sync_dist=True)
-        if self.eval_cfg.get("image_maps", 0) and hasattr(getattr(self.logger, "experiment", None),
-                                                          "add_figure"):  # TensorBoard's (not CSV)
+        if self.eval_cfg.get("image_maps", 0) and self.trainer.is_global_zero and hasattr(
+                getattr(self.logger, "experiment", None), "add_figure"):  # TensorBoard's (not CSV)
+            # rank 0 only: ddp's other workers hold a dummy writer that would never close a figure
             from hjvin.reporting.pictures import planner_figure  # matplotlib only when images are wanted
 
             fig = planner_figure(self.net, data["val"], range(self.eval_cfg["image_maps"]),
