@@ -10,6 +10,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from hjvin.planners.registry import register_net
 from hjvin.worlds.gridworld import N_ACTIONS
 
 
@@ -71,6 +72,7 @@ def _check_int(name: str, value, low: int, odd: bool = False) -> int:
     return int(value)
 
 
+@register_net
 class GPPN(nn.Module):
     """GPPN: h, c from convs of the input; K - 1 LSTM steps whose per-cell input is a
     ``kernel x kernel`` conv of h (the only path between cells); 1x1 conv of h to 8 logits.

@@ -8,6 +8,7 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from hjvin.planners.registry import register_net
 from hjvin.planners.shield import (
     ASSUMED_SLIP,
     NO_SHIELD,
@@ -363,6 +364,7 @@ class Planner(nn.Module):
         return self.logits_everywhere(self.plan(images))
 
 
+@register_net
 class VIN(Planner):
     """VIN (thesis 3.1, Tamar et al. 2016): h, r -> R; value iteration (eq. 2.3); fc on Q."""
 
@@ -374,6 +376,7 @@ class VIN(Planner):
                          cell_reward, fc_init, h_kernel)
 
 
+@register_net
 class HJVIN(Planner):
     """HJ-VIN (thesis 3.3): the safety margin l is built from VIN's reward R.
 

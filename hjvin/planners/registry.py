@@ -83,13 +83,22 @@ def register_net(cls: type[nn.Module]) -> type[nn.Module]:
 
 
 def registered_nets() -> dict[str, type[nn.Module]]:
-    """NETS, the package's own planners first (imported here, on first use)."""
-    from hjvin.planners.gppn import GPPN
-    from hjvin.planners.networks import HJVIN, VIN
+    """NETS, with every module of :mod:`hjvin.planners` imported once first, so that each
+    planner module registers its nets itself (``@register_net``): a new planner is its module
+    and its ``conf/planner/`` file, and no edit here (docs/extending.md)."""
+    import importlib
+    import pkgutil
 
-    for cls in (VIN, HJVIN, GPPN):
-        NETS.setdefault(f"{cls.__module__}.{cls.__qualname__}", cls)
+    global _discovered
+    if not _discovered:
+        package = importlib.import_module(__package__)
+        for module in pkgutil.iter_modules(package.__path__):
+            importlib.import_module(f"{__package__}.{module.name}")
+        _discovered = True
     return NETS
+
+
+_discovered = False
 
 
 def plain_arguments(node: Mapping, key: str) -> dict:
