@@ -17,7 +17,8 @@ model:
   # h as a 1x1 conv: R of a cell read from that cell alone. With the public VIN's 3x3 h, a
   # reward shifted by one cell and a value kernel shifted back plan alike, and seed 9's VIN
   # (and seed 3's with 10 channels) learned exactly that: a margin a cell off the obstacles.
-  # With 1x1 the margin can only be off if R does not tell obstacles from free cells at all
+  # With 1x1 the margin can only be off if R does not tell obstacles from free cells at all.
+  # Chosen on seed 9; on seeds 0-9 at 16x16 every margin was then exact (docs/results/learning.md)
   h_kernel: 1
   w_init: zeros
   reward_init: default
