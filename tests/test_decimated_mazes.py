@@ -9,8 +9,9 @@ from collections import deque
 import numpy as np
 import pytest
 
-from hjvin.metrics.opt_suc import NEVER, gppn_rates, move_counts, policy_moves
+from hjvin.metrics.opt_suc import NEVER, gppn_rates, policy_moves
 from hjvin.worlds.decimated_mazes import carve, decimate, generate_gppn_mazes
+from hjvin.worlds.experts import move_counts
 from hjvin.worlds.gridworld import DELTAS, STRAIGHT_MOVES, World
 from hjvin.worlds.kinds import map_kind
 

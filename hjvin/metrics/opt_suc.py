@@ -22,30 +22,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from hjvin.worlds.experts import policy_steps
-from hjvin.worlds.gridworld import World, shift
+from hjvin.worlds.experts import move_counts, policy_steps
+from hjvin.worlds.gridworld import World
 
 NEVER = -1
-
-
-def move_counts(obstacles: np.ndarray, goals: np.ndarray, world: World) -> np.ndarray:
-    """The fewest moves from every cell to its map's goal under ``world``'s allowed moves
-    (``N x H x W`` int64; NEVER: a wall, or no path)."""
-    allowed = world.move_allowed(obstacles)  # N x A x H x W, from the cell
-    n = len(obstacles)
-    dist = np.full(obstacles.shape, NEVER, dtype=np.int64)
-    front = np.zeros(obstacles.shape, dtype=bool)
-    front[np.arange(n), goals[:, 0], goals[:, 1]] = True
-    dist[front] = 0
-    step = 0
-    while front.any():
-        step += 1
-        reached = np.zeros_like(front)
-        for a, (dr, dc) in enumerate(world.deltas):  # a cell whose move a lands on the front
-            reached |= allowed[:, a] & shift(front, int(dr), int(dc), False)
-        front = reached & (dist == NEVER)
-        dist[front] = step
-    return dist
 
 
 def policy_moves(policy: np.ndarray, obstacles: np.ndarray, goals: np.ndarray,

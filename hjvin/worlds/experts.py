@@ -239,23 +239,28 @@ def bits_to_mask(bits: np.ndarray) -> np.ndarray:
     return (bits[:, None] >> np.arange(N_ACTIONS, dtype=np.uint8)) & 1 == 1
 
 
+def move_counts(obstacles: np.ndarray, goals: np.ndarray, world: World) -> np.ndarray:
+    """The fewest moves from every cell to its map's goal under ``world``'s allowed moves, every
+    move one step whatever its cost (``N x H x W`` int64; -1: blocked or unreachable)."""
+    allowed = world.move_allowed(obstacles)  # N x A x H x W, from the cell
+    dist = np.full(obstacles.shape, -1, dtype=np.int64)
+    front = np.zeros(obstacles.shape, dtype=bool)
+    front[np.arange(len(obstacles)), goals[:, 0], goals[:, 1]] = True
+    dist[front] = 0
+    step = 0
+    while front.any():
+        step += 1
+        reached = np.zeros_like(front)
+        for a, (dr, dc) in enumerate(world.deltas):  # a cell whose move a lands on the front
+            reached |= allowed[:, a] & shift(front, int(dr), int(dc), False)
+        front = reached & (dist < 0)
+        dist[front] = step
+    return dist
+
+
 def hop_distances(obstacles: np.ndarray, goals: np.ndarray) -> np.ndarray:
     """The fewest moves from every cell to the goal through free cells, ignoring costs and the
     corner rule (``N x H x W`` int64; -1: blocked or unreachable). This is the number of value
     iterations after which the goal's reward can have reached a cell through a 3x3 kernel: the
     depth at which DT-VIN's highway loss starts to supervise it (:mod:`hjvin.imitation.lit`)."""
-    n, h, w = obstacles.shape
-    free = ~obstacles
-    dist = np.full((n, h, w), -1, dtype=np.int64)
-    front = np.zeros((n, h, w), dtype=bool)
-    front[np.arange(n), goals[:, 0], goals[:, 1]] = True
-    dist[front] = 0
-    step = 0
-    while front.any():
-        step += 1
-        grown = np.zeros_like(front)
-        for dr, dc in DELTAS:
-            grown |= shift(front, dr, dc, False)
-        front = grown & free & (dist < 0)
-        dist[front] = step
-    return dist
+    return move_counts(obstacles, goals, World(corner_cutting=True))
