@@ -15,6 +15,7 @@ from typing import Any
 
 from omegaconf import DictConfig, ListConfig, OmegaConf, open_dict
 
+from hjvin.core.compat import before
 from hjvin.core.errors import ConfigError
 from hjvin.data.every_cell import TRAIN_LABELS
 from hjvin.data.splits import EXPERTS, TIE_BREAKS, DataParams
@@ -463,7 +464,8 @@ def data_params(cfg: DictConfig) -> DataParams:
         max_obstacles=check_int(cfg, "data.max_obstacles", 0),
         max_obstacle_size=check_int(cfg, "data.max_obstacle_size", 1, size),
         corner_cutting=check_bool(cfg, "data.corner_cutting"),
-        moves=check_choice(cfg, "data.moves", MOVE_SETS) if "moves" in cfg.data else "moore",
+        moves=(check_choice(cfg, "data.moves", MOVE_SETS) if "moves" in cfg.data
+               else before("data.moves")),
         tie_break=check_choice(cfg, "data.tie_break", TIE_BREAKS),
         expert=expert,
         expert_slip=expert_slip,

@@ -23,13 +23,13 @@ import yaml
 from omegaconf import OmegaConf
 
 from hjvin.config import data_params, one_line_errors
+from hjvin.core.compat import V1_CONFIG_KEYS
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
 from hjvin.imitation.batches import MapBatch, MapCollate
 from hjvin.imitation.checks import validate
 from hjvin.imitation.transfer import FROZEN, load_source, start_stage2
 from hjvin.planners.registry import build_net
-from hjvin.reporting.collect import V1_CONFIG_KEYS
 from hjvin.reporting.run_record import best_checkpoint
 
 REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)

@@ -178,9 +178,10 @@ def test_records_and_folders_from_before_data_moves_and_h_kernel_read_as_their_d
     from hydra import compose, initialize_config_dir
 
     import hjvin.config  # noqa: F401  (resolvers)
+    from hjvin.core.compat import locked_before
     from hjvin.reporting import collect
     from hjvin.reporting.provenance import data_hash
-    from hjvin.reporting.run_record import LOCKED_BEFORE, training_config
+    from hjvin.reporting.run_record import training_config
     from tests.test_train import CONF
 
     old = {"data": {"seed": 0, "grid_size": 16}, "model": {"k": 20},
@@ -195,7 +196,7 @@ def test_records_and_folders_from_before_data_moves_and_h_kernel_read_as_their_d
         != data_hash(news)
     with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
         locked_now = training_config(compose("config"))
-    keys = [k for k in LOCKED_BEFORE if k in locked_now and ("h_kernel" in k or k == "data.moves")]
+    keys = [k for k in locked_before(locked_now) if ("h_kernel" in k or k == "data.moves")]
     assert {"model.h_kernel", "data.moves", "planner.vin.net.h_kernel",
             "planner.hjvin.net.h_kernel"} <= set(keys)
-    assert {k: locked_now[k] for k in keys} == {k: LOCKED_BEFORE[k] for k in keys}
+    assert {k: locked_now[k] for k in keys} == {k: locked_before(keys)[k] for k in keys}

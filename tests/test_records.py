@@ -15,6 +15,7 @@ from hydra.core.override_parser.overrides_parser import OverridesParser
 from test_tables import built, config, results, write_run
 
 from hjvin import tables
+from hjvin.core import compat
 from hjvin.metrics.schema import PROVENANCE, RECORD_SCHEMA
 from hjvin.reporting import collect
 
@@ -171,7 +172,7 @@ def test_records_without_later_keys_read_as_their_defaults():
     assert record["schema"] == RECORD_SCHEMA and old == {  # the caller's config is not changed
         "model": {"k": 20}, "planner": {"hjvin": {"net": {"margin": "calibrated"}}}}
     flat = collect.flatten(record["config"])
-    assert {k: flat[k] for k in collect.V1_CONFIG_KEYS} == collect.V1_CONFIG_KEYS
+    assert {k: flat[k] for k in compat.V1_CONFIG_KEYS} == compat.V1_CONFIG_KEYS
     assert {k: v for k, v in flat.items() if k.startswith("planner.")} == {
         "planner.hjvin.net.margin": "calibrated", "planner.hjvin.net.margin_reward": "full",
         "planner.hjvin.net.backup_slip": 0.1, "planner.hjvin.net.shield": "none",
@@ -186,6 +187,29 @@ def test_records_without_later_keys_read_as_their_defaults():
     assert collect.migrate(current, old) == {
         **current, "config": {**old, "model": {"k": 20, "h_kernel": 3}}}
 
+
+def test_every_old_default_names_a_key_of_todays_config():
+    """compat's tables name keys that exist now (a misspelt one would fill nothing), and a lock
+    from before each training key reads as the value the default run would lock now, where that
+    default did not change (model.fc_init: the identity head is a later default)."""
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    import hjvin.config  # noqa: F401  (resolvers)
+    from hjvin.reporting.run_record import training_config
+    from tests.test_train import CONF
+
+    with initialize_config_dir(config_dir=str(CONF), version_base="1.3"):
+        cfg = compose("config")
+    flat = collect.flatten(OmegaConf.to_container(cfg, resolve=True))
+    assert set(compat.ADDED) <= set(flat), set(compat.ADDED) - set(flat)
+    nets = {k.split(".")[1] for k in flat if k.startswith("planner.")}
+    assert set(compat.V1_NET_KEYS) <= nets | {"rhjvin", "ehjvin"}  # those two: their presets
+    locked_now = training_config(cfg)
+    old = compat.locked_before(locked_now)
+    assert set(old) <= set(locked_now) and "data.moves" in old and "trainer._target_" in old
+    same = {k for k in old if k not in ("model.fc_init", "planner.vin.net.fc_init")}
+    assert {k: old[k] for k in same} == {k: locked_now[k] for k in same}
 
 def test_old_rows_gain_their_setting_and_what_produced_them():
     cfg = {"name": "case1", "data": {"grid_size": 8, "seed": 0}, "model": {"k": 10},
@@ -223,9 +247,9 @@ def test_a_bad_schema_or_provenance_field_rejects_the_record(tmp_path, field, va
 def _run_config(seed: int) -> dict:
     """A run's config as today's presets resolve it, with every key V1_CONFIG_KEYS names."""
     cfg = config(**{"seed": seed, "data.seed": seed, "data.corner_cutting": True,
-                    **collect.V1_CONFIG_KEYS})
-    hjvin = {"k": 10, **collect.V1_NET_KEYS["hjvin"], "corner_cutting": True}
-    cfg["planner"] = {"vin": {"display": "VIN", "net": {"k": 10, **collect.V1_NET_KEYS["vin"]}},
+                    **compat.V1_CONFIG_KEYS})
+    hjvin = {"k": 10, **compat.V1_NET_KEYS["hjvin"], "corner_cutting": True}
+    cfg["planner"] = {"vin": {"display": "VIN", "net": {"k": 10, **compat.V1_NET_KEYS["vin"]}},
                       "hjvin": {"display": "HJ-VIN", "net": hjvin}}
     return cfg
 
@@ -256,7 +280,7 @@ def as_older(record: dict, ancient: bool = False) -> dict:
         old["results"] = [{k: v for k, v in r.items() if k not in ("grid_size", "k", "slip")}
                           for r in old["results"]]
         cfg = json.loads(json.dumps(record["config"]))
-        for key in collect.V1_CONFIG_KEYS:
+        for key in compat.V1_CONFIG_KEYS:
             section, leaf = key.split(".")
             del cfg[section][leaf]
         for arg in ("margin_reward", "backup_slip", "shield", "corner_cutting"):

@@ -322,7 +322,8 @@ def test_config_keys_and_their_errors():
 def test_records_from_before_the_keys_read_as_dijkstra():
     """A run's data hash is the same with the keys at dijkstra as without them; an old
     record's config gains them; a folder locked before them resumes."""
-    from hjvin.reporting.run_record import LOCKED_BEFORE, training_config
+    from hjvin.core.compat import locked_before
+    from hjvin.reporting.run_record import training_config
 
     old = {"data": {"seed": 0, "grid_size": 16}}
     same = {"data": {"seed": 0, "grid_size": 16, "expert": "dijkstra", "expert_slip": 0.0}}
@@ -332,4 +333,4 @@ def test_records_from_before_the_keys_read_as_dijkstra():
     assert config["data"]["expert"] == "dijkstra" and config["data"]["expert_slip"] == 0.0
     locked_now = training_config(make_cfg())  # what a default run locks: what old folders ran at
     assert {k: locked_now[k] for k in ("data.expert", "data.expert_slip")} == {
-        k: LOCKED_BEFORE[k] for k in ("data.expert", "data.expert_slip")}
+        k: locked_before(locked_now)[k] for k in ("data.expert", "data.expert_slip")}

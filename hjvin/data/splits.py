@@ -11,6 +11,7 @@ from dataclasses import asdict, dataclass, fields, replace
 
 import numpy as np
 
+from hjvin.core.compat import SPLIT_KEY_ADDED, at_old_value
 from hjvin.core.errors import ConfigError
 from hjvin.worlds.experts import (
     bits_to_mask,
@@ -110,14 +111,11 @@ class DataParams:
         return replace(self, **{f: getattr(other, f) for f in EVALUATION_ONLY}) == other
 
     def cache_key(self, split: str) -> str:
-        keyed = {k: v for k, v in asdict(self).items() if k != "max_draws_factor"}
-        if self.tie_break == "first":  # the splits from before the key existed: their keys stay
-            del keyed["tie_break"]
-        if self.moves == "moore":  # likewise
-            del keyed["moves"]
-        if self.expert == "dijkstra":  # likewise; the slip is the slip-aware experts' only
-            del keyed["expert"], keyed["expert_slip"]
-        else:
+        # a key added after splits were cached, at the value the splits from before it were
+        # drawn at, is left out: their keys stay (the expert's slip goes with the expert)
+        keyed = at_old_value({k: v for k, v in asdict(self).items() if k != "max_draws_factor"},
+                             SPLIT_KEY_ADDED)
+        if "expert" in keyed:
             keyed["expert_slip"] = float(self.expert_slip)  # 0 and 0.0: one key
         kind = self.map_kind()
         if not kind.keyed_by_name:  # the obstacles world: likewise

@@ -18,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 from omegaconf import OmegaConf
 
+from hjvin.core.compat import fill_added, fill_v1
 from hjvin.metrics.schema import (
     EVAL_SPLITS,
     EXPERT,
@@ -331,55 +332,9 @@ def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
 
 # ---------------------------------------------------------------- older records
 
-# Records without a "schema" (version 1) came before their rows said what produced them, and
-# before these config keys existed; they hold the value such runs ran at
-# (``planner.<name>.net.<arg>`` ones only where that planner's net is recorded, V1_NET_FROM_DATA
-# those a net takes from the run's data.* keys).
-V1_CONFIG_KEYS = {"data.tie_break": "first", "eval.slip": 0.0, "eval.slip_samples": 32,
-                  "model.margin_reward": "full", "model.backup_slip": 0.1, "model.shield": "none",
-                  "model.fc_init": "random", "trainer._target_": "lightning.pytorch.Trainer",
-                  "trainer.enable_model_summary": False, "trainer.num_sanity_val_steps": 0}
-# Keys of the data node added since version 2, with the value every run before them ran at: a
-# record of any version whose config has a data node but not the key reads as that value
-DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0, "data.train_labels": "paths",
-                   "data.moves": "moore"}
-# Keys of the model node and of the VIN family's nets (hjvin.planners.networks) added since,
-# with the value every run before them ran at: the public VIN's 3x3 h
-MODEL_KEYS_ADDED = {"model.h_kernel": 3}
-NET_KEYS_ADDED = {"h_kernel": 3}
-VIN_FAMILY = "hjvin.planners.networks."
-V1_NET_KEYS = {"vin": {"fc_init": "random"},
-               "hjvin": {"margin_reward": "full", "backup_slip": 0.1, "shield": "none"},
-               "rhjvin": {"backup_slip": 0.1, "shield": "none"}, "ehjvin": {"shield": "none"}}
-# (the HJ-VINs' filter judges moves by the world's rule; VIN's net has no such argument)
-V1_NET_FROM_DATA = {name: {"corner_cutting": "data.corner_cutting"}
-                    for name in ("hjvin", "rhjvin", "ehjvin")}
 # display names of records from before metrics.json named its planners (and of a stage-2 run's
 # source, recorded under its key before ac8dee7)
 V1_DISPLAY = {"vin": "VIN", "hjvin": "HJ-VIN", **REFERENCES}
-
-
-def _set_absent(config: dict, key: str, value) -> None:
-    """Set dot-key ``key`` of a nested config to ``value`` where it has none."""
-    *parents, leaf = key.split(".")
-    for part in parents:
-        config = config.setdefault(part, {})
-        if not isinstance(config, dict):
-            return
-    config.setdefault(leaf, value)
-
-
-def _v1_config(config: dict) -> None:
-    """Add the keys of V1_CONFIG_KEYS and V1_NET_KEYS that a version-1 config lacks, in place."""
-    for key, value in V1_CONFIG_KEYS.items():
-        _set_absent(config, key, value)
-    for name, args in V1_NET_KEYS.items():
-        net = node(config, f"planner.{name}.net")
-        if isinstance(net, dict) and net:
-            for arg, value in args.items():
-                net.setdefault(arg, value)
-            for arg, key in V1_NET_FROM_DATA.get(name, {}).items():
-                net.setdefault(arg, node(config, key) if node(config, key) is not None else True)
 
 
 def _v1_row(row: dict, config: dict, planners: dict, experiment: str) -> dict:
@@ -399,29 +354,19 @@ def migrate(record: dict, config: dict) -> dict:
     ``config`` (its run's, from the record or its .hydra/config.yaml) as its "config": the one
     place that knows older records.
 
-    A record without a "schema" (version 1) gains the config keys added since, with the value
-    its run ran at (V1_CONFIG_KEYS, V1_NET_KEYS); display names for its planners (V1_DISPLAY:
+    The config keys a record's config lacks come from :mod:`hjvin.core.compat`, with the value
+    its run ran at: a record without a "schema" (version 1) gains those added since
+    (:func:`~hjvin.core.compat.fill_v1`); display names for its planners (V1_DISPLAY:
     none recorded, or a source recorded under its key); and in every row the grid size, K and
     slip of its run where the row has none, and what produced it (PROVENANCE, as the writer
-    fills it). A record of any version whose config has a data node gains the DATA_KEYS_ADDED
-    it lacks (a model node, MODEL_KEYS_ADDED; a VIN-family net, NET_KEYS_ADDED); a current
-    record is otherwise returned as it is."""
+    fills it). A record of any version gains the keys added since version 2
+    (:func:`~hjvin.core.compat.fill_added`); a current record is otherwise returned as it is."""
     record = {**record, "config": copy.deepcopy(config)}
-    if isinstance(record["config"].get("data"), dict):
-        for key, value in DATA_KEYS_ADDED.items():
-            _set_absent(record["config"], key, value)
-    if isinstance(record["config"].get("model"), dict):
-        for key, value in MODEL_KEYS_ADDED.items():
-            _set_absent(record["config"], key, value)
-    for spec in (record["config"].get("planner") or {}).values():
-        net = spec.get("net") if isinstance(spec, dict) else None
-        if isinstance(net, dict) and str(net.get("_target_", "")).startswith(VIN_FAMILY):
-            for arg, value in NET_KEYS_ADDED.items():
-                net.setdefault(arg, value)
+    fill_added(record["config"])
     if record.get("schema", 1) >= RECORD_SCHEMA:
         return record
     config = record["config"]
-    _v1_config(config)
+    fill_v1(config)
     planners = {name: shown if shown and shown != name else V1_DISPLAY.get(name, name)
                 for name, shown in (record.get("planners") or {}).items()}
     planners = planners or {"vin": "VIN", "hjvin": "HJ-VIN", EXPERT: "Expert"}

@@ -12,19 +12,13 @@ import json
 import re
 from collections.abc import Iterable, Mapping
 
+from hjvin.core.compat import HASH_ADDED, at_old_value
 from hjvin.metrics.schema import REFERENCES
 
 DEFAULT_WORLD = "obstacles"  # conf/world/obstacles.yaml sets no key: data.world absent is this
 # keys of the ``data`` node that change where the maps are kept or how they are batched, not
 # which maps are drawn
 NOT_DATA = ("dir", "batch_size", "max_draws_factor")
-# keys of the ``data`` node added after runs were recorded, and the value those runs ran at: left
-# out of the hash at that value, so a run that sets it and one from before the key hash alike
-# (data.expert_slip only matters with a slip-aware data.expert)
-DATA_ADDED = {"expert": "dijkstra", "moves": "moore"}
-DATA_ADDED_WITH = {"expert_slip": "expert"}
-
-
 def node(config: Mapping, key: str):
     """``config``'s value at dot-key ``key``, None where a part is missing."""
     value = config
@@ -103,11 +97,8 @@ def data_hash(config: Mapping, grid_size=None) -> str | None:
     data = node(config, "data")
     if not isinstance(data, Mapping):
         return None
-    keyed = {k: v for k, v in data.items() if k not in NOT_DATA}
-    for key, before in DATA_ADDED.items():
-        if keyed.get(key, before) == before:
-            keyed.pop(key, None)
-            keyed = {k: v for k, v in keyed.items() if DATA_ADDED_WITH.get(k) != key}
+    # a key added after rows were hashed, at the value runs from before it ran at, is left out
+    keyed = at_old_value({k: v for k, v in data.items() if k not in NOT_DATA}, HASH_ADDED)
     keyed["world"] = world_of(config)
     if (entry := plan_entry(config, grid_size)) is not None:
         keyed["plan_size"] = entry

@@ -17,6 +17,7 @@ from hydra.types import RunMode
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin.core.atomic import write_json_atomic
+from hjvin.core.compat import locked_before
 from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
 from hjvin.core.lock import alive, process_start
@@ -88,17 +89,6 @@ NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "da
                      "trainer.vi_threads",
                      "trainer.enable_progress_bar", "trainer.log_every_n_steps", "logger",
                      "callbacks", "stage2.reuse_vin", "stage2.vin_cache")
-# training keys a folder locked before they were config keys ran at (JSON text, as locked): the
-# Trainer was built in code with these until the trainer node named its class, and the Dijkstra
-# expert labelled every split until data.expert named it
-LOCKED_BEFORE = {"model.fc_init": '"random"', "planner.vin.net.fc_init": '"random"',
-                 "data.expert": '"dijkstra"', "data.expert_slip": "0.0",
-                 "trainer._target_": '"lightning.pytorch.Trainer"',
-                 "trainer.enable_model_summary": "false", "trainer.num_sanity_val_steps": "0",
-                 # the public VIN's 3x3 h and the 8 moves, before model.h_kernel and data.moves
-                 "model.h_kernel": "3", "data.moves": '"moore"',
-                 **{f"planner.{name}.net.h_kernel": "3"
-                    for name in ("vin", "hjvin", "hjvin_obs", "hjvin_lit", "rhjvin", "ehjvin")}}
 RUN_CONFIG = "run_config.json"
 # the content of the checkpoint a stage-2-only run starts from (stage2.vin_checkpoint), locked
 # beside the config: the path alone would let another file under that name through
@@ -142,7 +132,7 @@ def check_run_folder(cfg: DictConfig, out: Path, write: bool = True) -> bool:
         assert isinstance(before, dict)
     except (OSError, ValueError, AssertionError):
         raise FolderRefused(f"{lock}: unreadable; {fresh}") from None
-    old = {k: v for k, v in LOCKED_BEFORE.items() if k in now_cfg}  # a key this run has
+    old = locked_before(now_cfg)  # what a lock from before a key this run has ran at
     before = {**old, **{k: v for k, v in before.items() if not has_prefix(k, NOT_TRAINING_KEYS)}}
     if SOURCE_SHA256 not in before:  # locked before the source's content was: unknown
         now_cfg.pop(SOURCE_SHA256, None)
