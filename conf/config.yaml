@@ -1,4 +1,4 @@
-# The one config tree of hjvin: `python -m hjvin.train`, `python -m hjvin.data` and
+# The one config tree of hjvin: `python -m hjvin.train`, `python -m hjvin.draw` and
 # `python -m hjvin.evaluate` all compose it. Experiments (conf/experiment/) override it.
 defaults:
   - data: default
@@ -19,7 +19,7 @@ name: default     # the run's name; part of its output folder
 paths:
   output_dir: outputs
 
-export:           # python -m hjvin.data export.split=test export.path=FILE.npz
+export:           # python -m hjvin.draw export.split=test export.path=FILE.npz
   split: test
   path: null
   with_train: false # also write the training split (arr_0..3), as the public files hold both halves

@@ -26,7 +26,7 @@ def test_help_prints_usage(module, monkeypatch, capsys):
 
 @pytest.mark.parametrize("module, says", [("hjvin.train", "Train the run's planners"),
                                           ("hjvin.evaluate", "Evaluate a training run's"),
-                                          ("hjvin.data", "Draw the splits")])
+                                          ("hjvin.draw", "Draw the splits")])
 def test_the_hydra_entry_points_say_what_they_do(module, says, monkeypatch, capsys):
     """--help: what the command does, two examples, where the keys are; not Hydra's template."""
     monkeypatch.setattr(sys, "argv", [module, "--help"])

@@ -1,4 +1,4 @@
-"""`python -m hjvin.data` end to end, in a subprocess: statistics, export, one-line errors."""
+"""`python -m hjvin.draw` end to end, in a subprocess: statistics, export, one-line errors."""
 
 from __future__ import annotations
 
@@ -18,9 +18,17 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def run_data(*overrides):
     return subprocess.run(
-        [sys.executable, "-m", "hjvin.data", *overrides],
+        [sys.executable, "-m", "hjvin.draw", *overrides],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )
+
+
+def test_the_old_name_still_runs_and_says_it_is_deprecated():
+    """`python -m hjvin.data`, the name before hjvin.draw, runs the same command for one release."""
+    out = subprocess.run([sys.executable, "-m", "hjvin.data", "--help"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "deprecated: use python -m hjvin.draw" in out.stderr and "Draw the splits" in out.stdout
 
 
 def test_builds_prints_stats_and_exports(tmp_path):

@@ -113,8 +113,8 @@ def test_old_config_without_the_key_trains_on_paths(tmp_path):
 
 
 def test_data_cli_counts_the_labels_training_uses(tmp_path, capsys):
-    """`python -m hjvin.data data.train_labels=all_cells` shows the pairs training reads."""
-    from hjvin.data import cli
+    """`python -m hjvin.draw data.train_labels=all_cells` shows the pairs training reads."""
+    from hjvin import draw as cli
 
     cfg = make_cfg(tmp_path, "data.grid_size=8", "data.max_obstacles=6", "data.train_labels=all_cells",
                    "+data.splits=[train,val]")

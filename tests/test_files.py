@@ -15,9 +15,9 @@ from hjvin.config import one_line_errors
 from hjvin.core.atomic import write_text_atomic
 from hjvin.core.errors import ConfigError
 from hjvin.data import cache
-from hjvin.data.cli import run
 from hjvin.data.splits import SPLITS, DataParams
 from hjvin.data.vin_format import export_vin
+from hjvin.draw import run
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = DataParams(grid_size=8, n_train=4, n_val=2, n_test=2, n_detour=2, paths_per_domain=2,
@@ -29,7 +29,7 @@ CLI_TINY = ["data.grid_size=8", "data.n_train=4", "data.n_val=2", "data.n_test=2
 
 def run_data(tmp_path, *overrides):
     return subprocess.run(
-        [sys.executable, "-m", "hjvin.data", *CLI_TINY, f"hydra.run.dir={tmp_path / 'run'}",
+        [sys.executable, "-m", "hjvin.draw", *CLI_TINY, f"hydra.run.dir={tmp_path / 'run'}",
          *overrides],
         cwd=ROOT, capture_output=True, text=True, timeout=120,
     )

@@ -22,9 +22,9 @@ FLOORS = {
     "config": 4, "reporting": 4,              # config checks; run records, reading them
     "imitation": 5,                           # LightningModule, DataModule, transfer
     "train": 6, "evaluate": 6, "tables": 6, "figures": 6, "stage2_probe": 6, "bench": 6,
-    "route": 6, "pretrained": 6,
+    "route": 6, "pretrained": 6, "draw": 6,
 }
-ENTRY_POINTS = ("train", "evaluate", "tables", "figures", "stage2_probe", "bench", "data.cli",
+ENTRY_POINTS = ("train", "evaluate", "tables", "figures", "stage2_probe", "bench", "draw",
                 "route", "pretrained")
 LOW_LEVEL = ("core", "worlds", "data", "planners", "metrics")
 CONFIG_AWARE = ("planners.registry",)  # builds a planner from its config node (hydra's instantiate)
@@ -43,10 +43,7 @@ def modules() -> dict[str, Path]:
 
 
 def room(module: str) -> str:
-    """The room of a module: ``data.cli`` (the ``python -m hjvin.data`` entry point) and
-    ``data.__main__`` are entry points of their own; otherwise the first name."""
-    if module in ("data.cli", "data.__main__"):
-        return "train"  # an entry point: the top floor
+    """The room of a module: its first name (``metrics`` for ``metrics.rollout``)."""
     return module.split(".")[0]
 
 
@@ -118,8 +115,6 @@ def test_no_two_module_names_differ_by_a_suffix():
 
 def entry_point(module: str) -> str | None:
     """The entry point a module belongs to (``bench`` for ``bench.step_vi``), or None."""
-    if module in ("data.cli", "data.__main__"):
-        return "data.cli"
     return module.split(".")[0] if module.split(".")[0] in ENTRY_POINTS else None
 
 

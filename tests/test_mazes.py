@@ -18,9 +18,9 @@ from reference import optimal_sets as reference_sets
 from test_train import run_in
 
 import hjvin.config  # noqa: F401  registers the resolvers the conf tree uses
+from hjvin import draw as data_cli
 from hjvin.config import ConfigError, data_params
 from hjvin.data import cache
-from hjvin.data import cli as data_cli
 from hjvin.data.splits import SPLITS, DataParams, generate_split
 from hjvin.data.vin_format import import_vin
 from hjvin.worlds.gridworld import World
@@ -148,7 +148,7 @@ def test_vin_export_of_a_maze_split_round_trips(maze_splits, capsys):
     path = out / "maze-vin.npz"
     cfg = make_cfg(*MAZE15, f"data.dir={out / 'data'}", f"export.path={path}", "export.split=test",
                    "export.with_train=true", "+data.splits=[test]")
-    data_cli.run(cfg)  # `python -m hjvin.data world=maze export.path=...`, from the cache
+    data_cli.run(cfg)  # `python -m hjvin.draw world=maze export.path=...`, from the cache
     assert "obstacle density" in capsys.readouterr().out
     for part, want in (("train", splits["train"]), ("test", splits["test"])):
         got = import_vin(path, World(corner_cutting=False), part)

@@ -30,7 +30,7 @@ BENCHES: dict[str, Callable[[argparse.Namespace], None]] = {}
 
 # the issues' targets for the training split (5000 domains): at the default parameters (16x16;
 # MB: numpy peak or RSS growth) and at 64x64 (MB: RSS growth, the peak RSS that
-# `python -m hjvin.data` adds to its 40 MB of imports; this process's torch adds ~400 MB more)
+# `python -m hjvin.draw` adds to its 40 MB of imports; this process's torch adds ~400 MB more)
 DATA_TARGETS = {("train", 16): (3.0, 300.0), ("train", 64): (60.0, 1000.0)}  # (seconds, MB)
 
 

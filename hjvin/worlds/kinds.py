@@ -19,7 +19,7 @@ import numpy as np
 from hjvin.worlds.gridworld import World
 
 # draw(n, size, params, rng) -> (obstacles N x H x W bool, goals N x 2): ``params`` is the
-# split's parameters (hjvin.data's DataParams, read by attribute: this floor never imports it)
+# split's parameters (hjvin.draw's DataParams, read by attribute: this floor never imports it)
 Draw = Callable[[int, int, object, np.random.Generator], tuple[np.ndarray, np.ndarray]]
 
 

@@ -1,4 +1,4 @@
-"""`python -m hjvin.data`: build (or load from the cache) the configured splits, print their
+"""`python -m hjvin.draw`: build (or load from the cache) the configured splits, print their
 statistics, and with ``export.path=FILE.npz`` write one split in the public VIN's format.
 
 Which splits: ``+data.splits=[train,test]`` (default: all four). Which one to export:
@@ -127,18 +127,22 @@ def main(cfg: DictConfig) -> None:
 
 
 
-HELP = """usage: python -m hjvin.data [KEY=VALUE ...]   (hjvin-data)
+HELP = """usage: python -m hjvin.draw [KEY=VALUE ...]   (hjvin-data)
 
 Draw the splits a config asks for (train, val, test, detour) into the data cache, print their
 statistics, and export one to the VIN format (export.path=FILE.npz).
 
 examples:
-  python -m hjvin.data +experiment=case2                      # build and cache the splits
-  python -m hjvin.data export.split=test export.path=test.npz  # the test split as a VIN file"""
+  python -m hjvin.draw +experiment=case2                      # build and cache the splits
+  python -m hjvin.draw export.split=test export.path=test.npz  # the test split as a VIN file"""
 
 
 def cli() -> None:
-    """The command line (``python -m hjvin.data``, ``hjvin-data``)."""
+    """The command line (``python -m hjvin.draw``, ``hjvin-data``)."""
     answer_help(sys.argv[1:], HELP)
     check_argv(sys.argv[1:])
     main()
+
+
+if __name__ == "__main__":
+    cli()
