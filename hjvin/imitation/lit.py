@@ -28,7 +28,6 @@ from hjvin.metrics.schema import HEADLINE
 from hjvin.planners.contracts import NO_FILTER, Diagnosed, PlannerNet, Scheduled, own_filter
 from hjvin.planners.registry import build_net
 from hjvin.planners.shield import margin_errors
-from hjvin.worlds.gridworld import N_ACTIONS
 
 log = logging.getLogger(__name__)
 # A train loss this many times its first value (or a uniform guess's, ln 8, if that is larger)
@@ -120,7 +119,7 @@ class PlannerModule(L.LightningModule):
         loss = F.cross_entropy(logits, batch.actions)
         if stage == "train" and self.first_loss is None:
             self.first_loss = loss.item()
-        bound = BLOW_UP * max(math.log(N_ACTIONS), self.first_loss or 0.0)
+        bound = BLOW_UP * max(math.log(logits.shape[1]), self.first_loss or 0.0)  # log A: chance
         if not torch.isfinite(loss) or (stage == "train" and loss.item() > bound):
             what = (f"is {loss.item()}" if not torch.isfinite(loss) else
                     f"blew up to {loss.item():.3g} (over {BLOW_UP:.0f}x its first value)")

@@ -11,7 +11,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from hjvin.planners.registry import register_net
-from hjvin.worlds.gridworld import N_ACTIONS
+from hjvin.worlds.gridworld import World
 
 
 def lstm_weight(cell: nn.LSTMCell) -> torch.Tensor:
@@ -100,7 +100,7 @@ class GPPN(nn.Module):
         self.conv = nn.Conv2d(l_h, 1, kernel, padding=(kernel - 1) // 2)
         self.lstm = nn.LSTMCell(1, l_h)
         # no bias, as in the authors' code: which move is best is a matter of the map
-        self.policy = nn.Conv2d(l_h, N_ACTIONS, 1, bias=False)
+        self.policy = nn.Conv2d(l_h, World().n_actions, 1, bias=False)  # the world's A logits
 
     def hidden(self, images: torch.Tensor) -> torch.Tensor:
         """images ``B x 2 x H x W`` -> the last LSTM state h ``B x l_h x H x W``."""
