@@ -162,9 +162,8 @@ def plan(planner: LoadedPlanner, obstacles: np.ndarray, start, goal, k: int | No
     of kind ``filter`` (an HJ-VIN's: margin, safety, robust, risk)."""
     import torch
 
-    from hjvin.metrics.protocol import planning_with
     from hjvin.metrics.rollout import filtered_argmax, rollout
-    from hjvin.planners.contracts import SafetyValued
+    from hjvin.planners.contracts import SafetyValued, at_k
     from hjvin.worlds.experts import expert_policy, goal_distances, optimal_actions
     from hjvin.worlds.gridworld import DELTAS, World, network_input
 
@@ -177,8 +176,8 @@ def plan(planner: LoadedPlanner, obstacles: np.ndarray, start, goal, k: int | No
         raise ConfigError(f"--filter={filter}: {planner.display} has no safety value to filter "
                           "with (an HJ-VIN has)")
     x = torch.as_tensor(network_input(maps, goals))
-    net = planner.net
-    with torch.no_grad(), planning_with({planner.name: net}, k):
+    net = at_k(planner.net, k, planner.name)
+    with torch.no_grad():
         if filter is None:
             policy, marks = net.policy_logits(x).argmax(1).numpy(), None
         else:

@@ -14,9 +14,11 @@ from hjvin.planners.contracts import (
     PlannerNet,
     SafetyValued,
     Scheduled,
+    at_k,
     own_filter,
     planning_k,
 )
+from hjvin.core.errors import ConfigError
 from hjvin.planners.gppn import GPPN
 from hjvin.planners.networks import HJVIN, VIN
 from hjvin.planners.registry import register_net, registered_nets
@@ -76,3 +78,25 @@ def test_distinct_moves_counts_the_moves_a_planner_has_learned():
         net.vi.w[1] = net.vi.w[0]  # move 1's channel weighs move 0's neighbour
     assert net.distinct_moves() == (8, 7)
     assert "moves/channels" in HJVIN(k=3, l_h=4).diagnostics()
+
+
+def test_a_planner_at_another_k_shares_its_weights_and_leaves_it_as_it_was():
+    """at_k: the same weights planning K steps; the net itself keeps its K, and K steps of the
+    copy equal a net built at that K with those weights (an independent computation)."""
+    images = torch.zeros(1, 2, 7, 7)
+    images[0, 1, 3, 3] = 1.0
+    images[0, 0, 1, 2:5] = 1.0
+    for name, net in instances().items():
+        torch.manual_seed(0)
+        for p in net.parameters():
+            nn.init.normal_(p, std=0.3)
+        five = at_k(net, 5, name)
+        assert net.k == 3 and five.k == 5 and at_k(net, None) is net
+        assert all(a is b for a, b in zip(five.parameters(), net.parameters()))
+        built = type(net)(k=5, l_h=4)
+        built.load_state_dict(net.state_dict())
+        assert torch.equal(five.policy_logits(images), built.policy_logits(images)), name
+        if name != "HJVIN":  # (its safety value can settle within 3 steps on a 7x7 map)
+            assert not torch.equal(net.policy_logits(images), five.policy_logits(images)), name
+    with pytest.raises(ConfigError, match="k=5: planner 'table' has no K"):
+        at_k(nn.Linear(2, 2), 5, "table")

@@ -6,8 +6,7 @@ The one home of the metric schema and of the evaluation splits. Hydra-free: trai
 
 from __future__ import annotations
 
-from collections.abc import Iterable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Iterable, Mapping, Sequence
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -39,7 +38,7 @@ from hjvin.metrics.schema import (
     STANDARD_ERRORS,
     UNTRAINED_SUFFIX,
 )
-from hjvin.planners.contracts import NO_FILTER, SafetyValued, own_filter, planning_k
+from hjvin.planners.contracts import NO_FILTER, SafetyValued, at_k, own_filter, planning_k
 from hjvin.planners.shield import RISK, SHIELDS, margin_errors
 from hjvin.worlds.experts import (
     expert_cells,
@@ -220,30 +219,6 @@ def expert_table(data: GridData) -> np.ndarray:
     return np.maximum(expert_policy(optimal_actions(dist, allowed)), 0)
 
 
-@contextmanager
-def planning_with(nets: Mapping[str, torch.nn.Module], k: int | None) -> Iterator[None]:
-    """Plan with ``k`` steps inside the block (None: each net's own K), then restore each K.
-
-    K is a property of planning, not of the weights: the VIN family's layers are convolutions
-    (docs/method.md#vin), so a planner trained at one grid size and K runs at any other. A net
-    without a K cannot be told one: ConfigError."""
-    if k is None:
-        yield
-        return
-    before = {}
-    for name, net in nets.items():
-        if planning_k(net) is None:
-            raise ConfigError(f"k={k}: planner {name!r} has no K to plan with")
-        before[name] = net.k
-    try:
-        for net in nets.values():
-            net.k = k
-        yield
-    finally:
-        for name, net in nets.items():
-            net.k = before[name]
-
-
 def shield_guard(nets: Mapping[str, torch.nn.Module], shield: str | None,
            shield_from: str | None) -> torch.nn.Module | None:
     """The planner whose safety value filters under ``eval.shield`` (None: no filter)."""
@@ -267,7 +242,8 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                       slips: Sequence[float] = (), shield: str | None = None,
                       shield_from: str | None = None) -> list[dict]:
     """Result rows ``{"model", "split", "grid_size", "k", *metrics}``: the expert, then each net,
-    on each split. ``k``: plan with this K instead of each net's own (see :func:`planning_with`).
+    on each split. ``k``: plan with this K instead of each net's own (:func:`at_k`; the nets
+    themselves are not changed).
     ``slip``, ``slip_samples``: slipping rollouts under the world's slip (``eval.slip``, not the
     slip a planner assumes, ``model.backup_slip``; see :func:`evaluate_policy`), each policy's
     drawn from :func:`slip_rng` of ``seed`` and the split; ``slips``: the same policy tables
@@ -283,57 +259,57 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
     (:data:`SHIELD_SUFFIX`), with the filter's intervention rate and its safety value's
     classification errors. A planner with a filter of its own (HJ-VIN's ``shield``) is always
     rolled out under it, with its interventions. Planners with a margin add its errors."""
+    nets = {name: at_k(net, k, name) for name, net in nets.items()}
     guard = shield_guard(nets, shield, shield_from)
     rows = []
-    with planning_with(nets, k):
-        ks = {name: planning_k(net) for name, net in nets.items()}
-        common = set(ks.values())
-        ks[EXPERT] = ks[ORACLE] = ks[LIMIT] = common.pop() if len(common) == 1 else None
-        for split, data in datasets.items():
-            expert = expert_table(data)
-            planned, marks, errors = {}, {}, {}
+    ks = {name: planning_k(net) for name, net in nets.items()}
+    common = set(ks.values())
+    ks[EXPERT] = ks[ORACLE] = ks[LIMIT] = common.pop() if len(common) == 1 else None
+    for split, data in datasets.items():
+        expert = expert_table(data)
+        planned, marks, errors = {}, {}, {}
+        for n, net in nets.items():
+            own = own_filter(net)
+            if own != NO_FILTER:  # the risk filter's moves read the world's slip
+                planned[n], marks[n], _ = shielded_policy(net, data, net, own, world_slip=slip)
+            else:
+                planned[n] = greedy_policy(net, data)
+            margin = margin_table(net, data)
+            if margin is not None:
+                errors[n] = margin_errors(margin, data.obstacles, data.goals)
+        if guard is not None:
             for n, net in nets.items():
-                own = own_filter(net)
-                if own != NO_FILTER:  # the risk filter's moves read the world's slip
-                    planned[n], marks[n], _ = shielded_policy(net, data, net, own, world_slip=slip)
-                else:
-                    planned[n] = greedy_policy(net, data)
-                margin = margin_table(net, data)
-                if margin is not None:
-                    errors[n] = margin_errors(margin, data.obstacles, data.goals)
-            if guard is not None:
+                name = n + SHIELD_SUFFIX
+                planned[name], marks[name], value = shielded_policy(net, data, guard, shield,
+                                                                    world_slip=slip)
+                errors[name] = margin_errors(value, data.obstacles, data.goals)
+        size = int(data.obstacles.shape[-1])
+        for p in (slip, *slips):
+            if guard is not None and shield == RISK and p != slip:  # its moves read p
                 for n, net in nets.items():
                     name = n + SHIELD_SUFFIX
-                    planned[name], marks[name], value = shielded_policy(net, data, guard, shield,
-                                                                        world_slip=slip)
-                    errors[name] = margin_errors(value, data.obstacles, data.goals)
-            size = int(data.obstacles.shape[-1])
-            for p in (slip, *slips):
-                if guard is not None and shield == RISK and p != slip:  # its moves read p
-                    for n, net in nets.items():
-                        name = n + SHIELD_SUFFIX
-                        planned[name], marks[name], _ = shielded_policy(net, data, guard, shield,
-                                                                        world_slip=p)
-                for n, net in nets.items():  # an HJ-VIN's own risk filter, likewise
-                    if p != slip and own_filter(net) == RISK:
-                        planned[n], marks[n], _ = shielded_policy(net, data, net, RISK, world_slip=p)
-                tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
-                          **planned}
-                cells = every_cell(data) if p == 0 else None
-                for name, policy in tables.items():
-                    k_of = ks.get(name, ks.get(name.removesuffix(SHIELD_SUFFIX)))
-                    row = {"model": name, "split": split, "grid_size": size, "k": k_of,
-                           **evaluate_policy(policy, data, horizon_factor, p, slip_samples,
-                                             slip_rng(seed, split), marks.get(name)),
-                           **errors.get(name, {})}
-                    if cells is not None:
-                        row |= every_cell_metrics(policy, cells, horizon_factor)
-                    if name == ORACLE:
-                        row["robust_start_fraction"] = float(start_inside(data, p).mean())
-                    rows.append(row)
-                    if name == ORACLE:  # the ceiling of every success row, computed exactly
-                        rows.append({"model": LIMIT, "split": split, "grid_size": size,
-                                     "k": ks[LIMIT], **max_reach_row(data, horizon_factor, p)})
+                    planned[name], marks[name], _ = shielded_policy(net, data, guard, shield,
+                                                                    world_slip=p)
+            for n, net in nets.items():  # an HJ-VIN's own risk filter, likewise
+                if p != slip and own_filter(net) == RISK:
+                    planned[n], marks[n], _ = shielded_policy(net, data, net, RISK, world_slip=p)
+            tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
+                      **planned}
+            cells = every_cell(data) if p == 0 else None
+            for name, policy in tables.items():
+                k_of = ks.get(name, ks.get(name.removesuffix(SHIELD_SUFFIX)))
+                row = {"model": name, "split": split, "grid_size": size, "k": k_of,
+                       **evaluate_policy(policy, data, horizon_factor, p, slip_samples,
+                                         slip_rng(seed, split), marks.get(name)),
+                       **errors.get(name, {})}
+                if cells is not None:
+                    row |= every_cell_metrics(policy, cells, horizon_factor)
+                if name == ORACLE:
+                    row["robust_start_fraction"] = float(start_inside(data, p).mean())
+                rows.append(row)
+                if name == ORACLE:  # the ceiling of every success row, computed exactly
+                    rows.append({"model": LIMIT, "split": split, "grid_size": size,
+                                 "k": ks[LIMIT], **max_reach_row(data, horizon_factor, p)})
     return rows
 
 

@@ -17,10 +17,12 @@ registered net is a PlannerNet and has what it declares.
 
 from __future__ import annotations
 
+import copy
 from typing import Protocol, runtime_checkable
 
 import torch
 
+from hjvin.core.errors import ConfigError
 from hjvin.planners.shield import NO_SHIELD as NO_FILTER  # a planner's own filter when it has none
 
 
@@ -90,6 +92,22 @@ def planning_k(net: object) -> int | None:
     """The K a planner plans with, None for a policy that does not plan (a test's table)."""
     k = net.k if isinstance(net, PlannerNet) else None
     return k if isinstance(k, int) and not isinstance(k, bool) else None
+
+
+def at_k(net: torch.nn.Module, k: int | None, name: str = "planner") -> torch.nn.Module:
+    """The planner ``net`` planning with ``k`` steps (None: ``net`` itself): a shallow copy with
+    its own K that shares every weight. ``net`` is never changed.
+
+    K is a property of planning, not of the weights: the VIN family's layers are convolutions
+    (docs/method.md#vin), so a planner trained at one grid size and K runs at any other. A net
+    without a K cannot be told one: ConfigError, naming it."""
+    if k is None:
+        return net
+    if planning_k(net) is None:
+        raise ConfigError(f"k={k}: planner {name!r} has no K to plan with")
+    planned = copy.copy(net)  # the weights (parameters, submodules) are shared, not copied
+    planned.k = int(k)
+    return planned
 
 
 def missing_methods(cls: type) -> list[str]:
