@@ -8,6 +8,7 @@ import pytest
 import torch
 from torch import nn
 
+from hjvin.core.errors import ConfigError
 from hjvin.planners.contracts import (
     NO_FILTER,
     Diagnosed,
@@ -18,7 +19,6 @@ from hjvin.planners.contracts import (
     own_filter,
     planning_k,
 )
-from hjvin.core.errors import ConfigError
 from hjvin.planners.gppn import GPPN
 from hjvin.planners.networks import HJVIN, VIN
 from hjvin.planners.registry import register_net, registered_nets
@@ -92,7 +92,7 @@ def test_a_planner_at_another_k_shares_its_weights_and_leaves_it_as_it_was():
             nn.init.normal_(p, std=0.3)
         five = at_k(net, 5, name)
         assert net.k == 3 and five.k == 5 and at_k(net, None) is net
-        assert all(a is b for a, b in zip(five.parameters(), net.parameters()))
+        assert all(a is b for a, b in zip(five.parameters(), net.parameters(), strict=True))
         built = type(net)(k=5, l_h=4)
         built.load_state_dict(net.state_dict())
         assert torch.equal(five.policy_logits(images), built.policy_logits(images)), name

@@ -17,6 +17,7 @@ from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
 from hjvin import evaluate
+from hjvin.imitation import eval_setup
 
 ROOT = Path(__file__).resolve().parent.parent
 CONF = ROOT / "conf"
@@ -154,7 +155,7 @@ def test_every_unfinished_run_is_refused(run, tmp_path, capsys, status):
 
     copy = unfinished_copy(run[0], tmp_path, status)
     with pytest.raises(SystemExit) as stopped:  # what python -m hjvin.evaluate checks first
-        check_argv([f"eval.run={copy}"], then=evaluate.evaluated_run)
+        check_argv([f"eval.run={copy}"], then=eval_setup.evaluated_run)
     assert stopped.value.code == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1
@@ -205,7 +206,7 @@ def test_a_run_is_evaluated_on_its_own_data_cache_from_another_working_directory
     an evaluation started elsewhere reads ``proj/outputs/data``, not a new ``./outputs/data``."""
     from types import SimpleNamespace
 
-    from hjvin.evaluate import run_data_dir
+    from hjvin.imitation.eval_setup import run_data_dir
 
     folder = tmp_path / "proj" / "outputs" / "case1" / "2026-01-01_00-00-00_000000"
     folder.mkdir(parents=True)

@@ -218,7 +218,7 @@ def test_maze_configs_pass_the_checks():
 def test_a_denser_test_split_is_fresh_and_recorded(tmp_path):
     """``python -m hjvin.evaluate eval.checkpoint=PATH data.max_obstacles=80``: the test maps
     are drawn at that density (their own cache key) and the recorded config says so."""
-    from hjvin.evaluate import ran_config
+    from hjvin.imitation.eval_setup import ran_config
 
     small = ["data.n_train=4", "data.n_val=2", "data.n_test=40", "eval.checkpoint=x.ckpt"]
     base, dense = make_cfg(*small), make_cfg(*small, "data.max_obstacles=80")
