@@ -57,3 +57,41 @@ def test_the_epoch_of_an_interruption_comes_from_last_ckpt_when_workers_trained(
     assert epoch_after(last) == 25
     last.write_bytes(b"truncated")
     assert epoch_after(last) == 1
+
+
+@pytest.mark.slow
+def test_sigterm_to_the_launcher_stops_its_workers_and_is_recorded(tmp_path):
+    """A SIGTERM to the launcher of ddp_spawn workers (a scheduler's time limit, a ``kill``):
+    the workers stop at the end of the epoch they are in, the run is recorded as stopped by
+    SIGTERM with the resume command, it exits 143, and no worker is left behind. Before the
+    stop file, the launcher swallowed the signal and the workers trained on."""
+    import os
+    import signal
+    import time
+
+    run = tmp_path / "run"
+    cmd = [sys.executable, "-m", "hjvin.train", "+experiment=smoke", "trainer=ddp",
+           "trainer.max_epochs=40", "trainer.enable_progress_bar=false", "eval.splits=[test]",
+           f"data.dir={tmp_path}/data", f"hydra.run.dir={run}"]
+    job = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                           text=True, start_new_session=True)  # its own group, as a batch job
+    try:
+        deadline = time.monotonic() + 500
+        log = run / "train.log"
+        while not (log.is_file() and "VIN epoch 1/" in log.read_text()):
+            assert job.poll() is None and time.monotonic() < deadline, "no VIN epoch 1"
+            time.sleep(1)
+        job.send_signal(signal.SIGTERM)
+        _, err = job.communicate(timeout=300)
+    finally:
+        if job.poll() is None:
+            os.killpg(job.pid, signal.SIGKILL)
+    assert job.returncode == 143, err[-3000:]
+    record = json.loads((run / "metrics.json").read_text())
+    assert record["status"] == "interrupted" and record["interrupted"]["planner"] == "vin"
+    assert record["interrupted"]["epoch"] < 40
+    assert "hydra.run.dir=" in record["resume"]
+    assert not (run / "vin" / "stop").exists()
+    time.sleep(2)
+    with pytest.raises(ProcessLookupError):  # the workers are gone with their launcher
+        os.killpg(job.pid, 0)

@@ -200,6 +200,22 @@ class PendingInterrupt(L.Callback):
     on_train_batch_end = on_validation_batch_end = on_train_epoch_end = check
 
 
+class StopWhenAsked(L.Callback):
+    """Stop training at the end of the epoch after the file ``path`` appears: how a SIGTERM to
+    the launcher of spawned ddp workers reaches them (their own SIGTERM handling, Lightning's,
+    deadlocks two workers; their SIGINT may be ignored, as in a job started in the background).
+    Every worker asks at the same point and they agree (``reduce_boolean_decision``), so that
+    all stop after the same epoch."""
+
+    def __init__(self, path: Path):
+        self.path = Path(path)
+
+    def on_train_epoch_end(self, trainer, pl_module) -> None:
+        asked = trainer.strategy.reduce_boolean_decision(self.path.exists(), all=False)
+        if asked:
+            trainer.should_stop = True
+
+
 def stage_trainer(cfg: DictConfig, out: Path, planner: str, max_epochs: int,
                   extra: Sequence[L.Callback] = ()) -> tuple[L.Trainer, ModelCheckpoint | None]:
     """The Trainer of ``planner`` in the run folder ``out``: the ``trainer`` node with the

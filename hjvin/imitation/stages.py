@@ -17,10 +17,12 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.imitation.batches import GridDataModule
-from hjvin.imitation.fitting import PendingInterrupt, stage_trainer, trainer_error
+from hjvin.imitation.fitting import PendingInterrupt, StopWhenAsked, stage_trainer, trainer_error
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.planners.registry import PlannerSpec, build_transfer
 from hjvin.reporting.run_record import DONE, best_checkpoint, done_record, write_json_atomic
+
+STOP_FILE = "stop"  # in a planner's folder: asks spawned workers to stop (StopWhenAsked)
 
 
 class Interrupted(Exception):
@@ -35,18 +37,27 @@ class Interrupted(Exception):
 
 
 class Progress:
-    """Where a run is, for the record of an interrupted one, and the SIGTERM handler outside
-    Lightning's fit (inside it Lightning's own handler stops at the next safe point)."""
+    """Where a run is, for the record of an interrupted one, and the SIGTERM handler: outside
+    Lightning's fit it raises; inside, Lightning's own handler stops at the next safe point. Under
+    a spawning strategy (``trainer=ddp``: ddp_spawn) the epochs run in worker processes that a
+    ``kill`` of this one does not reach. The handler then writes ``stop_file``, which the
+    workers read at the end of each epoch (:class:`hjvin.imitation.fitting.StopWhenAsked`), and
+    the run is recorded as stopped by SIGTERM."""
 
     def __init__(self):
         self.planner: str | None = None
         self.epoch: int | None = None
         self.in_fit = False
         self.sigint = False  # a Ctrl-C arrived in fit (PendingInterrupt raises it again if lost)
+        self.sigterm = False  # a SIGTERM arrived in fit
+        self.stop_file: Path | None = None  # where fit runs in spawned workers (ddp_spawn)
 
     def on_sigterm(self, signum, frame) -> None:
         if not self.in_fit:
             raise Interrupted("SIGTERM")
+        self.sigterm = True
+        if self.stop_file is not None:
+            self.stop_file.touch()
 
     def on_sigint(self, signum, frame) -> None:
         self.sigint = True
@@ -104,15 +115,20 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
     module.lr_key = lr_key(spec)  # what a blow-up blames
+    stop_file = out / spec.name / STOP_FILE
+    stop_file.unlink(missing_ok=True)  # an earlier start's
     trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs,
-                                       [*callbacks, PendingInterrupt(progress)])
+                                       [*callbacks, PendingInterrupt(progress),
+                                        StopWhenAsked(stop_file)])
     last = out / spec.name / "checkpoints" / "last.ckpt"
     if last.exists():
         readable_checkpoint(last, spec.name)
     else:  # a planner that starts over: no best of an earlier start may stand for this one
         for stale in (out / spec.name / "checkpoints").glob("best*.ckpt"):
             stale.unlink()
-    progress.in_fit, progress.sigint = True, False
+    progress.in_fit, progress.sigint, progress.sigterm = True, False, False
+    spawned = trainer.strategy.launcher is not None and trainer.world_size > 1
+    progress.stop_file = stop_file if spawned else None
     previous = signal.getsignal(signal.SIGINT)
     if previous is not signal.SIG_IGN:  # a job started with SIGINT ignored keeps ignoring it
         signal.signal(signal.SIGINT, progress.on_sigint)
@@ -135,14 +151,17 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     except MisconfigurationException as err:  # e.g. limit_train_batches=0.001 of 2: no batch
         raise trainer_error(cfg, err) from None
     except SystemExit:  # Lightning turns Ctrl-C into sys.exit(1), and then ignores SIGINT
-        raise Interrupted("SIGINT") from None
+        raise Interrupted("SIGTERM" if progress.sigterm else "SIGINT") from None
     finally:
         sys.unraisablehook = shown
         signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
-        progress.in_fit = False
+        progress.in_fit, progress.stop_file = False, None
+        stop_file.unlink(missing_ok=True)
         progress.epoch = trainer.current_epoch + 1  # 1-based: the epoch it was in
         if trainer.world_size > 1:  # ddp's spawned workers trained, not this process's trainer
             progress.epoch = max(progress.epoch, epoch_after(last))
+    if progress.sigterm:  # the spawned workers stopped at a safe point, and fit returned
+        raise Interrupted("SIGTERM")
     if trainer.interrupted or progress.sigint:
         raise Interrupted("SIGINT")
     best = Path(best_ckpt.best_model_path or last) if best_ckpt is not None else last
