@@ -13,8 +13,8 @@ from hydra import compose, initialize_config_dir
 from test_slip import NAMES, SLIP_TABLE
 
 from hjvin.config import q_channels
+from hjvin.filters.moves import slip_support
 from hjvin.planners.networks import HJValueIteration
-from hjvin.planners.shield import slip_support
 from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import map_kind
 from hjvin.worlds.mazes import generate_mazes

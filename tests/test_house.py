@@ -17,16 +17,17 @@ PACKAGE = ROOT / "hjvin"
 # where named here, and any room on a lower floor: the architecture, read bottom to top.
 FLOORS = {
     "core": 1, "worlds": 1,                   # errors and atomic writes; rules, maps, experts
-    "data": 2, "planners": 2,                 # splits, cache, file format; VIN, HJ-VIN, GPPN
-    "metrics": 3,                             # rollouts, the metric schema, the exact oracles
-    "config": 4, "reporting": 4,              # config checks; run records, reading them
-    "imitation": 5,                           # LightningModule, DataModule, transfer
-    "train": 6, "evaluate": 6, "tables": 6, "figures": 6, "stage2_probe": 6, "bench": 6,
-    "route": 6, "pretrained": 6, "draw": 6,
+    "data": 2, "filters": 2,                  # splits, cache, file format; the safety filters
+    "planners": 3,                            # VIN, HJ-VIN, GPPN
+    "metrics": 4,                             # rollouts, the metric schema, the exact oracles
+    "config": 5, "reporting": 5,              # config checks; run records, reading them
+    "imitation": 6,                           # LightningModule, DataModule, transfer
+    "train": 7, "evaluate": 7, "tables": 7, "figures": 7, "stage2_probe": 7, "bench": 7,
+    "route": 7, "pretrained": 7, "draw": 7,
 }
 ENTRY_POINTS = ("train", "evaluate", "tables", "figures", "stage2_probe", "bench", "draw",
                 "route", "pretrained")
-LOW_LEVEL = ("core", "worlds", "data", "planners", "metrics")
+LOW_LEVEL = ("core", "worlds", "data", "filters", "planners", "metrics")
 CONFIG_AWARE = ("planners.registry",)  # builds a planner from its config node (hydra's instantiate)
 FORBIDDEN_LOW = ("hydra", "omegaconf", "hjvin.config", "lightning")
 MAX_FLOORS = 7

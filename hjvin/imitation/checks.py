@@ -9,13 +9,13 @@ from pathlib import Path
 from omegaconf import DictConfig
 
 from hjvin import config as C
+from hjvin.filters import FILTERS, NO_FILTER
 from hjvin.imitation.fitting import check_callbacks, check_logger, check_trainer
 from hjvin.imitation.scoring import eval_options
 from hjvin.imitation.transfer import SOURCES
 from hjvin.metrics.protocol import shield_guard
 from hjvin.planners.networks import HJ_BACKUPS, W_FORMS
 from hjvin.planners.registry import PlannerSpec, planner_specs
-from hjvin.planners.shield import NO_SHIELD, SHIELDS
 
 
 def validate(cfg: DictConfig) -> list[PlannerSpec]:
@@ -32,7 +32,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_choice(cfg, "model.margin", ("calibrated", "thesis"))
     C.check_choice(cfg, "model.zero_level", ("fixed", "learned"))
     C.check_choice(cfg, "model.backup", HJ_BACKUPS)
-    C.check_choice(cfg, "model.shield", (NO_SHIELD, *SHIELDS))
+    C.check_choice(cfg, "model.shield", (NO_FILTER, *FILTERS))
     C.check_float(cfg, "model.backup_slip", 0.0, 1.0)
     C.check_choice(cfg, "model.lam_schedule", ("fixed", "anneal"))
     C.check_float(cfg, "model.lam", 0.0, 1.0, lo_open=True)

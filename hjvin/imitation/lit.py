@@ -19,6 +19,7 @@ import torch.nn.functional as F
 from lightning.pytorch.callbacks import TQDMProgressBar
 from tqdm import tqdm
 
+from hjvin.filters.diagnostics import margin_errors
 from hjvin.imitation.batches import MapBatch
 from hjvin.imitation.highway import highway_loss, hop_distances
 from hjvin.imitation.loader import not_a_checkpoint, read_checkpoint
@@ -27,7 +28,6 @@ from hjvin.metrics.rollout import greedy_policy, margin_table
 from hjvin.metrics.schema import HEADLINE
 from hjvin.planners.contracts import NO_FILTER, Diagnosed, PlannerNet, Scheduled, own_filter
 from hjvin.planners.registry import build_net
-from hjvin.planners.shield import margin_errors
 
 log = logging.getLogger(__name__)
 # A train loss this many times its first value (or a uniform guess's, ln 8, if that is larger)
@@ -173,7 +173,7 @@ class PlannerModule(L.LightningModule):
                 self.log(f"monitor/{split}/{key}", m[key], sync_dist=True)
         diagnostics = self.net.diagnostics() if isinstance(self.net, Diagnosed) else {}  # lam, margin
         margin = margin_table(self.net, data["val"])
-        if margin is not None:  # how the margin classifies the true maps (hjvin/planners/shield.py)
+        if margin is not None:  # how the margin classifies the true maps (hjvin/filters/diagnostics.py)
             errors = margin_errors(margin, data["val"].obstacles, data["val"].goals)
             diagnostics |= {f"margin/{k.removeprefix('margin_')}": v for k, v in errors.items()}
         for key, value in diagnostics.items():

@@ -13,6 +13,8 @@ import numpy as np
 
 from hjvin.core.errors import ConfigError
 from hjvin.data.splits import SPLITS, GridData
+from hjvin.filters import FILTERS
+from hjvin.filters.diagnostics import margin_errors
 from hjvin.metrics.limit import max_reach_row
 from hjvin.metrics.opt_suc import gppn_rates
 from hjvin.metrics.oracle import oracle_policy, start_inside
@@ -39,7 +41,6 @@ from hjvin.metrics.schema import (
     UNTRAINED_SUFFIX,
 )
 from hjvin.planners.contracts import NO_FILTER, SafetyValued, at_k, own_filter, planning_k
-from hjvin.planners.shield import RISK, SHIELDS, margin_errors
 from hjvin.worlds.experts import (
     expert_cells,
     expert_policy,
@@ -85,12 +86,12 @@ def check_slips(eval_cfg: Mapping) -> tuple[float, ...]:
 
 
 def check_shield(eval_cfg: Mapping, names: Sequence[str] = ()) -> dict:
-    """``eval.shield`` (null, or a safety value of :data:`hjvin.planners.shield.SHIELDS`) and
+    """``eval.shield`` (null, or a filter of :data:`hjvin.filters.FILTERS`) and
     ``eval.shield_from`` (the planner whose safety value filters, default the first with one;
     checked against ``names`` where given), as keyword arguments of :func:`evaluate_planners`."""
     kind, source = eval_cfg.get("shield"), eval_cfg.get("shield_from")
-    if kind is not None and kind not in SHIELDS:
-        raise ConfigError(f"eval.shield={kind!r}: must be null or one of {', '.join(SHIELDS)}")
+    if kind is not None and kind not in FILTERS:
+        raise ConfigError(f"eval.shield={kind!r}: must be null or one of {', '.join(FILTERS)}")
     if source is not None and names and source not in names:
         raise ConfigError(f"eval.shield_from={source!r}: not a planner of this run "
                           f"({', '.join(names)})")
@@ -103,7 +104,8 @@ def shield_displays(planners: Mapping[str, str], rows: Iterable[Mapping],
     filter's rows say that they are a planner of their own: it plans least-risk moves on the
     safe map and is told the world's slip (privileged: not a measure of the network)."""
     out = dict(planners)
-    what = "risk filter (plans on the safe map, knows the slip)" if kind == RISK else "filter"
+    label = FILTERS[kind].privileged if kind in FILTERS else None
+    what = f"{kind} filter ({label})" if label else "filter"
     for row in rows:
         name = row["model"]
         if name.endswith(SHIELD_SUFFIX) and name not in out:
@@ -285,14 +287,15 @@ def evaluate_planners(nets: Mapping[str, torch.nn.Module], datasets: Mapping[str
                 errors[name] = margin_errors(value, data.obstacles, data.goals)
         size = int(data.obstacles.shape[-1])
         for p in (slip, *slips):
-            if guard is not None and shield == RISK and p != slip:  # its moves read p
+            if guard is not None and FILTERS[shield].reads_world_slip and p != slip:
                 for n, net in nets.items():
                     name = n + SHIELD_SUFFIX
                     planned[name], marks[name], _ = shielded_policy(net, data, guard, shield,
                                                                     world_slip=p)
-            for n, net in nets.items():  # an HJ-VIN's own risk filter, likewise
-                if p != slip and own_filter(net) == RISK:
-                    planned[n], marks[n], _ = shielded_policy(net, data, net, RISK, world_slip=p)
+            for n, net in nets.items():  # an HJ-VIN's own filter that reads p, likewise
+                own = own_filter(net)
+                if p != slip and own in FILTERS and FILTERS[own].reads_world_slip:
+                    planned[n], marks[n], _ = shielded_policy(net, data, net, own, world_slip=p)
             tables = {EXPERT: expert, **({ORACLE: oracle_policy(data, p)} if p > 0 else {}),
                       **planned}
             cells = every_cell(data) if p == 0 else None

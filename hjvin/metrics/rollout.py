@@ -245,7 +245,7 @@ def shielded_policy(net: torch.nn.Module, data: GridData, guard: torch.nn.Module
                     batch_maps: int = 256, world_slip: float | None = None,
                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``net``'s greedy policy under the safety filter of ``guard`` (an HJ-VIN; ``kind``: its
-    safety value, :data:`hjvin.planners.shield.SHIELDS`), judged by the split's corner rule:
+    filter, :data:`hjvin.filters.FILTERS`), judged by the split's corner rule:
     (the filtered argmax ``N x H x W``, the rollout marks ``N x H x W`` uint8, bit 0 where the
     filter changed the argmax and bit 1 where it allowed no move, and the filter's safety value
     ``N x H x W``). ``world_slip``: the slip the rollouts move under, which the ``risk`` filter
@@ -264,12 +264,12 @@ def filtered_argmax(net: torch.nn.Module, guard: torch.nn.Module, kind: str, x: 
     """On input images ``x``: ``net``'s move at every cell under ``guard``'s filter of ``kind``
     (``B x H x W``), its marks (bit 0: the filter changed the move; bit 1: it allowed none)
     and the filter's safety value (``B x H x W``)."""
-    from hjvin.planners.shield import shield_logits
+    from hjvin.filters.moves import mask_logits
 
     raw = _raw_logits(net, x)
-    value = guard.filter_value(x, kind, corner_cutting)
-    allowed = guard.filter_moves(value, kind, corner_cutting, world_slip, goal=x[:, 1] > 0)
-    masked, none = shield_logits(raw, allowed)
+    safety = guard.safety_filter(kind, corner_cutting)
+    value = safety.value(x)
+    masked, none = mask_logits(raw, safety.moves(value, x[:, 1] > 0, world_slip))
     chosen = masked.argmax(1)
     mark = (chosen != raw.argmax(1)).to(chosen.dtype) | (none.to(chosen.dtype) << 1)
     return chosen, mark, value[:, 0]

@@ -38,11 +38,11 @@ METRICS = (
     # as short as the shortest, and reaching the goal at all, over every free cell
     Metric("gppn_optimal", "%Opt (GPPN's way)", True),
     Metric("gppn_success", "%Suc (GPPN's way)", True),
-    # the safety filter (hjvin/planners/shield.py): the share of decisions along the rollouts where it
+    # the safety filter (hjvin/filters): the share of decisions along the rollouts where it
     # changed the planner's move, and where it allowed no move (the fallback kept the argmax)
     Metric("intervention_rate", "Filter interventions", True),
     Metric("fallback_rate", "Filter fallbacks", True),
-    # a safety value against the true map (:func:`hjvin.planners.shield.margin_errors`): an HJ-VIN row's
+    # a safety value against the true map (:func:`hjvin.filters.diagnostics.margin_errors`): an HJ-VIN row's
     # own margin l, a filtered row's filter value
     Metric("margin_false_safe", "Margin false-safe", True),
     Metric("margin_false_unsafe", "Margin false-unsafe", True),

@@ -9,7 +9,7 @@ never by probing attribute names:
 - :class:`Scheduled`: something changes with the training step (HJ-VIN's lambda annealing);
 - :class:`Diagnosed`: values worth logging each epoch (HJ-VIN's lambda and margin);
 - :class:`SafetyValued`: a safety value that filters can read, its margin and its own filter
-  (HJ-VIN). The filters are in :mod:`hjvin.planners.shield` (docs/method.md#the-safety-filter).
+  (HJ-VIN). The filters are in :mod:`hjvin.filters` (docs/method.md#the-safety-filter).
 
 The README's "Adding a planner" names these; tests/test_contracts.py checks that every
 registered net is a PlannerNet and has what it declares.
@@ -23,7 +23,7 @@ from typing import Protocol, runtime_checkable
 import torch
 
 from hjvin.core.errors import ConfigError
-from hjvin.planners.shield import NO_SHIELD as NO_FILTER  # a planner's own filter when it has none
+from hjvin.filters import NO_FILTER, Filter
 
 
 @runtime_checkable
@@ -60,10 +60,10 @@ class Diagnosed(Protocol):
 
 @runtime_checkable
 class SafetyValued(Protocol):
-    """A planner with a safety value: its margin l (``margins``), the safety value a filter of
-    each kind reads (``filter_value``), the moves that filter allows (``filter_moves``), and its
-    own filter ``shield`` (:data:`NO_FILTER` for none), which its ``policy_logits`` applies unless
-    told ``shield="none"``."""
+    """A planner with a safety value: its margin l (``margins``), the margin a filter reads
+    (``filter_margin``), a filter of each kind on it (``safety_filter``: a
+    :class:`hjvin.filters.Filter`), and its own filter ``shield`` (:data:`NO_FILTER` for none),
+    which its ``policy_logits`` applies unless told ``shield="none"``."""
 
     shield: str
 
@@ -73,12 +73,9 @@ class SafetyValued(Protocol):
 
     def margin_of(self, reward: torch.Tensor) -> torch.Tensor: ...
 
-    def filter_value(self, images: torch.Tensor, kind: str = "margin",
-                     corner_cutting: bool | None = None) -> torch.Tensor: ...
+    def filter_margin(self, images: torch.Tensor) -> torch.Tensor: ...
 
-    def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool,
-                     world_slip: float | None = None,
-                     goal: torch.Tensor | None = None) -> torch.Tensor: ...
+    def safety_filter(self, kind: str, corner_cutting: bool | None = None) -> Filter: ...
 
     def policy_logits(self, images: torch.Tensor, shield: str | None = None) -> torch.Tensor: ...
 

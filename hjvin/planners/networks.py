@@ -8,18 +8,9 @@ from __future__ import annotations
 import torch
 from torch import nn
 
+from hjvin.filters import NO_FILTER, Filter, filter_named
+from hjvin.filters.moves import ASSUMED_SLIP, mask_logits
 from hjvin.planners.registry import register_net
-from hjvin.planners.shield import (
-    ASSUMED_SLIP,
-    NO_SHIELD,
-    RISK,
-    ROBUST,
-    SHIELDS,
-    least_risk_moves,
-    safe_moves,
-    safety_value,
-    shield_logits,
-)
 from hjvin.planners.vi_loop import BACKUPS, available, fused_loop, reward_conv, taps
 from hjvin.worlds.gridworld import World
 
@@ -402,11 +393,11 @@ class HJVIN(Planner):
                  backup: str = "safety", failure_padding: bool = True, failure_gap: float = 1.0,
                  lam: float = 0.99, lam_schedule: str = "fixed", lam_start: float = 0.9,
                  lam_halving_steps: int = 2000, margin_reward: str = "full",
-                 backup_slip: float = ASSUMED_SLIP, shield: str = NO_SHIELD,
+                 backup_slip: float = ASSUMED_SLIP, shield: str = NO_FILTER,
                  corner_cutting: bool = True, w_form: str = "free", fc_init: str = "identity",
                  h_kernel: int = 3):
-        if shield not in (NO_SHIELD, *SHIELDS):
-            raise ValueError(f"model.shield={shield!r}: must be {NO_SHIELD}, {', '.join(SHIELDS)}")
+        if shield != NO_FILTER:
+            filter_named(shield, "model.shield")  # ValueError naming the choices
         if margin not in ("calibrated", "thesis"):
             raise ValueError(f"model.margin={margin!r}: must be calibrated or thesis")
         if zero_level not in ("fixed", "learned"):
@@ -511,66 +502,42 @@ class HJVIN(Planner):
         pad = l_margin.detach().amin(dim=(2, 3), keepdim=True).clamp(max=0.0) - self.failure_gap
         return {"l": l_margin, "g": goal_margin, "pad": pad}
 
-    # --- the safety filter (hjvin/planners/shield.py, docs/method.md#the-safety-filter) ---
+    # --- the safety filter (hjvin/filters, docs/method.md#the-safety-filter) ---
 
-    def filter_value(self, images: torch.Tensor, kind: str = "margin",
-                     corner_cutting: bool | None = None) -> torch.Tensor:
-        """The safety value S (``B x 1 x H x W``, >= 0 safe) a filter of ``kind`` reads: the
-        margin l of the map without its goal, or its discriminating kernel V_s (``safety``; against
-        the slip the planner assumes: ``robust``) under the world's corner rule (default: the
-        planner's own). Not differentiated: the filter decides which moves exist, the logits
-        stay learned."""
+    def filter_margin(self, images: torch.Tensor) -> torch.Tensor:
+        """The margin a filter reads (``B x 1 x H x W``, >= 0 safe): l of the map without its
+        goal (an obstacle next to the goal cannot inherit the goal's reward there)."""
+        return self.margin_of(self.reward(without_goal(images)))
+
+    def safety_filter(self, kind: str, corner_cutting: bool | None = None) -> Filter:
+        """The filter ``kind`` (:data:`hjvin.filters.FILTERS`) on this planner's margin, judged
+        by the corner rule ``corner_cutting`` (default: the planner's own), assuming the slip its
+        backup assumes."""
         cut = self.corner_cutting if corner_cutting is None else corner_cutting
-        if kind not in SHIELDS:
-            raise ValueError(f"shield={kind!r}: must be {', '.join(SHIELDS)}")
-        with torch.no_grad():
-            l_margin = self.margin_of(self.reward(without_goal(images)))
-            if kind in ("margin", RISK):
-                return l_margin
-            goal = images[:, 1] > 0  # the rollout ends there: no move need follow
-            return safety_value(l_margin, cut, robust=kind == ROBUST, terminal=goal,
-                                slip=self.vi.slip)
-
-    def filter_moves(self, value: torch.Tensor, kind: str, corner_cutting: bool,
-                     world_slip: float | None = None,
-                     goal: torch.Tensor | None = None) -> torch.Tensor:
-        """``B x A x H x W`` bool: the moves a filter of ``kind`` on safety value ``value`` allows
-        under the corner rule ``corner_cutting`` (``robust``: those whose every outcome under
-        the slip the planner assumes it allows; ``risk``: the progress moves towards ``goal``
-        (``B x H x W`` bool) of least risk under the world's slip ``world_slip``, default the
-        assumed one)."""
-        if kind == RISK:
-            if goal is None:
-                raise ValueError("the risk filter needs the goal")
-            return least_risk_moves(value, goal, corner_cutting,
-                                    self.vi.slip if world_slip is None else world_slip)
-        return safe_moves(value, corner_cutting, robust=kind == ROBUST, slip=self.vi.slip)
+        return filter_named(kind, "shield")(self.filter_margin, cut, self.vi.slip)
 
     def allowed_moves(self, images: torch.Tensor, kind: str | None = None,
                       corner_cutting: bool | None = None) -> torch.Tensor:
         """``B x A x H x W`` bool: the moves the filter of ``kind`` (default: the planner's own)
         allows at every cell, judged by the corner rule ``corner_cutting`` (default: its own)."""
-        cut = self.corner_cutting if corner_cutting is None else corner_cutting
-        kind = kind or self.shield
-        return self.filter_moves(self.filter_value(images, kind, cut), kind, cut,
-                                 goal=images[:, 1] > 0)
+        return self.safety_filter(kind or self.shield, corner_cutting).allowed(images)
 
     def forward(self, images: torch.Tensor, map_index: torch.Tensor, rows: torch.Tensor,
                 cols: torch.Tensor, labels: torch.Tensor | None = None) -> torch.Tensor:
         """Action logits ``S x 8``; with the planner's own filter (``shield``), masked: the
         cross-entropy then runs over the allowed moves (the ``labels`` kept, see
-        :func:`hjvin.planners.shield.shield_logits`)."""
+        :func:`hjvin.filters.moves.mask_logits`)."""
         logits = super().forward(images, map_index, rows, cols)
-        if self.shield == NO_SHIELD:
+        if self.shield == NO_FILTER:
             return logits
         allowed = self.allowed_moves(images)[map_index, :, rows, cols]
-        return shield_logits(logits, allowed, labels)[0]
+        return mask_logits(logits, allowed, labels)[0]
 
     def policy_logits(self, images: torch.Tensor, shield: str | None = None) -> torch.Tensor:
         """Logits at every cell, masked by the filter ``shield`` (default: the planner's own;
         ``"none"``: unfiltered)."""
         logits = super().policy_logits(images)
         kind = self.shield if shield is None else shield
-        if kind == NO_SHIELD:
+        if kind == NO_FILTER:
             return logits
-        return shield_logits(logits, self.allowed_moves(images, kind))[0]
+        return mask_logits(logits, self.allowed_moves(images, kind))[0]

@@ -1,4 +1,4 @@
-"""The safety filter (hjvin/planners/shield.py) against independent computations: the world's own move
+"""The safety filter (hjvin/filters) against independent computations: the world's own move
 rules, a plain-Python discriminating kernel, hand-made maps where the unfiltered policy walks
 into an obstacle, a brute-force check over random maps that no filtered move enters an unsafe
 cell, and margin error rates counted by hand."""
@@ -12,20 +12,20 @@ import torch.nn.functional as F
 from torch import nn
 
 from hjvin.data.splits import DataParams, GridData, generate_split
+from hjvin.filters.diagnostics import margin_errors
+from hjvin.filters.moves import (
+    blocked_moves,
+    goal_costs,
+    least_risk_moves,
+    mask_logits,
+    move_risk,
+    safe_moves,
+    safety_value,
+)
 from hjvin.metrics.protocol import evaluate_planners, evaluate_policy, shield_displays
 from hjvin.metrics.rollout import VIOLATION, rollout_split, shielded_policy
 from hjvin.metrics.schema import SHIELD_SUFFIX
 from hjvin.planners.networks import HJVIN, VIN
-from hjvin.planners.shield import (
-    blocked_moves,
-    goal_costs,
-    least_risk_moves,
-    margin_errors,
-    move_risk,
-    safe_moves,
-    safety_value,
-    shield_logits,
-)
 from hjvin.worlds.gridworld import DELTAS, SLIP_NEIGHBOURS, World, network_input
 
 N, S, E, W = 0, 1, 2, 3
@@ -140,16 +140,16 @@ def test_isolated_free_cell_is_safe_by_margin_but_not_by_safety_value():
     assert v[2, 2] >= 0 and v[2, 3] >= 0 and (v < 0).sum() == 23
 
 
-def test_shield_logits_mask_keep_labels_and_fall_back():
+def test_mask_logits_mask_keep_labels_and_fall_back():
     logits = torch.tensor([[5.0, 1.0, 0.0, 0, 0, 0, 0, 0], [5.0, 1.0, 0, 0, 0, 0, 0, 0],
                            [5.0, 1.0, 0, 0, 0, 0, 0, 0]], requires_grad=True)
     allowed = torch.zeros(3, 8, dtype=torch.bool)
     allowed[0, 1] = allowed[1, 1] = True  # state 2: no move allowed
-    masked, fallback = shield_logits(logits, allowed)
+    masked, fallback = mask_logits(logits, allowed)
     assert masked.argmax(1).tolist() == [1, 1, 0]
     assert fallback.tolist() == [False, False, True]
     # training: the expert's move (0 on state 1) stays allowed, so the loss is finite
-    masked, _ = shield_logits(logits, allowed, labels=torch.tensor([1, 0, 0]))
+    masked, _ = mask_logits(logits, allowed, labels=torch.tensor([1, 0, 0]))
     loss = F.cross_entropy(masked, torch.tensor([1, 0, 0]))
     loss.backward()
     assert torch.isfinite(loss)
@@ -493,3 +493,56 @@ def test_an_hjvins_own_risk_filter_reads_the_world_slip_in_the_evaluation():
         policy, marks, _ = shielded_policy(net, data, net, "risk", world_slip=p)
         expected = evaluate_policy(policy, data, 2.0, p, 4, slip_rng(0, "test"), marks)
         assert {k: row[k] for k in expected} == expected, p  # accuracy, path ratio, ... too
+
+
+# --- the Filter interface (hjvin/filters): a value source, its safety value, the moves ---
+
+def true_map_margin(images: torch.Tensor) -> torch.Tensor:
+    """A privileged value source: +1 on free cells, -1 on obstacles, read off the input."""
+    return 1.0 - 2.0 * images[:, 0:1]
+
+
+def test_the_shipped_filters_are_registered_in_order():
+    from hjvin.filters import FILTERS, NO_FILTER
+
+    assert list(FILTERS) == ["margin", "safety", "robust", "risk"]
+    assert NO_FILTER not in FILTERS
+    assert [n for n, f in FILTERS.items() if f.reads_world_slip] == ["risk"]
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_a_filter_on_the_true_map_allows_the_worlds_moves(corner_cutting):
+    from hjvin.filters import FILTERS
+
+    obs = random_maps(3)
+    x = torch.from_numpy(network_input(obs, _goals(obs)))
+    allowed = FILTERS["margin"](true_map_margin, corner_cutting).allowed(x).numpy()
+    assert np.array_equal(allowed & ~obs[:, None], World(corner_cutting).move_allowed(obs))
+
+
+@pytest.mark.parametrize("corner_cutting", [True, False])
+def test_the_kernel_filter_on_the_true_map_is_the_kernel_by_hand(corner_cutting):
+    from hjvin.filters import FILTERS
+
+    obs = random_maps(4, density=0.45)
+    goals = _goals(obs)
+    x = torch.from_numpy(network_input(obs, goals))
+    safe = FILTERS["safety"](true_map_margin, corner_cutting).value(x).numpy()[:, 0] >= 0
+    for i in range(len(obs)):
+        by_hand = kernel_by_hand(~obs[i], corner_cutting, terminal=tuple(goals[i]))
+        assert np.array_equal(safe[i], by_hand), i
+
+
+def test_hjvins_filters_read_its_margin_and_its_assumed_slip():
+    from hjvin.filters import FILTERS
+
+    net = exact_hjvin()
+    obs = random_maps(5)
+    x = torch.from_numpy(network_input(obs, _goals(obs)))
+    for kind, cls in FILTERS.items():
+        own = net.safety_filter(kind)
+        assert type(own) is cls and own.slip == net.vi.slip and own.corner_cutting
+        on_the_map = cls(true_map_margin, True, net.vi.slip)  # the exact margin: the same moves
+        assert torch.equal(own.allowed(x), on_the_map.allowed(x)), kind
+    with pytest.raises(ValueError, match="shield='nosuch': must be one of margin, safety"):
+        net.safety_filter("nosuch")

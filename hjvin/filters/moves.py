@@ -1,57 +1,22 @@
-"""The least-restrictive HJ safety filter (docs/method.md#the-safety-filter).
+"""The grid computations of the safety filters (docs/method.md#the-safety-filter), torch only, so
+that the same code runs inside a network on any device: which moves a safety value S blocks, its
+discriminating kernel (plain and robust), the one-step risk of an action under a slip, path costs
+over the safe map, and the masking of logits. The filters themselves, one class each, are in
+:mod:`hjvin.filters`.
 
-Fisac et al. 2019 and Hsu et al. 2021: a policy keeps its own choice wherever that choice keeps
-the system inside the safe set, and only the moves that would leave it are taken away. Here the
-safe set is read from a safety value S on the grid (S >= 0: safe), built by HJ-VIN from its
-own learned reward, never from the true map:
-
-- ``margin``: S = l, HJ-VIN's margin (thesis eq. 3.6) from the reward of the map without its
-  goal (an obstacle next to the goal cannot inherit the goal's reward there);
-- ``safety``: S = V_s, the discriminating kernel of {l >= 0}: V_s = min(l, max_a V_s(s + a))
-  iterated to its fixed point (eq. 3.7 at lam = 1, with the world's moves), so that a cell
-  from which every move leaves the safe set is unsafe too;
-- ``robust``: the same kernel against the slip (the robust backup's game, Fisac et al. 2019:
-  V_s = min(l, max_a min_{d in O(a)} V_s(s + d)), O(a) the moves action a may execute under the
-  slip the planner assumes, read from the world's model (:meth:`World.outcome_table`): for
-  0 < p < 1 the move and the two at 45 degrees either side that a slip executes instead), and
-  a move is allowed only when every one of its slip outcomes is: whatever the slip does, the
-  agent stays where S >= 0;
-- ``risk``: a reach-avoid filter (safety and liveness, Hsu et al. 2021) for a slipping world.
-  S = l as for ``margin``; the moves kept at a cell are those that make progress towards the
-  goal on HJ-VIN's own safe map (they land on a cell of smaller path cost d to the goal over
-  the cells with S >= 0, :func:`goal_costs`), and among them those of least one-step risk, the
-  probability that what the action executes under the world's slip p lands where S < 0 (sum
-  over d in O_p(a) of w_d [move d blocked], :func:`move_risk`). Where a progress move is safe
-  whatever the slip does, only such moves are kept; in a one-cell gap, the least risky ones;
-  a cell the safe map does not connect to the goal keeps every move (the fallback). Progress
-  is what keeps it live: a filter that only takes moves away leaves the planner's second
-  choice, which can lead back, and the filtered rollout loops (measured: 70 % timeouts). It
-  reads the slip the rollouts move under, so at p = 0 it keeps every safe move that makes
-  progress.
-
-A move is masked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
+A move is blocked when it lands on a cell with S < 0, off the grid, or (without corner cutting)
 squeezes diagonally past a cell with S < 0: the world's own rules with S < 0 read as an
-obstacle (:meth:`hjvin.worlds.gridworld.World.move_allowed`). Masked logits go to -inf before the
-argmax, in training too (so the cross-entropy is over the allowed moves), and a cell where no
-move is allowed keeps all its logits: the fallback, counted.
-
-Torch only, so that the same code runs inside the network on any device; the margin
-diagnostics at the bottom are numpy, for the result rows.
+obstacle (:meth:`hjvin.worlds.gridworld.World.move_allowed`).
 """
 
 from __future__ import annotations
 
-import numpy as np
 import torch
 import torch.nn.functional as F
 
 from hjvin.worlds.gridworld import World
 
-SHIELDS = ("margin", "safety", "robust", "risk")  # the safety value a filter reads
-ROBUST = "robust"
-RISK = "risk"  # ... and the one whose moves depend on the world's slip (least_risk_moves)
 RISK_TIE = 1e-9  # risks this close count as equal
-NO_SHIELD = "none"
 # the slip a planner assumes unless told (model.backup_slip's default): its backups and robust
 # filter play against it, apart from the world's slip (eval.slip) the rollouts move under
 ASSUMED_SLIP = 0.1
@@ -195,7 +160,7 @@ def least_risk_moves(value: torch.Tensor, goal: torch.Tensor, corner_cutting: bo
     return progress & (risk <= risk.amin(1, keepdim=True) + RISK_TIE)
 
 
-def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,
+def mask_logits(logits: torch.Tensor, allowed: torch.Tensor,
                   labels: torch.Tensor | None = None) -> tuple[torch.Tensor, torch.Tensor]:
     """Masked logits (-inf on moves the filter takes away) and the fallback flag (no move
     allowed: every logit kept). ``logits`` and ``allowed``: ``S x A`` or ``B x A x H x W``.
@@ -209,32 +174,3 @@ def shield_logits(logits: torch.Tensor, allowed: torch.Tensor,
         keep = keep.clone()
         keep[torch.arange(len(labels), device=labels.device), labels] = True
     return logits.masked_fill(~keep, float("-inf")), none.squeeze(1)
-
-
-# --- margin diagnostics (numpy): how well a safety value classifies the true map ---
-
-def near_goal(obstacles: np.ndarray, goals: np.ndarray) -> np.ndarray:
-    """``N x H x W`` bool: the 8 cells around each map's goal (Chebyshev distance 1)."""
-    n, h, w = obstacles.shape
-    rows, cols = np.arange(h)[None, :, None], np.arange(w)[None, None, :]
-    dr = np.abs(rows - goals[:, 0, None, None])
-    dc = np.abs(cols - goals[:, 1, None, None])
-    return np.maximum(dr, dc) == 1
-
-
-def margin_errors(value: np.ndarray, obstacles: np.ndarray, goals: np.ndarray) -> dict[str, float]:
-    """The classification errors of a safety value (``N x H x W``, >= 0 safe) against the true
-    map: the false-safe rate (obstacle and wall cells with value >= 0, over those cells) and the
-    false-unsafe rate (free cells, the goal included, with value < 0, over those), overall and
-    on the 8 cells around the goal (``*_goal``). NaN where a set is empty."""
-    safe = value >= 0
-    near = near_goal(obstacles, goals)
-
-    def rate(hit: np.ndarray, among: np.ndarray) -> float:
-        count = among.sum()
-        return float((hit & among).sum() / count) if count else float("nan")
-
-    return {"margin_false_safe": rate(safe, obstacles),
-            "margin_false_unsafe": rate(~safe, ~obstacles),
-            "margin_false_safe_goal": rate(safe, obstacles & near),
-            "margin_false_unsafe_goal": rate(~safe, ~obstacles & near)}
