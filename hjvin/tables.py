@@ -26,7 +26,6 @@ from hjvin.reporting.collect import (
     METRICS,
     RESULT_COLUMNS,
     RUN_COLUMNS,
-    SETTING_KEYS,
     Problem,
     aggregate,
     find_metrics,
@@ -36,6 +35,7 @@ from hjvin.reporting.collect import (
     varying_keys,
 )
 from hjvin.reporting.per_seed import per_seed
+from hjvin.reporting.provenance import SETTING_KEYS
 from hjvin.reporting.specs import spec_for, table_sweeps, variants
 from hjvin.reporting.under_slip import slip_stats
 

@@ -16,7 +16,7 @@ from test_tables import built, config, results, write_run
 
 from hjvin import tables
 from hjvin.core import compat
-from hjvin.metrics.schema import PROVENANCE, RECORD_SCHEMA
+from hjvin.metrics.schema import MARKS, PROVENANCE, RECORD_SCHEMA
 from hjvin.reporting import collect
 
 
@@ -274,7 +274,8 @@ def as_older(record: dict, ancient: bool = False) -> dict:
     `ancient`: also before rows carried their setting, records their planners and configs the
     keys V1_CONFIG_KEYS names."""
     old = {k: v for k, v in record.items() if k != "schema"}
-    old["results"] = [{k: v for k, v in r.items() if k not in PROVENANCE} for r in record["results"]]
+    old["results"] = [{k: v for k, v in r.items() if k not in (*PROVENANCE, *MARKS)}
+                      for r in record["results"]]
     if ancient:
         old["planners"] = {}
         old["results"] = [{k: v for k, v in r.items() if k not in ("grid_size", "k", "slip")}
@@ -287,6 +288,12 @@ def as_older(record: dict, ancient: bool = False) -> dict:
             del cfg["planner"]["hjvin"]["net"][arg]
         old["config"] = cfg
     return old
+
+
+def as_schema_2(record: dict) -> dict:
+    """The same run's record as hjvin wrote it in schema 2: rows without their MARKS."""
+    return {**record, "schema": 2,
+            "results": [{k: v for k, v in r.items() if k not in MARKS} for r in record["results"]]}
 
 
 def assert_same_tables(root, want: dict) -> None:
@@ -304,9 +311,10 @@ def test_a_new_record_says_what_produced_each_row(tmp_path):
     rows = {(r["model"], r["split"]): r for r in record["results"]}
     assert {r["display"] for r in rows.values()} == {"VIN", "HJ-VIN", "Expert"}
     vin = rows["vin", "test"]
-    assert list(vin)[:9] == ["model", "split", "grid_size", "k", "display", "world", "data_hash",
-                             "experiment", "accuracy"]
+    assert list(vin)[:12] == ["model", "split", "grid_size", "k", "display", "world", "data_hash",
+                              "experiment", "native", "own_slip", "filter", "accuracy"]
     assert (vin["grid_size"], vin["k"], vin["world"], vin["slip"]) == (8, 10, "obstacles", 0.0)
+    assert (vin["native"], vin["own_slip"], vin["filter"]) == (True, True, None)
     assert len({r["data_hash"] for r in rows.values()}) == 1
     other_seed = write_new_record(tmp_path / "other", 1)
     assert other_seed["results"][0]["data_hash"] != vin["data_hash"]  # data.seed differs
@@ -315,17 +323,65 @@ def test_a_new_record_says_what_produced_each_row(tmp_path):
 def test_an_old_record_and_a_new_one_of_the_same_run_give_the_same_tables(tmp_path):
     for seed in (0, 1):
         new = write_new_record(tmp_path / "new" / str(seed), seed)
-        for kind, ancient in (("old", False), ("ancient", True)):
+        for kind, older in (("old", as_older(new)), ("ancient", as_older(new, True)),
+                            ("v2", as_schema_2(new))):
             (tmp_path / kind / str(seed)).mkdir(parents=True)
-            (tmp_path / kind / str(seed) / "metrics.json").write_text(
-                json.dumps(as_older(new, ancient)))
+            (tmp_path / kind / str(seed) / "metrics.json").write_text(json.dumps(older))
     want = built(tmp_path / "new")
     assert set(want) == {"table_4_1", "table_4_2", "per_seed"}
     assert set(want["table_4_1"].numbers["n"]) == {2}
     assert_same_tables(tmp_path / "old", want)
     assert_same_tables(tmp_path / "ancient", want)
+    assert_same_tables(tmp_path / "v2", want)
     # and side by side they are one configuration: seed 0 new, seed 1 ancient, averaged together
     (tmp_path / "both").mkdir()
     for kind, seed in (("new", 0), ("ancient", 1)):
         (tmp_path / kind / str(seed)).rename(tmp_path / "both" / f"{kind}{seed}")
     assert_same_tables(tmp_path / "both", want)
+
+
+def test_the_marks_of_a_row_by_hand():
+    """What a row ran under (MARKS), stated by hand for a run at 8x8, K = 10, slip 0, with
+    eval.shield=margin and an HJ-VIN whose own filter is risk."""
+    from hjvin.reporting.provenance import marks
+
+    config = {"data": {"grid_size": 8}, "model": {"k": 10},
+              "eval": {"slip": 0.0, "shield": "margin"},
+              "planner": {"vin": {"net": {"k": 10}}, "hjvin": {"net": {"k": 10, "shield": "risk"}},
+                          "gppn": {"net": {"k": 30}}}}
+    want = {  # model, grid size, K, slip -> native, own_slip, filter
+        ("vin", 8, 10, 0.0): (True, True, None),
+        ("vin+shield", 8, 10, 0.0): (True, True, "margin"),
+        ("hjvin", 8, 10, 0.0): (True, True, "risk"),
+        ("hjvin@init", 8, 10, 0.0): (True, True, "risk"),
+        ("vin@init+shield", 8, 10, 0.0): (True, True, "margin"),
+        ("vin", 16, 20, 0.0): (False, True, None),  # eval.plan_sizes
+        ("vin", 8, 10, 0.1): (True, False, None),  # eval.slips
+        ("gppn", 8, 30, 0.0): (True, True, None),  # its own K, not model.k
+        ("gppn", 8, 10, 0.0): (False, True, None),
+        ("expert", 8, None, 0.0): (True, True, None),  # the reference rows beside planners of
+    }                                                   # different K: at any
+    for (model, size, k, slip), (native, own, kind) in want.items():
+        got = marks({"model": model, "grid_size": size, "k": k, "slip": slip}, config)
+        assert (got["native"], got["own_slip"], got["filter"]) == (native, own, kind), model
+    no_filter = {**config, "eval": {"slip": 0.0, "shield": None},
+                 "planner": {"hjvin": {"net": {"k": 10, "shield": "none"}}}}
+    assert marks({"model": "hjvin", "grid_size": 8, "k": 10}, no_filter)["filter"] is None
+
+
+def test_a_current_record_is_read_by_its_marks_not_its_config(tmp_path):
+    """A schema-3 row says it is not at its run's own setting: the tables believe the row (they
+    no longer re-derive it from the config), and leave it out of the seed means."""
+    new = write_new_record(tmp_path / "new" / "0", 0)
+    want = built(tmp_path / "new")
+    marked = {**new, "results": [{**r, "native": False} if r["model"] == "vin" else r
+                                 for r in new["results"]]}
+    (tmp_path / "new" / "0" / "metrics.json").write_text(json.dumps(marked))
+    got = built(tmp_path / "new")
+    assert "vin" in set(want["table_4_1"].numbers["model"])
+    assert "vin" not in set(got["table_4_1"].numbers["model"])
+    bad = {**new, "results": [{**r, "native": "yes"} for r in new["results"]]}
+    (tmp_path / "new" / "0" / "metrics.json").write_text(json.dumps(bad))
+    _, problems = tables.load_runs([tmp_path / "new"])
+    assert any(p.kind == "rejected" and "native" in p.reason and "true or false" in p.reason
+               for p in problems)

@@ -62,9 +62,15 @@ ROW_KEY = ("model", "split", *SETTING, "slip")  # a run evaluates under eval.sli
 # parameters they were generated from and the experiment (the run's ``name``). The record's
 # writer fills them from the run's config (hjvin/reporting/provenance.py); docs/configuration.md.
 PROVENANCE = ("display", "world", "data_hash", "experiment")
-# metrics.json's version, its "schema" (2: the version itself and the rows' PROVENANCE). A
-# record without one is older, and is brought up to date on reading (collect.migrate).
-RECORD_SCHEMA = 2
+# What a row ran under, recorded by the writer (3: since schema 3; older rows gain them on
+# reading): ``native``, at its run's own grid size and K (not one of eval.plan_sizes, not an
+# eval.k of another K); ``own_slip``, under its run's own eval.slip (not one of eval.slips);
+# ``filter``, the safety filter its moves ran under (eval.shield for a ``+shield`` row, the
+# planner's own filter otherwise; null for none).
+MARKS = ("native", "own_slip", "filter")
+# metrics.json's version, its "schema" (2: the version itself and the rows' PROVENANCE; 3: the
+# rows' MARKS). A record of an older version is brought up to date on reading (collect.migrate).
+RECORD_SCHEMA = 3
 # Carried in result rows (and metrics.json) beside the schema, not averaged by the tables: the
 # slip the rollouts ran under, the Monte Carlo rollouts per start (1 at slip 0, where a rollout
 # is deterministic), and each rate's standard error over starts
@@ -87,10 +93,11 @@ def check_eval_splits(value: Iterable[str] | None, key: str, empty_ok: bool = Fa
 
 
 def json_row(row: Mapping) -> dict:
-    """A result row with exactly the schema's keys (model, split, setting, PROVENANCE, metrics),
-    then those of ``EXTRAS`` it has; NaN (not JSON) and a field the row lacks become null."""
+    """A result row with exactly the schema's keys (model, split, setting, PROVENANCE, MARKS,
+    metrics), then those of ``EXTRAS`` it has; NaN (not JSON) and a field the row lacks become
+    null."""
     out = {"model": row["model"], "split": row["split"], **{s: row.get(s) for s in SETTING},
-           **{p: row.get(p) for p in PROVENANCE}}
+           **{p: row.get(p) for p in PROVENANCE}, **{m: row.get(m) for m in MARKS}}
     for name in (*METRIC, *(e for e in EXTRAS if e in row)):
         value = row.get(name)  # a metric not measured (%Opt, %Suc under slip) is null
         out[name] = None if isinstance(value, float) and value != value else value

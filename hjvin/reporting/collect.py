@@ -23,6 +23,7 @@ from hjvin.metrics.schema import (
     EVAL_SPLITS,
     EXPERT,
     HEADLINE,
+    MARKS,
     PROVENANCE,
     RECORD_SCHEMA,
     REFERENCES,
@@ -34,8 +35,10 @@ from hjvin.reporting.provenance import (
     describe,
     display_of,
     experiment_of,
+    is_number,
     labels_of,
-    node,
+    marks,
+    own_setting,
     preset_of,
     trained_display,
     world_of,
@@ -61,7 +64,6 @@ SWEEP_KEYS = ("data.grid_size", "model.k", "model.lam")
 FOLLOWS = {"data.grid_size": ("data.max_obstacles", "model.k")}  # conf/: ${..._for_grid:...}
 # Where a run's own grid size and K live in its config (a row at another setting was evaluated
 # elsewhere: eval.plan_sizes; a version-1 row without them is read as these).
-SETTING_KEYS = {"grid_size": "data.grid_size", "k": "model.k"}
 RUN_COLUMNS = ("run_dir", "status", "error", "experiment", "preset", "seed", "finished", "group",
                "label", "label_keys", "labels", "family")
 # `labels`: the expert whose labels the row's planner imitated (data.expert, "dijkstra" where a
@@ -78,9 +80,9 @@ PLANNERS_KEY = "planner"
 # trained (role, source, transfer.*): the same networks either way, so only planner.*.net.*
 # counts
 PROVENANCE_FREE = ("paths", "eval.run", "eval.checkpoint", "eval.allow_unfinished")
-# `native`: the row ran at its run's own data.grid_size and model.k; `own_slip`: under its run's
-# own eval.slip (not one of eval.slips)
-RESULT_COLUMNS = ("model", "display", "rank", "split", *SETTING, "slip", "native", "own_slip",
+# the row's MARKS (hjvin/metrics/schema.py): `native`, at its run's own data.grid_size and K;
+# `own_slip`, under its run's own eval.slip; `filter`, the safety filter it ran under
+RESULT_COLUMNS = ("model", "display", "rank", "split", *SETTING, "slip", *MARKS,
                   "world", "data_hash", *METRICS, "n_trajectories")
 LABEL_WIDTH = 100  # a group label longer than this is cut, and ends with its group's id
 STATUSES = ("ok", "failed")  # what RunRecord.finish writes
@@ -219,11 +221,6 @@ def read_config(run_dir: Path, metrics: dict) -> dict | None:
         return OmegaConf.to_container(conf, resolve=False)
 
 
-def _is_number(value) -> bool:
-    """True for JSON numbers (bool is an int to Python, not to the schema)."""
-    return isinstance(value, (int, float)) and not isinstance(value, bool)
-
-
 def _check_types(metrics: dict, seed) -> None:
     """Raise Rejected where a field the tables group, sort or average by has the wrong type."""
     def bad(what: str, value, want: str) -> Rejected:
@@ -250,18 +247,21 @@ def _check_types(metrics: dict, seed) -> None:
         for key in ("model", "split"):
             if not isinstance(row.get(key), str):
                 raise bad(f"results[{i}].{key}", row.get(key), "a string")
-        for key in PROVENANCE:
+        for key in (*PROVENANCE, "filter"):
             if row.get(key) is not None and not isinstance(row[key], str):
                 raise bad(f"results[{i}].{key}", row[key], "a string")
+        for key in ("native", "own_slip"):
+            if row.get(key) is not None and not isinstance(row[key], bool):
+                raise bad(f"results[{i}].{key}", row[key], "true or false")
         for key in SETTING:
             value = row.get(key)
             if value is not None and not (isinstance(value, int) and not isinstance(value, bool)):
                 raise bad(f"results[{i}].{key}", value, "an integer")
-        if row.get("slip") is not None and not _is_number(row["slip"]):
+        if row.get("slip") is not None and not is_number(row["slip"]):
             raise bad(f"results[{i}].slip", row["slip"], "a number")
         for metric in SCHEMA:
             value = row.get(metric.name)
-            if value is not None and not _is_number(value):
+            if value is not None and not is_number(value):
                 raise bad(f"results[{i}].{metric.name}", value, "a number")
 
 
@@ -280,34 +280,6 @@ def _row_problem(row: dict) -> str | None:
         if not fits:
             return f"{row['model']}/{row['split']}: {metric.name}={value!r} is not {want}"
     return None
-
-
-def _whole(value) -> int | None:
-    return value if isinstance(value, int) and not isinstance(value, bool) else None
-
-
-def own_setting(config: dict, model: str | None) -> dict:
-    """The grid size, K and slip a run evaluates at by its config: ``data.grid_size``, the K of
-    the row's planner (``planner.<model>.net.k``, else ``model.k``: gppn.net.k=30 beside
-    model.k=90) and ``eval.slip`` (0 where it has none)."""
-    k = node(config, f"planner.{model}.net.k") if model else None
-    slip = node(config, "eval.slip")
-    return {"grid_size": _whole(node(config, SETTING_KEYS["grid_size"])),
-            "k": _whole(k if k is not None else node(config, SETTING_KEYS["k"])),
-            "slip": float(slip) if _is_number(slip) else 0.0}
-
-
-def _with_marks(row: dict, config: dict) -> dict:
-    """A (current) result row with `native`: whether it ran at its run's own grid size and K (a
-    row without a K, the reference rows beside planners of different K, at any), and
-    `own_slip`: whether under its run's own slip (not one of eval.slips)."""
-    own = own_setting(config, row["model"])
-    if row["model"] in REFERENCES:  # their K is the run's planners' one (None if they differ)
-        ks = {own_setting(config, name)["k"] for name in node(config, "planner") or {}}
-        own["k"] = ks.pop() if len(ks) == 1 else None
-    native = all(row.get(f) is None or own[f] is None or row[f] == own[f] for f in SETTING)
-    slip = own["slip"] if row.get("slip") is None else float(row["slip"])
-    return {**row, "slip": slip, "native": native, "own_slip": slip == own["slip"]}
 
 
 def _check_rows(results: list[dict]) -> tuple[list[dict], list[str]]:
@@ -360,20 +332,25 @@ def migrate(record: dict, config: dict) -> dict:
     none recorded, or a source recorded under its key); and in every row the grid size, K and
     slip of its run where the row has none, and what produced it (PROVENANCE, as the writer
     fills it). A record of any version gains the keys added since version 2
-    (:func:`~hjvin.core.compat.fill_added`); a current record is otherwise returned as it is."""
+    (:func:`~hjvin.core.compat.fill_added`); the rows of a record before version 3 gain the
+    MARKS the writer now records (:func:`hjvin.reporting.provenance.marks`, from the config as
+    the writer reads it). A current record is otherwise returned as it is."""
     record = {**record, "config": copy.deepcopy(config)}
     fill_added(record["config"])
-    if record.get("schema", 1) >= RECORD_SCHEMA:
+    version = record.get("schema", 1)
+    if version >= RECORD_SCHEMA:
         return record
     config = record["config"]
-    fill_v1(config)
-    planners = {name: shown if shown and shown != name else V1_DISPLAY.get(name, name)
-                for name, shown in (record.get("planners") or {}).items()}
-    planners = planners or {"vin": "VIN", "hjvin": "HJ-VIN", EXPERT: "Expert"}
-    experiment = experiment_of(config, record.get("experiment"))
-    results = [_v1_row(r, config, planners, experiment) for r in record.get("results") or []]
-    return {**record, "schema": RECORD_SCHEMA, "experiment": experiment, "planners": planners,
-            "results": results}
+    if version < 2:
+        fill_v1(config)
+        planners = {name: shown if shown and shown != name else V1_DISPLAY.get(name, name)
+                    for name, shown in (record.get("planners") or {}).items()}
+        planners = planners or {"vin": "VIN", "hjvin": "HJ-VIN", EXPERT: "Expert"}
+        experiment = experiment_of(config, record.get("experiment"))
+        results = [_v1_row(r, config, planners, experiment) for r in record.get("results") or []]
+        record = {**record, "experiment": experiment, "planners": planners, "results": results}
+    results = [{**r, **marks(r, config)} for r in record.get("results") or []]
+    return {**record, "schema": RECORD_SCHEMA, "results": results}
 
 
 def _read_run(path: Path) -> dict:
@@ -404,7 +381,7 @@ def _read_run(path: Path) -> dict:
     if labels == DEFAULT_LABELS:
         flat.pop("data.expert_slip", None)
     kept = {k: text(v) for k, v in flat.items() if not is_ignored(k)}
-    results, dropped = _check_rows([_with_marks(r, config) for r in record.get("results") or []])
+    results, dropped = _check_rows(record.get("results") or [])
     planners = record.get("planners") or {}
     return {
         "planners": {str(k): str(v) for k, v in planners.items()},

@@ -13,8 +13,9 @@ import re
 from collections.abc import Iterable, Mapping
 
 from hjvin.core.compat import HASH_ADDED, at_old_value
-from hjvin.metrics.schema import REFERENCES
+from hjvin.metrics.schema import REFERENCES, SETTING, SHIELD_SUFFIX, UNTRAINED_SUFFIX
 
+SETTING_KEYS = {"grid_size": "data.grid_size", "k": "model.k"}  # a run's own setting
 DEFAULT_WORLD = "obstacles"  # conf/world/obstacles.yaml sets no key: data.world absent is this
 # keys of the ``data`` node that change where the maps are kept or how they are batched, not
 # which maps are drawn
@@ -121,3 +122,57 @@ def describe(row: Mapping, config: Mapping, planners: Mapping[str, str],
     return {"display": display_of(row["model"], planners), "world": world_of(config),
             "data_hash": data_hash(config, row.get("grid_size")),
             "experiment": experiment_of(config, experiment)}
+
+
+# ---------------------------------------------------------------- what a row ran under (MARKS)
+
+def is_number(value) -> bool:
+    """True for JSON numbers (bool is an int to Python, not to the schema)."""
+    return isinstance(value, (int, float)) and not isinstance(value, bool)
+
+
+def _whole(value) -> int | None:
+    return value if isinstance(value, int) and not isinstance(value, bool) else None
+
+
+def own_setting(config: Mapping, model: str | None) -> dict:
+    """The grid size, K and slip a run evaluates at by its config: ``data.grid_size``, the K of
+    the row's planner (``planner.<model>.net.k``, else ``model.k``: gppn.net.k=30 beside
+    model.k=90) and ``eval.slip`` (0 where it has none)."""
+    k = node(config, f"planner.{model}.net.k") if model else None
+    slip = node(config, "eval.slip")
+    return {"grid_size": _whole(node(config, SETTING_KEYS["grid_size"])),
+            "k": _whole(k if k is not None else node(config, SETTING_KEYS["k"])),
+            "slip": float(slip) if is_number(slip) else 0.0}
+
+
+def with_setting_marks(row: Mapping, config: Mapping) -> dict:
+    """``row`` with its ``slip`` (its run's own where it has none), ``native``: whether it ran at
+    its run's own grid size and K (a row without a K, the reference rows beside planners of
+    different K, at any), and ``own_slip``: whether under its run's own slip (not one of
+    eval.slips)."""
+    own = own_setting(config, row["model"])
+    if row["model"] in REFERENCES:  # their K is the run's planners' one (None if they differ)
+        ks = {own_setting(config, name)["k"] for name in node(config, "planner") or {}}
+        own["k"] = ks.pop() if len(ks) == 1 else None
+    native = all(row.get(f) is None or own[f] is None or row[f] == own[f] for f in SETTING)
+    slip = own["slip"] if row.get("slip") is None else float(row["slip"])
+    return {**row, "slip": slip, "native": native, "own_slip": slip == own["slip"]}
+
+
+def row_filter(row: Mapping, config: Mapping) -> str | None:
+    """The safety filter ``row``'s moves ran under: ``eval.shield`` for a ``<planner>+shield``
+    row, else its planner's own (``planner.<name>.net.shield``); None for none."""
+    model = row["model"]
+    if model.endswith(SHIELD_SUFFIX):
+        kind = node(config, "eval.shield")
+    else:
+        kind = node(config, f"planner.{model.removesuffix(UNTRAINED_SUFFIX)}.net.shield")
+    return kind if isinstance(kind, str) and kind != "none" else None
+
+
+def marks(row: Mapping, config: Mapping) -> dict:
+    """The MARKS of one result row of a run with this ``config``, and its slip."""
+    marked = with_setting_marks(row, config)
+    return {"slip": marked["slip"], "native": marked["native"], "own_slip": marked["own_slip"],
+            "filter": row_filter(row, config)}

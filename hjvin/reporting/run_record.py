@@ -23,7 +23,7 @@ from hjvin.core.errors import FolderRefused
 from hjvin.core.lock import alive, process_start
 from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, ROW_KEY, json_row
 from hjvin.reporting.collect import flatten, has_prefix
-from hjvin.reporting.provenance import describe, display_of
+from hjvin.reporting.provenance import describe, display_of, marks
 from hjvin.reporting.sweep_summary import SweepJob, summary
 
 
@@ -212,10 +212,12 @@ class RunRecord:
     def add(self, row: dict) -> None:
         """One result row of :func:`hjvin.metrics.protocol.evaluate_planners`, with what produced
         it (the planner's display name as :attr:`planners` has it, the world, the data hash and
-        the experiment, from the config), replacing an older one of the same model, split, grid
+        the experiment, from the config) and what it ran under (MARKS: at the run's own setting,
+        under its own slip, the filter), replacing an older one of the same model, split, grid
         size, K and slip."""
         config = self.payload["config"] or {}
-        row = json_row({**row, **describe(row, config, self.planners, self.payload["experiment"])})
+        row = json_row({**row, **describe(row, config, self.planners, self.payload["experiment"]),
+                        **marks(row, config)})
         key = tuple(row.get(k) for k in ROW_KEY)
         self.payload["results"] = [
             r for r in self.payload["results"] if tuple(r.get(k) for k in ROW_KEY) != key
