@@ -203,3 +203,16 @@ def test_the_readme_layout_names_every_module():
     missing = sorted(m for m, path in modules().items() if not m.startswith("bench.")
                      and path.name != "__main__.py" and path.name not in layout)
     assert not missing, f"README's Layout does not name {missing}"
+
+
+def test_the_tests_mirror_the_package():
+    """tests/<room>/ holds the tests of hjvin/<room>/ (tests/planners/ for hjvin/planners/); the
+    tests of the top-level modules (the entry points) and of the repository as a whole sit in
+    tests/ itself."""
+    tests = ROOT / "tests"
+    folders = {p.name for p in tests.iterdir() if p.is_dir() and any(p.glob("test_*.py"))}
+    rooms = {d.name for d in PACKAGE.iterdir() if (d / "__init__.py").exists()}
+    assert folders <= rooms, folders - rooms
+    nested = [str(p.relative_to(tests)) for p in tests.glob("*/*/test_*.py")]
+    assert not nested, nested
+

@@ -23,7 +23,7 @@ CONF = Path(__file__).resolve().parent.parent / "conf"
 TINY = [
     "+experiment=smoke", "data.n_train=16", "data.n_val=4", "data.n_test=4", "eval.splits=[test]",
     "model.k=4", "model.l_h=4", "trainer.enable_progress_bar=false", "eval.image_maps=0",
-    "stage2.reuse_vin=false",  # each test trains what it tests (tests/test_stage1_cache.py: reuse)
+    "stage2.reuse_vin=false",  # each test trains what it tests (tests/imitation/test_stage1_cache.py: reuse)
 ]
 
 

@@ -11,7 +11,7 @@ never by probing attribute names:
 - :class:`SafetyValued`: a safety value that filters can read, its margin and its own filter
   (HJ-VIN). The filters are in :mod:`hjvin.filters` (docs/method.md#the-safety-filter).
 
-The README's "Adding a planner" names these; tests/test_contracts.py checks that every
+The README's "Adding a planner" names these; tests/planners/test_contracts.py checks that every
 registered net is a PlannerNet and has what it declares.
 """
 

@@ -12,9 +12,9 @@ reverse, recomputing each neighbourhood from the saved V. Per map and iteration:
 
 The gradients are the subgradients autograd takes through the plain loop: the max sends its
 gradient to the first maximal channel (as ``torch.max(dim)``), ``minimum`` and ``maximum``
-half to each side of a tie. tests/test_vi_loop.py checks forward and gradients against the
+half to each side of a tie. tests/planners/test_vi_loop.py checks forward and gradients against the
 plain loop, with ties, for every backup, and the plain loop is checked against tabular value
-iteration and the tabular HJ backups in tests/test_networks.py.
+iteration and the tabular HJ backups in tests/planners/test_networks.py.
 
 Backups are coded by number: 0 VIN (V = m), 1 HJ safety (eq. 3.7), 2 HJ reach-avoid (eq. 3.8).
 A module whose backup is not one of these runs the plain loop.
@@ -26,7 +26,7 @@ chunk writes its own slice of the outputs; the weight gradients, summed over map
 per chunk into private arrays and added after, so with several threads they differ from one
 thread's only in summation order. With one thread every function is called once on the whole
 batch, as before the threads existed.
-tests/test_vi_threads.py checks 1 against 2 threads.
+tests/planners/test_vi_threads.py checks 1 against 2 threads.
 """
 
 from __future__ import annotations

@@ -19,7 +19,7 @@ from hjvin.data.splits import SPLITS, DataParams
 from hjvin.data.vin_format import export_vin
 from hjvin.draw import run
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 TINY = DataParams(grid_size=8, n_train=4, n_val=2, n_test=2, n_detour=2, paths_per_domain=2,
                   max_obstacles=6, detour_min_extra_steps=2)
 CLI_TINY = ["data.grid_size=8", "data.n_train=4", "data.n_val=2", "data.n_test=2",

@@ -20,7 +20,7 @@ from hjvin.data.splits import SPLITS, DataParams, generate_split
 from hjvin.imitation.batches import GridDataModule
 from hjvin.worlds.gridworld import World
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
 SMALL = [
     "data.grid_size=8",

@@ -19,7 +19,7 @@ from hjvin.data.every_cell import every_cell_labels
 from hjvin.data.splits import DataParams, generate_split
 from hjvin.imitation.batches import GridDataModule
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 SMALL = ["data.n_train=12", "data.n_val=4", "data.n_test=4", "data.n_detour=2"]
 
 

@@ -20,7 +20,7 @@ from hjvin.imitation.fitting import BEST, logger_folder, stage_trainer, writes_t
 from hjvin.imitation.lit import EpochSummary
 from hjvin.train import validate
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 def composed(*overrides: str):

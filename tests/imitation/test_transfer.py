@@ -21,7 +21,7 @@ from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.lit import PlannerModule
 from hjvin.imitation.transfer import RewardTransfer
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 CONF = ROOT / "conf"
 TINY = ["+experiment=smoke", "model.l_h=8", "trainer.max_epochs=1",
         "trainer.enable_progress_bar=false", "data.n_train=40", "data.n_val=8", "eval.image_maps=0"]

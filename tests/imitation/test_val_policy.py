@@ -17,7 +17,7 @@ from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.lit import PlannerModule
 from hjvin.metrics.rollout import greedy_policy
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 TINY = ["+experiment=smoke", "data.n_val=12", "data.n_test=4", "data.n_detour=2", "model.k=4",
         "model.l_h=4", "eval.image_maps=0", "planner=[vin,hjvin,gppn]"]
 

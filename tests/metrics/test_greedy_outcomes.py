@@ -57,7 +57,7 @@ def test_every_cell_metrics_equal_the_rollouts_metrics():
     metrics = every_cell_metrics(policy, cells, 2.0)
     assert {k: metrics[k] for k in ("optimal_all", "success_all")} == {
         "optimal_all": row["optimal_accuracy"], "success_all": row["success_rate"]}
-    # and the GPPN authors' own pair, tested in tests/test_decimated_mazes.py
+    # and the GPPN authors' own pair, tested in tests/worlds/test_decimated_mazes.py
     assert set(metrics) == {"optimal_all", "success_all", "gppn_optimal", "gppn_success"}
 
 

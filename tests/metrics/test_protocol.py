@@ -23,7 +23,7 @@ from hjvin.planners.networks import HJVIN
 from hjvin.worlds.experts import expert_policy, goal_distances, optimal_actions, policy_steps
 from hjvin.worlds.gridworld import World
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 # 8x8 maps, tiny nets: a fit of a few steps takes about a second
 TINY = ["+experiment=smoke", "data.n_val=4", "data.n_test=4", "data.n_detour=2", "model.k=3",
         "model.l_h=4", "trainer.enable_progress_bar=false", "eval.image_maps=0"]

@@ -35,7 +35,7 @@ MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
 # by hand: the moves 45 degrees counter-clockwise and clockwise of each (row 0 at the top)
 SLIP_TABLE = {"N": ("NW", "NE"), "S": ("SE", "SW"), "E": ("NE", "SE"), "W": ("SW", "NW"),
               "NE": ("N", "E"), "NW": ("W", "N"), "SE": ("E", "S"), "SW": ("S", "W")}
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 # ---------------------------------------------------------------- the slip table

@@ -1,5 +1,5 @@
 """The compiled value-iteration loop (hjvin/planners/vi_loop.py) against the plain autograd loop, which
-tests/test_networks.py checks against tabular value iteration and the tabular HJ backups. Every
+tests/planners/test_networks.py checks against tabular value iteration and the tabular HJ backups. Every
 test runs with each of the two compiled forwards (row by row and cell by cell)."""
 
 import numpy as np

@@ -1,8 +1,8 @@
 """The compiled value-iteration loop on several threads (hjvin/planners/vi_loop.py, its module
 docstring): the batch cut into contiguous chunks of maps. Forward outputs must be bitwise those
 of one thread (each map is computed alone either way); gradients, whose weight parts are summed
-per chunk and then added, must match the plain autograd loop (tests/test_vi_loop.py's reference,
-itself checked against tabular value iteration in tests/test_networks.py) as closely as one
+per chunk and then added, must match the plain autograd loop (tests/planners/test_vi_loop.py's reference,
+itself checked against tabular value iteration in tests/planners/test_networks.py) as closely as one
 thread does."""
 
 import sys

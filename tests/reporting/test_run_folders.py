@@ -23,7 +23,7 @@ from hjvin.core.errors import FolderRefused
 from hjvin.core.lock import LOCK, STALE_S, FolderLock, process_start
 from hjvin.reporting.run_folder import EVALUATION, TRAINING, folder_kind
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 FAST = [*TINY, "trainer.max_epochs=1"]
 
 

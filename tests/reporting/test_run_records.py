@@ -18,7 +18,7 @@ import hjvin.imitation.lit
 from hjvin.imitation.lit import EpochSummary
 from hjvin.reporting.run_record import SweepStatus
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def cli(module: str, *args: str) -> subprocess.CompletedProcess:

@@ -19,7 +19,7 @@ from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import map_kind
 from hjvin.worlds.mazes import generate_mazes
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 SLIPS = (0.05, 0.1, 0.3, 0.5, 0.9, 1.0)
 
 

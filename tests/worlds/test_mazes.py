@@ -30,7 +30,7 @@ from hjvin.worlds.mazes import generate_mazes, maze_maps_bound
 def optimal_sets(obstacles, goal):
     return reference_sets(obstacles, goal, corner_cutting=False)  # mazes: no corner cutting
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 # the action order N S E W NE NW SE SW, written out again rather than imported
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
 STEPS4 = [(-1, 0), (1, 0), (0, 1), (0, -1)]

@@ -23,7 +23,7 @@ from hjvin.worlds.gridworld import World
 from hjvin.worlds.kinds import kind_names, map_kind
 from hjvin.worlds.rooms import generate_rooms, rooms_maps_bound
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 # the action order N S E W NE NW SE SW, written out again rather than imported
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
 STEPS4 = MOVES[:4]

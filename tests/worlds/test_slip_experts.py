@@ -24,13 +24,13 @@ from hjvin.worlds.gridworld import World
 from hjvin.worlds.slip_experts import robust_safe_set
 from hjvin.worlds.slip_paths import action_bits, max_reach_paths, robust_paths
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 # the action order N S E W NE NW SE SW, and the compass ring the slip turns on, written out
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
 RING = [(-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1), (-1, -1)]
 E, SE = 2, 6
 SMALL8 = dict(grid_size=8, max_obstacles=12, n_train=30, n_val=5, n_test=5, n_detour=5)
-# cache keys of the default splits from before data.expert (as tests/test_tie_break.py has them)
+# cache keys of the default splits from before data.expert (as tests/worlds/test_tie_break.py has them)
 KEYS_BEFORE = {"train": "ced6423f6ed7ba0e", "val": "507620afcdec3338",
                "test": "5e1084264a4c9302", "detour": "3f14bfe4c9fed1cd"}
 

@@ -16,7 +16,7 @@ from hjvin.data.splits import DataParams, generate_split
 from hjvin.data.vin_format import export_vin
 from hjvin.worlds.experts import random_tie_policy
 
-CONF = Path(__file__).resolve().parents[1] / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 # the action order N S E W NE NW SE SW, written out again rather than imported
 MOVES = [(-1, 0), (1, 0), (0, 1), (0, -1), (-1, 1), (-1, -1), (1, 1), (1, -1)]
 SMALL = dict(n_train=200, n_val=20, n_test=40, n_detour=20)  # 16x16, 50 obstacles

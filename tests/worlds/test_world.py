@@ -22,7 +22,7 @@ from hjvin.metrics.protocol import evaluate_planners, expert_table
 from hjvin.metrics.rollout import VIOLATION, horizon_of
 from hjvin.worlds.gridworld import DELTAS, World
 
-CONF = Path(__file__).resolve().parent.parent / "conf"
+CONF = Path(__file__).resolve().parents[2] / "conf"
 
 
 def corner_policy(data) -> np.ndarray:
