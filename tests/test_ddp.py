@@ -60,11 +60,14 @@ def test_the_epoch_of_an_interruption_comes_from_last_ckpt_when_workers_trained(
 
 
 @pytest.mark.slow
-def test_sigterm_to_the_launcher_stops_its_workers_and_is_recorded(tmp_path):
-    """A SIGTERM to the launcher of ddp_spawn workers (a scheduler's time limit, a ``kill``):
-    the workers stop at the end of the epoch they are in, the run is recorded as stopped by
-    SIGTERM with the resume command, it exits 143, and no worker is left behind. Before the
-    stop file, the launcher swallowed the signal and the workers trained on."""
+@pytest.mark.parametrize("name, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_to_the_launcher_alone_stops_its_workers_and_is_recorded(tmp_path, name, code):
+    """A SIGTERM (a scheduler's time limit, a ``kill``) or a SIGINT (``kill -INT``) to the
+    launcher of ddp_spawn workers alone, not to its process group: the workers stop at the end
+    of the epoch they are in, the run is recorded as interrupted with the resume command and the
+    epoch it reached, it exits 143 or 130, and no worker is left behind. Before the stop file,
+    the launcher swallowed SIGTERM and the workers trained on to max_epochs (exit 0); after a
+    SIGINT they trained on too, and the record named the epoch of the signal."""
     import os
     import signal
     import time
@@ -81,15 +84,17 @@ def test_sigterm_to_the_launcher_stops_its_workers_and_is_recorded(tmp_path):
         while not (log.is_file() and "VIN epoch 1/" in log.read_text()):
             assert job.poll() is None and time.monotonic() < deadline, "no VIN epoch 1"
             time.sleep(1)
-        job.send_signal(signal.SIGTERM)
+        job.send_signal(getattr(signal, name))
         _, err = job.communicate(timeout=300)
     finally:
         if job.poll() is None:
             os.killpg(job.pid, signal.SIGKILL)
-    assert job.returncode == 143, err[-3000:]
+    assert job.returncode == code, err[-3000:]
     record = json.loads((run / "metrics.json").read_text())
     assert record["status"] == "interrupted" and record["interrupted"]["planner"] == "vin"
     assert record["interrupted"]["epoch"] < 40
+    epochs = log.read_text().count("VIN epoch ")  # the workers' epoch lines: they stopped early
+    assert epochs < 40 and record["interrupted"]["epoch"] >= epochs
     assert "hydra.run.dir=" in record["resume"]
     assert not (run / "vin" / "stop").exists()
     time.sleep(2)

@@ -5,6 +5,7 @@ in order."""
 
 from __future__ import annotations
 
+import logging
 import signal
 import sys
 from pathlib import Path
@@ -21,6 +22,8 @@ from hjvin.imitation.fitting import PendingInterrupt, StopWhenAsked, stage_train
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.planners.registry import PlannerSpec, build_transfer
 from hjvin.reporting.run_record import DONE, best_checkpoint, done_record, write_json_atomic
+
+log = logging.getLogger(__name__)
 
 STOP_FILE = "stop"  # in a planner's folder: asks spawned workers to stop (StopWhenAsked)
 
@@ -40,9 +43,9 @@ class Progress:
     """Where a run is, for the record of an interrupted one, and the SIGTERM handler: outside
     Lightning's fit it raises; inside, Lightning's own handler stops at the next safe point. Under
     a spawning strategy (``trainer=ddp``: ddp_spawn) the epochs run in worker processes that a
-    ``kill`` of this one does not reach. The handler then writes ``stop_file``, which the
+    ``kill`` of this one does not reach. Both handlers then write ``stop_file``, which the
     workers read at the end of each epoch (:class:`hjvin.imitation.fitting.StopWhenAsked`), and
-    the run is recorded as stopped by SIGTERM."""
+    the run is recorded as stopped by that signal."""
 
     def __init__(self):
         self.planner: str | None = None
@@ -61,10 +64,24 @@ class Progress:
 
     def on_sigint(self, signum, frame) -> None:
         self.sigint = True
+        if self.stop_file is not None:  # spawned workers a Ctrl-C of this process alone misses
+            self.stop_file.touch()
         raise KeyboardInterrupt
 
     def where(self) -> dict:
         return {"planner": self.planner, "epoch": self.epoch}
+
+
+def stop_workers(trainer, stop_file: Path) -> None:
+    """Ask spawned ddp workers to stop after the epoch they are in (``stop_file``), and wait for
+    them, so that the run's record names the epoch they reached. Lightning leaves them running
+    after a Ctrl-C of the launcher alone, and Python would wait for them at exit anyway."""
+    stop_file.touch()
+    workers = [p for p in getattr(trainer.strategy.launcher, "procs", []) if p.is_alive()]
+    if workers:
+        log.warning("waiting for %d training workers to finish their epoch", len(workers))
+    for proc in workers:
+        proc.join()
 
 
 def readable_checkpoint(path: Path, planner: str) -> None:
@@ -151,6 +168,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     except MisconfigurationException as err:  # e.g. limit_train_batches=0.001 of 2: no batch
         raise trainer_error(cfg, err) from None
     except SystemExit:  # Lightning turns Ctrl-C into sys.exit(1), and then ignores SIGINT
+        if spawned:  # its workers, which a Ctrl-C of this process alone misses, read stop_file
+            stop_workers(trainer, stop_file)
         raise Interrupted("SIGTERM" if progress.sigterm else "SIGINT") from None
     finally:
         sys.unraisablehook = shown
