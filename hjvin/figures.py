@@ -101,8 +101,10 @@ def run_problem(run_dir: Path) -> str | None:
     """Why `run_dir` cannot provide figs. 3.1/4.1/4.2, or None if it can."""
     try:
         metrics = json.loads((run_dir / "metrics.json").read_text())
-    except (OSError, ValueError) as err:
+    except (OSError, ValueError, RecursionError) as err:  # RecursionError: nested too deep
         return f"no readable metrics.json ({type(err).__name__})"
+    if not isinstance(metrics, dict):
+        return "metrics.json is not a JSON object"
     models = planner_names(metrics)
     if metrics.get("status") != "ok" or not models:
         return "not an ok run with planner results"

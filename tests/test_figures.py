@@ -122,6 +122,19 @@ def test_empty_root_writes_nothing_and_returns_1(tmp_path, capsys):
     assert not (tmp_path / "fig").exists()
 
 
+def test_a_record_nested_too_deep_is_passed_over_not_a_traceback(tmp_path, capsys):
+    """A metrics.json nested 100 000 deep (json's RecursionError) is not a run to draw: the
+    figures say there is none, as the tables note it, instead of a traceback."""
+    (tmp_path / "deep").mkdir()
+    (tmp_path / "deep" / "metrics.json").write_text('{"results":' + "[" * 100000 + "]" * 100000 + "}")
+    (tmp_path / "list").mkdir()
+    (tmp_path / "list" / "metrics.json").write_text("[1, 2]")
+    assert figures.run_problem(tmp_path / "deep") == "no readable metrics.json (RecursionError)"
+    assert figures.run_problem(tmp_path / "list") == "metrics.json is not a JSON object"
+    assert figures.main([str(tmp_path), "--out", str(tmp_path / "fig")]) == 1
+    assert "python -m hjvin.train +experiment=case1" in capsys.readouterr().out
+
+
 def test_an_unreadable_checkpoint_is_one_line(smoke_run, tmp_path, capsys):
     copy_dir = tmp_path / "run"
     shutil.copytree(smoke_run, copy_dir, ignore=shutil.ignore_patterns("tb"))

@@ -30,7 +30,7 @@ def read_json_object(path: Path) -> dict:
     """The JSON object in ``path``; {} where there is none, or it is not an object."""
     try:
         value = json.loads(Path(path).read_text())
-    except (OSError, ValueError):
+    except (OSError, ValueError, RecursionError):  # RecursionError: nested too deep to read
         return {}
     return value if isinstance(value, dict) else {}
 
@@ -58,13 +58,23 @@ def folder_kind(folder: str | Path) -> str | None:
     return None
 
 
+SOURCE_DIRS = ("conf", "tests", "docs", ".ci", ".git")  # a checkout's folders beside the package
+
+
 def is_source_folder(folder: Path) -> bool:
-    """True for the package's folder, a folder inside it, or a checkout that holds it (where
-    ``hydra.run.dir=.`` would put checkpoints beside the code)."""
+    """True for the package's folder, a folder inside it, a checkout that holds it (where
+    ``hydra.run.dir=.`` would put checkpoints beside the code), or a folder in that checkout's
+    configs, tests, docs or git folder (:data:`SOURCE_DIRS`)."""
     package = Path(__file__).resolve().parents[1]
     folder = folder.resolve()
-    return (folder == package or package in folder.parents
-            or ((folder / "pyproject.toml").is_file() and (folder / package.name).is_dir()))
+    if folder == package or package in folder.parents:
+        return True
+    if (folder / "pyproject.toml").is_file() and (folder / package.name).is_dir():
+        return True
+    checkout = package.parent
+    if (checkout / "pyproject.toml").is_file() and checkout in folder.parents:
+        return folder.relative_to(checkout).parts[0] in SOURCE_DIRS
+    return False
 
 
 def check_kind(folder: str | Path, kind: str) -> None:
