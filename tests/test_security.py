@@ -213,11 +213,28 @@ def test_a_stage1_cache_entry_naming_a_crafted_checkpoint_runs_nothing(tmp_path,
     (tmp_path / "cache" / f"{key}.json").write_text(json.dumps(
         {"run": str(tmp_path), "checkpoint": str(bad), "sha256": file_sha256(bad)}))
     monkeypatch.setattr(reuse, "stage1_key", lambda cfg, spec: key)
-    entry = reuse.cached_stage1(cfg, spec)
-    assert entry is not None  # the entry is taken at its word ...
+    assert reuse.cached_stage1(cfg, spec) is None  # not a checkpoint of ours: trained afresh
     with pytest.raises(ConfigError, match="planner.vin.net.k: must be a plain value"):
-        load_source(entry["checkpoint"])  # ... and what it names is then read as data
+        load_source(str(bad))  # what it names is read as data, wherever it is read
     assert not marker.exists()
+
+
+def test_a_rerun_of_a_tampered_folder_does_not_enter_its_checkpoint_in_the_cache(tmp_path, caplog):
+    """A rerun of a finished folder whose best checkpoint was replaced by a crafted one: the
+    checkpoint is not entered into the shared stage-1 cache (the probe found every later run of
+    that config refused through it)."""
+    from omegaconf import OmegaConf
+
+    from hjvin.imitation import reuse
+    from hjvin.planners.registry import PlannerSpec
+
+    marker = tmp_path / "ran"
+    bad = small_vin_checkpoint(tmp_path / "best.ckpt", payloads(marker)[1])
+    spec = PlannerSpec("vin", "VIN", "scratch", {"_target_": "hjvin.planners.networks.VIN"})
+    cfg = OmegaConf.create({"stage2": {"vin_cache": str(tmp_path / "cache"), "reuse_vin": True}})
+    reuse.remember_stage1(cfg, spec, tmp_path, bad)
+    assert not (tmp_path / "cache").exists() and not marker.exists()
+    assert "not entered" in caplog.text
 
 
 def test_torch_force_no_weights_only_load_does_not_turn_pickle_back_on(tmp_path, monkeypatch):
@@ -317,7 +334,7 @@ def test_make_tensorboard_binds_to_localhost_by_default():
     assert "--bind_all" not in recipe and '--logdir "$$OUT"' in recipe
 
 
-@pytest.mark.parametrize("where", [".", "hjvin", "hjvin/planners"])
+@pytest.mark.parametrize("where", [".", "hjvin", "hjvin/planners", "conf", "tests", "tests/data", "docs"])
 def test_a_run_is_not_written_into_the_source(where):
     from hjvin.core.errors import FolderRefused
     from hjvin.reporting.run_folder import TRAINING, check_kind
@@ -325,6 +342,7 @@ def test_a_run_is_not_written_into_the_source(where):
     with pytest.raises(FolderRefused, match="source folder"):
         check_kind(ROOT / where, TRAINING)
     check_kind(ROOT / "outputs" / "somewhere", TRAINING)  # a results folder is fine
+    check_kind(ROOT / "runs" / "mine", TRAINING)  # ... and any other folder of one's own
 
 
 def test_stage2_probe_checks_its_overrides_as_training_does(tmp_path, capsys):
