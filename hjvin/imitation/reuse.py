@@ -64,13 +64,31 @@ def cached_stage1(cfg: DictConfig, spec: PlannerSpec) -> dict | None:
     """The cache's entry for ``spec`` under this config ({"run", "checkpoint", "sha256",
     "key"}), or None where there is none, or its checkpoint is gone or no longer that file."""
     key = stage1_key(cfg, spec)
+    where = Path(cfg.stage2.vin_cache) / f"{key}.json"
     try:
-        entry = json.loads((Path(cfg.stage2.vin_cache) / f"{key}.json").read_text())
+        entry = json.loads(where.read_text())
         checkpoint = Path(entry["checkpoint"])
-        if checkpoint.is_file() and file_sha256(checkpoint) == entry["sha256"]:
-            return {**entry, "key": key}
+        if not (checkpoint.is_file() and file_sha256(checkpoint) == entry["sha256"]):
+            return None
     except (OSError, ValueError, KeyError, TypeError):
-        pass
+        return None
+    why = not_ours(checkpoint, spec)
+    if why is not None:  # a crafted or foreign file: trained afresh, and the entry replaced then
+        log.warning("stage2.vin_cache: %s names %s, which is %s; %s is trained afresh",
+                    where, checkpoint, why, spec.display)
+        return None
+    return {**entry, "key": key}
+
+
+def not_ours(checkpoint: Path, spec: PlannerSpec) -> str | None:
+    """Why ``checkpoint`` is not a checkpoint of a registered planner net that loads (the
+    weights only, nothing a file names is built), or None where it is one."""
+    from hjvin.imitation.loader import load_net
+
+    try:
+        load_net(checkpoint, f"{spec.name} checkpoint")
+    except ConfigError as err:
+        return f"not a hjvin checkpoint ({str(err).partition(': ')[2] or err})"
     return None
 
 
@@ -78,6 +96,10 @@ def remember_stage1(cfg: DictConfig, spec: PlannerSpec, out: Path, best: Path) -
     """Enter a freshly trained scratch planner's best checkpoint into the cache (where reuse is
     on); a cache that cannot be written is a warning, not a failed run."""
     if not check_bool(cfg, "stage2.reuse_vin"):
+        return
+    why = not_ours(Path(best), spec)
+    if why is not None:  # e.g. a rerun of a folder whose finished checkpoint was replaced
+        log.warning("stage2.vin_cache: %s is %s; it is not entered for other runs", best, why)
         return
     key = stage1_key(cfg, spec)
     entry = {"run": str(out.resolve()), "planner": spec.name,
