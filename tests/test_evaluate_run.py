@@ -194,8 +194,10 @@ def test_the_tables_read_a_runs_evaluations_only_when_pointed_at_them(run):
     from hjvin.reporting.collect import find_metrics
 
     out, _ = run
+    if not list((out / "eval").glob("*/metrics.json")):  # the first test's, on another worker
+        evaluate_in(out / "eval" / "here", f"eval.run={out}", f"data.dir={out.parent / 'data'}")
     evaluations = set((out / "eval").glob("*/metrics.json"))
-    assert evaluations  # the first test's
+    assert evaluations
     assert find_metrics([out.parent]) == [out / "metrics.json"]  # a sweep's table: its runs
     assert set(find_metrics([out / "eval"])) == evaluations
 
@@ -216,3 +218,13 @@ def test_a_run_is_evaluated_on_its_own_data_cache_from_another_working_directory
     assert run_data_dir(trained, "outputs/data") == str(tmp_path / "proj" / "outputs" / "data")
     assert run_data_dir(trained, "/abs/data") == "/abs/data"
     assert run_data_dir(trained, "elsewhere/data") == "elsewhere/data"  # none above: as it is
+    # a run written outside its project (hydra.run.dir=/somewhere): the folder Hydra says it
+    # started in holds its data
+    away = tmp_path / "away" / "run"
+    (away / ".hydra").mkdir(parents=True)
+    (away / ".hydra" / "hydra.yaml").write_text(
+        f"hydra:\n  runtime:\n    cwd: {tmp_path / 'proj'}\n")
+    trained = SimpleNamespace(folder=away)
+    assert run_data_dir(trained, "outputs/data") == str(tmp_path / "proj" / "outputs" / "data")
+    (away / ".hydra" / "hydra.yaml").write_text("[unreadable")
+    assert run_data_dir(trained, "outputs/data") == "outputs/data"

@@ -208,10 +208,24 @@ def run_data_dir(trained: TrainedRun, data_dir: str) -> str:
     path = Path(str(data_dir))
     if path.is_absolute():
         return str(data_dir)
-    for above in Path(trained.folder).resolve().parents:
+    started = started_in(Path(trained.folder))  # where training ran (hydra.run.dir elsewhere)
+    for above in [*([started] if started else []), *Path(trained.folder).resolve().parents]:
         if (above / path).is_dir():
             return str(above / path)
     return str(data_dir)
+
+
+def started_in(folder: Path) -> Path | None:
+    """The working directory a run was started in, as Hydra recorded it
+    (``.hydra/hydra.yaml``: ``hydra.runtime.cwd``; read as data), or None."""
+    import yaml
+
+    try:
+        recorded = yaml.safe_load((folder / ".hydra" / "hydra.yaml").read_text())
+        cwd = recorded["hydra"]["runtime"]["cwd"]
+    except (OSError, yaml.YAMLError, KeyError, TypeError, RecursionError):
+        return None
+    return Path(cwd) if isinstance(cwd, str) and Path(cwd).is_absolute() else None
 
 
 def data_changes(trained: TrainedRun, cfg: DictConfig) -> dict:
