@@ -29,7 +29,7 @@ from hjvin.data.cache import load_splits
 from hjvin.imitation.batches import MapBatch, MapCollate
 from hjvin.imitation.checks import validate
 from hjvin.imitation.transfer import FROZEN, load_source, start_stage2
-from hjvin.planners.registry import build_net
+from hjvin.planners.registry import TRANSFERS, build_net, plain_arguments, plain_node
 from hjvin.reporting.run_record import best_checkpoint
 
 REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)
@@ -58,6 +58,17 @@ def accuracy(net: torch.nn.Module, batch: MapBatch) -> float:
     with torch.no_grad():
         logits = net(batch.images, batch.map_index, batch.rows, batch.cols)
     return float((logits.argmax(1) == batch.actions).float().mean())
+
+
+def transfer_arguments(cfg) -> dict:
+    """The arguments of stage 2's start from the run's ``planner.hjvin.transfer`` node: a
+    registered transfer's, plain values only (a run folder's config is data, never code)."""
+    key = "planner.hjvin.transfer"
+    node = plain_node(OmegaConf.select(cfg, key), key)
+    if node["_target_"] not in TRANSFERS:
+        raise ConfigError(f"{key}._target_={node['_target_']!r}: not a registered transfer "
+                          f"(one of {', '.join(TRANSFERS)})")
+    return plain_arguments(node, key)
 
 
 def transfer_report(vin: torch.nn.Module, hjvin: torch.nn.Module, images: torch.Tensor) -> str:
@@ -119,8 +130,7 @@ def main(argv: list[str] | None = None) -> None:
     train, val = data["train"], data["val"]
     val_batch = MapCollate(val)(list(range(min(args.val_maps, val.n_maps))))
     collate = MapCollate(train)
-    transfer = {k: v for k, v in OmegaConf.to_container(cfg.planner.hjvin.transfer,
-                                                         resolve=True).items() if k != "_target_"}
+    transfer = transfer_arguments(cfg)
     world = OmegaConf.select(cfg, "data.world", default="obstacles")  # obstacles sets no key
     print(f"{args.run}: {world} {cfg.data.grid_size}x{cfg.data.grid_size}, "
           f"K {cfg.model.k}, lam {cfg.model.lam}; validation accuracy on {len(val_batch)} states")
@@ -130,7 +140,10 @@ def main(argv: list[str] | None = None) -> None:
             vin = load_source(vin_path)  # fresh weights for every run
             if name == "HJ-VIN":
                 net = build_net(cfg.planner.hjvin.net, "planner.hjvin.net")
-                start_stage2(net, vin, train, **transfer)
+                try:
+                    start_stage2(net, vin, train, **transfer)
+                except TypeError as err:  # an argument the run folder's config names wrongly
+                    raise ConfigError(f"planner.hjvin.transfer: {' '.join(str(err).split())}") from None
                 if lr == args.lr[0]:
                     print(transfer_report(vin, net, val_batch.images))
             else:

@@ -279,6 +279,26 @@ def test_stage2_probe_refuses_a_run_folder_whose_net_names_code(tmp_path):
     assert not marker.exists()
 
 
+def test_stage2_probe_reads_a_transfer_node_as_plain_registered_arguments(tmp_path):
+    """A run folder's planner.hjvin.transfer edited to name code or odd arguments: refused in one
+    line (the probe's N2 was a TypeError traceback from deep inside the calibration)."""
+    from omegaconf import OmegaConf
+
+    from hjvin import stage2_probe
+
+    marker = tmp_path / "ran"
+    good = {"_target_": "hjvin.imitation.transfer.RewardTransfer", "calibration_maps": 8}
+    assert stage2_probe.transfer_arguments(OmegaConf.create({"planner": {"hjvin": {
+        "transfer": good}}})) == {"calibration_maps": 8}
+    for node, said in ((payloads(marker)[0], "not a registered transfer"),
+                       ({**good, "command": {"_target_": "os.system", "command": f"touch {marker}"}},
+                        "must be a plain value")):
+        cfg = OmegaConf.create({"planner": {"hjvin": {"transfer": node}}})
+        with pytest.raises(ConfigError, match=said):
+            stage2_probe.transfer_arguments(cfg)
+    assert not marker.exists()
+
+
 # ------------------------------------------------ no shell from a name (S5-S7 of the fault probe)
 
 ODD = "a b;touch MARK;$(touch MARK2)`touch MARK3`$HOME'\""
