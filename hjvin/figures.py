@@ -120,6 +120,17 @@ def run_problem(run_dir: Path) -> str | None:
             else None)
 
 
+def checkpoint_problems(roots: Sequence[str]) -> list[str]:
+    """``RUN: why`` for each finished run below ``roots`` whose planners' checkpoints are missing
+    or changed (not the runs that are unfinished or unreadable: those are no run to draw)."""
+    out = []
+    for path in collect.find_metrics(roots):
+        why = run_problem(path.parent)
+        if why and not why.startswith(("no readable", "not an ok run", "metrics.json is not")):
+            out.append(f"{path.parent}: {why}")
+    return out
+
+
 def planner_checkpoints(run_dir: Path, metrics: dict) -> dict[str, Path]:
     """Each planner's checkpoint, as an evaluation of the run reads them
     (:func:`hjvin.reporting.run_folder.run_checkpoints`): its own best ones, a reused stage-1 VIN, and the
@@ -532,6 +543,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         if run_dir is None:
             print(f"No run with planner checkpoints under {', '.join(args.roots)}; make one "
                   f"with `{TRAIN_HINT}`. Skipping figs. 3.1, 4.1, 4.2.")
+            for line in checkpoint_problems(args.roots)[:3]:  # ok runs that lack one: say which
+                print(f"  {line}")
         else:
             written += trajectory_figures(run_dir, out, args.data_dir)
         written += sweep_figures(args.roots, out, args.merge)

@@ -115,6 +115,19 @@ def test_sweep_points_are_means_over_seeds(tmp_path, monkeypatch):
     assert np.allclose(half_heights, [100 * statistics.stdev(accuracy[k]) for k in (5, 10)])
 
 
+def test_a_run_whose_checkpoint_is_gone_is_named_with_what_it_lacks(smoke_run, tmp_path, capsys):
+    """The probe's N3: a finished run missing hjvin's best checkpoint was only "no run with
+    planner checkpoints"; the figures now name the run and the checkpoint."""
+    copy = tmp_path / "runs" / "r0"
+    shutil.copytree(smoke_run, copy, ignore=shutil.ignore_patterns("tb"))
+    for ckpt in (copy / "hjvin" / "checkpoints").glob("best*.ckpt"):
+        ckpt.unlink()
+    assert figures.main([str(tmp_path / "runs"), "--out", str(tmp_path / "fig")]) == 1
+    out = capsys.readouterr().out
+    assert "No run with planner checkpoints" in out
+    assert f"{copy}: no best checkpoint of hjvin" in out
+
+
 def test_empty_root_writes_nothing_and_returns_1(tmp_path, capsys):
     (tmp_path / "empty").mkdir()
     assert figures.main([str(tmp_path / "empty"), "--out", str(tmp_path / "fig")]) == 1
