@@ -242,9 +242,10 @@ def test_torch_force_no_weights_only_load_does_not_turn_pickle_back_on(tmp_path,
 
     monkeypatch.setenv("TORCH_FORCE_NO_WEIGHTS_ONLY_LOAD", "1")
     marker = tmp_path / "ran"
-    with pytest.raises(ConfigError, match="not a hjvin checkpoint"):
+    with pytest.raises(ConfigError, match="not a hjvin checkpoint") as refused:
         load_module(plant(tmp_path / "best.ckpt", marker))
     assert not marker.exists()
+    assert "\x1b" not in str(refused.value)  # torch's terminal codes left out of the one line
 
 
 def test_a_run_folder_config_whose_net_names_code_is_refused(tmp_path):

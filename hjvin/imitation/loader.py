@@ -4,6 +4,7 @@ half of ``from hjvin import load_planners, plan`` (:mod:`hjvin.route`)."""
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -46,6 +47,7 @@ def read_checkpoint(path: str | Path, key: str = "eval.checkpoint") -> tuple[dic
 
 
 def not_a_checkpoint(path: Path, key: str, why: str) -> ConfigError:
+    why = re.sub(r"\x1b\[[0-9;]*m", "", why)  # torch's bold and reset codes: plain text here
     return ConfigError(f"{key}={str(path)!r}: not a hjvin checkpoint ({why})")
 
 
