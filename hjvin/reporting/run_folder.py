@@ -126,13 +126,16 @@ def claim(folder: str | Path, kind: str) -> None:
 
 def remove_if_unused(folder: Path) -> None:
     """Remove ``folder`` if it holds nothing a run wrote: only ``.hydra/`` files and empty logs
-    (a lock left by another process keeps it)."""
+    (a lock left by another process keeps it), and then a run's ``eval/`` folder above it that
+    it leaves empty."""
     try:
         files = [p for p in folder.rglob("*") if p.is_file() or p.is_symlink()]
         if any(p.relative_to(folder).parts[0] != ".hydra" and p.stat().st_size > 0 for p in files):
             return
         shutil.rmtree(folder)
-    except OSError:  # gone already, or not ours to remove: leave it
+        if folder.parent.name == "eval":
+            folder.parent.rmdir()  # only if empty: another evaluation's folder keeps it
+    except OSError:  # gone already, not empty, or not ours to remove: leave it
         pass
 
 

@@ -276,5 +276,6 @@ def test_a_folder_claimed_and_left_with_hydras_files_only_is_removed_at_exit(tmp
                           timeout=120)
     assert done.returncode != 0
     assert folder.exists() == (kept is not None)
+    assert folder.parent.exists() == (kept is not None)  # no empty eval/ left (probe U2)
     if kept:
         assert not (folder / ".lock").exists() and (folder / kept).is_file()
