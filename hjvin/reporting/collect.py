@@ -503,9 +503,13 @@ def sweep_problems(roots: Iterable[str | Path], state: dict[Path, str]) -> list[
             reason = f"cannot list the sweep's jobs ({type(err).__name__}: {err})"
             problems.append(Problem(str(sweep / "multirun.yaml"), " ".join(reason.split())))
             continue
-        problems += [Problem(str(sweep), "no job folder (not launched)",
-                             "missing", " ".join(job)) for job in jobs
-                     if frozenset(job) not in launched]
+        for num, job in enumerate(jobs):
+            if frozenset(job) in launched:
+                continue
+            held = sweep / str(num)  # hydra.sweep.subdir's default: the job's number
+            why = (f"its job folder {held} holds another config's run (the job was refused "
+                   "there)" if (held / ".hydra").is_dir() else "no job folder (not launched)")
+            problems.append(Problem(str(sweep), why, "missing", " ".join(job)))
     return problems
 
 

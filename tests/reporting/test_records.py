@@ -134,6 +134,16 @@ def test_missing_jobs_are_listed_by_their_overrides(tmp_path):
     assert list(built(tmp_path)["table_4_1"].shown["n"]) == [1, 1, 1]
 
 
+def test_a_job_refused_in_a_folder_of_another_config_is_said_to_be_refused(tmp_path):
+    """The probe's N4: a second sweep into the same folder with another config; its job 0 was
+    refused (folder 0 holds the first sweep's run), and the tables called it "not launched"."""
+    sweep = write_sweep(tmp_path / "multirun", {"seed": "0"}, [*TASK[:2], "model.k=5"])
+    add_job(sweep, 0, ["seed=0", *TASK], seed=0)  # the first sweep's job, at model.k=10
+    missing = notes_of(tmp_path, "missing")
+    assert missing == [f"missing: {sweep} (seed=0 {' '.join(TASK[:2])} model.k=5): its job folder "
+                       f"{sweep / '0'} holds another config's run (the job was refused there)"]
+
+
 def test_unreadable_multirun_yaml_is_a_note(tmp_path):
     sweep = tmp_path / "multirun"
     sweep.mkdir()
