@@ -234,7 +234,7 @@ def shield_guard(nets: Mapping[str, torch.nn.Module], shield: str | None,
     guards = [net for net in nets.values() if isinstance(net, SafetyValued)]
     if not guards:
         raise ConfigError(f"eval.shield={shield!r}: needs an HJ-VIN among the planners to read "
-                          f"its safety value ({', '.join(nets)} have none)")
+                          f"its safety value ({', '.join(nets)} {'has' if len(nets) == 1 else 'have'} none)")
     return guards[0]
 
 
