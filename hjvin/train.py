@@ -17,22 +17,18 @@ import hydra
 import torch
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from hjvin import config as C
-from hjvin.core.digest import file_sha256
 from hjvin.core.errors import FolderRefused
 from hjvin.core.logfile import to_log_file
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.checks import validate
 from hjvin.imitation.fitting import logger_folder, writes_tensorboard
-from hjvin.imitation.lit import load_module
-from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
-from hjvin.imitation.scoring import eval_options, evaluate_into, other_sizes
-from hjvin.imitation.stages import Interrupted, Progress, fit_planner
-from hjvin.imitation.untrained import untrained_nets
+from hjvin.imitation.hparams import log_hparams, tensorboard_command
+from hjvin.imitation.scoring import evaluate_trained
+from hjvin.imitation.stages import Interrupted, Progress, train_planners
 from hjvin.metrics.protocol import headline, training_gains
-from hjvin.metrics.schema import HEADLINE, UNTRAINED_SUFFIX
 from hjvin.planners import vi_loop
 from hjvin.reporting.run_folder import TRAINING, claim, hold, keep_hydra_files, restore_hydra_files
 from hjvin.reporting.run_record import (
@@ -45,45 +41,6 @@ from hjvin.reporting.run_record import (
 )
 
 log = logging.getLogger(__name__)
-
-
-def tensorboard_command(logs: Path) -> str:
-    """The command that serves a run's logs, quoted for a shell (a name may hold $(...)): the
-    ``tensorboard`` beside this Python (the project's .venv, or wherever hjvin is installed),
-    else the one on the PATH."""
-    beside = Path(sys.executable).parent / "tensorboard"
-    return shlex.join([str(beside) if beside.is_file() else "tensorboard", "--logdir", str(logs)])
-
-
-def log_hparams(cfg: DictConfig, folder: Path, record: RunRecord) -> None:
-    """Hyperparameters with final metrics, for TensorBoard's HParams tab: one session a run, in
-    one event file (``folder``/hparams), with every evaluated split's metrics (hp/<planner>/
-    <split>/<metric>). The planners' own loggers write none (conf/logger/tensorboard.yaml:
-    ``default_hp_metric: false``, else each would add an ``hp_metric = -1`` session)."""
-    from torch.utils.tensorboard import SummaryWriter
-    from torch.utils.tensorboard.summary import hparams
-
-    flat = {}
-    for key in ("seed", "name", "data.grid_size", "data.n_train", "data.batch_size", "model.k",
-                "model.lam", "model.margin", "model.backup", "model.failure_padding",
-                "model.lam_schedule", "optim.lr", "trainer.max_epochs"):
-        flat[key] = OmegaConf.select(cfg, key)
-    own = (cfg.data.grid_size, cfg.model.k)
-    metrics = {f"hp/{r['model']}/{r['split']}{setting_tag(r, own)}/{m}": r[m]
-               for r in record.payload["results"] for m in HEADLINE
-               if r.get(m) is not None}  # the max-reach limit has no accuracy
-    with SummaryWriter(str(folder / "hparams")) as writer:  # add_hparams would open a second
-        for summary in hparams(flat, metrics):
-            writer.file_writer.add_summary(summary)
-        for tag, value in metrics.items():
-            writer.add_scalar(tag, value)
-
-
-def setting_tag(row: dict, own: tuple) -> str:
-    """A row's tag suffix: none at the run's own grid size and K, else "/<size>x<size>_k<K>"
-    (an eval.plan_sizes row)."""
-    size, k = row.get("grid_size"), row.get("k")
-    return "" if size in (own[0], None) and k in (own[1], None) else f"/{size}x{size}_k{k}"
 
 
 def finish_failed(record: RunRecord, err: Exception) -> None:
@@ -123,42 +80,9 @@ def run(cfg: DictConfig) -> float:
         extra = dict.fromkeys((*cfg.eval.splits, *C.monitor_splits(cfg)))  # ordered, no repeats
         dm = GridDataModule(cfg, splits=("train", "val", *extra))
         dm.setup()
-        checkpoints: dict[str, Path] = {}
-        if cfg.stage2.vin_checkpoint is not None:  # the transfers' source, trained elsewhere
-            source = Path(cfg.stage2.vin_checkpoint)
-            checkpoints |= {s.source: source for s in specs if s.role == "transfer"}
-            # by content too (run_config.json locks it): an evaluation checks it is still that file
-            record.payload["sources"] = {s.source: {"checkpoint": str(source),
-                                                    "sha256": file_sha256(source)}
-                                         for s in specs if s.role == "transfer"}
-        for spec in specs:
-            if spec.name in checkpoints:
-                continue
-            reused = cached_stage1(cfg, spec) if reusable(cfg, out, spec, specs) else None
-            if reused is not None:  # trained before under this very stage-1 config
-                checkpoints[spec.name] = adopt_stage1(reused, out, spec.name)
-                record.payload.setdefault("reused", {})[spec.name] = reused
-                log.info("%s: reused, not trained: the same stage-1 config trained it in %s",
-                         spec.display, reused["run"])
-                continue
-            checkpoints[spec.name] = fit_planner(cfg, dm, out, spec, checkpoints, progress)
-            if stage1_source(spec, specs):
-                remember_stage1(cfg, spec, out, checkpoints[spec.name])
+        checkpoints = train_planners(cfg, dm, out, specs, record, progress)
         progress.planner = progress.epoch = None
-        displays = {s.name: s.display for s in specs}
-        order = [*(n for n in checkpoints if n not in displays), *displays]  # external source first
-        modules = {n: load_module(checkpoints[n]) for n in order}
-        nets = {n: m.net for n, m in modules.items()}
-        record.planners = {n: displays.get(n, m.display) for n, m in modules.items()}  # a source
-        evaluate_into(record, eval_options(cfg, list(nets)), nets,
-                      {s: dm.data[s] for s in cfg.eval.splits},
-                      other_sizes=other_sizes(cfg, dm.data, dm.params))
-        if cfg.eval.get("untrained", False):  # what the init (and transfer) alone achieve
-            external = {n: nets[n] for n in nets if n not in displays}
-            start = untrained_nets(cfg, specs, dm.data["train"], external)
-            record.planners |= {n + UNTRAINED_SUFFIX: f"{d} (untrained)" for n, d in displays.items()}
-            evaluate_into(record, eval_options(cfg, list(start)), start,
-                          {s: dm.data[s] for s in cfg.eval.splits}, references=False)
+        evaluate_trained(cfg, record, specs, checkpoints, dm)
         record.finish()
         logs = logger_folder(cfg, out)
         if writes_tensorboard(cfg):

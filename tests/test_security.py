@@ -318,7 +318,7 @@ def no_marks(folder: Path) -> bool:
 
 
 def test_the_printed_tensorboard_command_runs_no_shell_from_a_name(tmp_path, monkeypatch):
-    from hjvin.train import tensorboard_command
+    from hjvin.imitation.hparams import tensorboard_command
 
     logs = tmp_path / ODD / "tb"
     echo_program(tmp_path, "env/bin/tensorboard")  # the one beside this Python

@@ -16,7 +16,7 @@ from hjvin import config as C
 from hjvin.data.cache import load_splits
 from hjvin.data.splits import DataParams, GridData
 from hjvin.metrics.protocol import check_shield, check_slip, check_slips, evaluate_planners, shield_displays
-from hjvin.metrics.schema import EXPERT, LIMIT, ORACLE
+from hjvin.metrics.schema import EXPERT, LIMIT, ORACLE, UNTRAINED_SUFFIX
 from hjvin.reporting.run_record import RunRecord
 
 
@@ -83,3 +83,28 @@ def evaluate_into(record: RunRecord, options: EvalOptions, nets: Mapping[str, to
     for row in rows:
         record.add(row)
     return rows
+
+
+def evaluate_trained(cfg: DictConfig, record: RunRecord, specs: Sequence, checkpoints: Mapping,
+                     dm) -> None:
+    """A training run's evaluation: its planners from their best ``checkpoints`` (an external
+    source first), on ``eval.splits`` and ``eval.plan_sizes`` (:func:`evaluate_into`), then, with
+    ``eval.untrained``, the same planners as their training starts (the init and, for a transfer,
+    its transfer and calibration from the untrained source), as ``<name>@init`` rows."""
+    from hjvin.imitation.lit import load_module
+    from hjvin.imitation.untrained import untrained_nets
+
+    displays = {s.name: s.display for s in specs}
+    order = [*(n for n in checkpoints if n not in displays), *displays]  # external source first
+    modules = {n: load_module(checkpoints[n]) for n in order}
+    nets = {n: m.net for n, m in modules.items()}
+    record.planners = {n: displays.get(n, m.display) for n, m in modules.items()}  # a source
+    evaluate_into(record, eval_options(cfg, list(nets)), nets,
+                  {s: dm.data[s] for s in cfg.eval.splits},
+                  other_sizes=other_sizes(cfg, dm.data, dm.params))
+    if cfg.eval.get("untrained", False):  # what the init (and transfer) alone achieve
+        external = {n: nets[n] for n in nets if n not in displays}
+        start = untrained_nets(cfg, specs, dm.data["train"], external)
+        record.planners |= {n + UNTRAINED_SUFFIX: f"{d} (untrained)" for n, d in displays.items()}
+        evaluate_into(record, eval_options(cfg, list(start)), start,
+                      {s: dm.data[s] for s in cfg.eval.splits}, references=False)

@@ -17,11 +17,13 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
+from hjvin.core.digest import file_sha256
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.fitting import PendingInterrupt, StopWhenAsked, stage_trainer, trainer_error
 from hjvin.imitation.lit import PlannerModule, load_module
+from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.planners.registry import PlannerSpec, build_transfer
-from hjvin.reporting.run_record import DONE, best_checkpoint, done_record, write_json_atomic
+from hjvin.reporting.run_record import DONE, RunRecord, best_checkpoint, done_record, write_json_atomic
 
 log = logging.getLogger(__name__)
 
@@ -200,3 +202,33 @@ def lr_key(spec: PlannerSpec) -> str:
     if "lr" in spec.optim:
         return f"planner.{spec.name}.optim.lr"
     return "stage2.lr" if spec.role == "transfer" else "optim.lr"
+
+
+def train_planners(cfg: DictConfig, dm: GridDataModule, out: Path, specs: list[PlannerSpec],
+                   record: RunRecord, progress: Progress) -> dict[str, Path]:
+    """Each planner's best checkpoint, in pipeline order: a transfer's source given as
+    ``stage2.vin_checkpoint`` (recorded by path and content), a stage-1 planner the cache holds
+    for this very config (adopted into the run, :mod:`hjvin.imitation.reuse`), or one trained
+    here (:func:`fit_planner`, resumed where it stopped, then entered into the cache)."""
+    checkpoints: dict[str, Path] = {}
+    if cfg.stage2.vin_checkpoint is not None:  # the transfers' source, trained elsewhere
+        source = Path(cfg.stage2.vin_checkpoint)
+        checkpoints |= {s.source: source for s in specs if s.role == "transfer"}
+        # by content too (run_config.json locks it): an evaluation checks it is still that file
+        record.payload["sources"] = {s.source: {"checkpoint": str(source),
+                                                "sha256": file_sha256(source)}
+                                     for s in specs if s.role == "transfer"}
+    for spec in specs:
+        if spec.name in checkpoints:
+            continue
+        reused = cached_stage1(cfg, spec) if reusable(cfg, out, spec, specs) else None
+        if reused is not None:  # trained before under this very stage-1 config
+            checkpoints[spec.name] = adopt_stage1(reused, out, spec.name)
+            record.payload.setdefault("reused", {})[spec.name] = reused
+            log.info("%s: reused, not trained: the same stage-1 config trained it in %s",
+                     spec.display, reused["run"])
+            continue
+        checkpoints[spec.name] = fit_planner(cfg, dm, out, spec, checkpoints, progress)
+        if stage1_source(spec, specs):
+            remember_stage1(cfg, spec, out, checkpoints[spec.name])
+    return checkpoints
