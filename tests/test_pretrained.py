@@ -14,7 +14,8 @@ from hjvin.pretrained import check_rows, listing
 
 
 def test_every_shipped_run_has_a_vin_and_an_hjvin_of_each_recipe():
-    assert names() == ["prior-16x16-seed0", "thesis-16x16-seed0", "thesis-28x28-seed0"]
+    assert names() == ["prior-16x16-seed0", "prior-28x28-seed0", "thesis-16x16-seed0",
+                       "thesis-28x28-seed0"]
     for name in names():
         assert set(manifest(name)["planners"]) == {"vin", "hjvin"}
     assert "thesis-28x28-seed0: 28x28, recipe thesis, seed 0" in listing()
