@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import shutil
 import sys
 from pathlib import Path
@@ -129,7 +130,10 @@ def main(argv: list[str] | None = None) -> int:
         keep = args.planners.split(",") if args.planners else None
         print(f"shipped {ship(args.run, args.name, args.command, keep)}")
     else:
-        print(listing())
+        try:
+            print(listing(), flush=True)
+        except BrokenPipeError:  # `python -m hjvin.pretrained | head`: the reader has enough
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115  (no flush error at exit)
     return 0
 
 
