@@ -117,7 +117,8 @@ def fill_added(config: dict) -> None:
                 net.setdefault(arg, value)
 
 
-def _node(config: Mapping, key: str):
+def node(config: Mapping, key: str):
+    """``config``'s value at dot-key ``key``, None where a part is missing."""
     value = config
     for part in key.split("."):
         if not isinstance(value, Mapping):
@@ -132,10 +133,10 @@ def fill_v1(config: dict) -> None:
     for key, value in V1_CONFIG_KEYS.items():
         set_absent(config, key, value)
     for name, args in V1_NET_KEYS.items():
-        net = _node(config, f"planner.{name}.net")
+        net = node(config, f"planner.{name}.net")
         if isinstance(net, dict) and net:
             for arg, value in args.items():
                 net.setdefault(arg, value)
             for arg, key in V1_NET_FROM_DATA.get(name, {}).items():
-                given = _node(config, key)
+                given = node(config, key)
                 net.setdefault(arg, given if given is not None else True)

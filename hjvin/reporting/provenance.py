@@ -12,7 +12,7 @@ import json
 import re
 from collections.abc import Iterable, Mapping
 
-from hjvin.core.compat import HASH_ADDED, at_old_value
+from hjvin.core.compat import HASH_ADDED, at_old_value, node
 from hjvin.metrics.schema import REFERENCES, SETTING, SHIELD_SUFFIX, UNTRAINED_SUFFIX
 
 SETTING_KEYS = {"grid_size": "data.grid_size", "k": "model.k"}  # a run's own setting
@@ -20,14 +20,6 @@ DEFAULT_WORLD = "obstacles"  # conf/world/obstacles.yaml sets no key: data.world
 # keys of the ``data`` node that change where the maps are kept or how they are batched, not
 # which maps are drawn
 NOT_DATA = ("dir", "batch_size", "max_draws_factor")
-def node(config: Mapping, key: str):
-    """``config``'s value at dot-key ``key``, None where a part is missing."""
-    value = config
-    for part in key.split("."):
-        if not isinstance(value, Mapping):
-            return None
-        value = value.get(part)
-    return value
 
 
 def world_of(config: Mapping) -> str:
@@ -146,20 +138,6 @@ def own_setting(config: Mapping, model: str | None) -> dict:
             "slip": float(slip) if is_number(slip) else 0.0}
 
 
-def with_setting_marks(row: Mapping, config: Mapping) -> dict:
-    """``row`` with its ``slip`` (its run's own where it has none), ``native``: whether it ran at
-    its run's own grid size and K (a row without a K, the reference rows beside planners of
-    different K, at any), and ``own_slip``: whether under its run's own slip (not one of
-    eval.slips)."""
-    own = own_setting(config, row["model"])
-    if row["model"] in REFERENCES:  # their K is the run's planners' one (None if they differ)
-        ks = {own_setting(config, name)["k"] for name in node(config, "planner") or {}}
-        own["k"] = ks.pop() if len(ks) == 1 else None
-    native = all(row.get(f) is None or own[f] is None or row[f] == own[f] for f in SETTING)
-    slip = own["slip"] if row.get("slip") is None else float(row["slip"])
-    return {**row, "slip": slip, "native": native, "own_slip": slip == own["slip"]}
-
-
 def row_filter(row: Mapping, config: Mapping) -> str | None:
     """The safety filter ``row``'s moves ran under: ``eval.shield`` for a ``<planner>+shield``
     row, else its planner's own (``planner.<name>.net.shield``); None for none."""
@@ -172,7 +150,15 @@ def row_filter(row: Mapping, config: Mapping) -> str | None:
 
 
 def marks(row: Mapping, config: Mapping) -> dict:
-    """The MARKS of one result row of a run with this ``config``, and its slip."""
-    marked = with_setting_marks(row, config)
-    return {"slip": marked["slip"], "native": marked["native"], "own_slip": marked["own_slip"],
+    """The MARKS of one result row of a run with this ``config``, and its ``slip`` (its run's
+    own where it has none): ``native``, whether it ran at its run's own grid size and K (a row
+    without a K, the reference rows beside planners of different K, at any); ``own_slip``,
+    whether under its run's own slip (not one of eval.slips); ``filter`` (:func:`row_filter`)."""
+    own = own_setting(config, row["model"])
+    if row["model"] in REFERENCES:  # their K is the run's planners' one (None if they differ)
+        ks = {own_setting(config, name)["k"] for name in node(config, "planner") or {}}
+        own["k"] = ks.pop() if len(ks) == 1 else None
+    native = all(row.get(f) is None or own[f] is None or row[f] == own[f] for f in SETTING)
+    slip = own["slip"] if row.get("slip") is None else float(row["slip"])
+    return {"slip": slip, "native": native, "own_slip": slip == own["slip"],
             "filter": row_filter(row, config)}
