@@ -41,10 +41,12 @@ V1_NET_FROM_DATA = {name: {"corner_cutting": "data.corner_cutting"}
 DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0, "data.train_labels": "paths",
                    "data.moves": "moore"}
 MODEL_KEYS_ADDED = {"model.h_kernel": 3}
+# stage 1's second cycle (optim.restart), which no run before it had
+OPTIM_KEYS_ADDED = {"optim.restart": 0, "optim.restart_below": 0.99}
 NET_KEYS_ADDED = {"h_kernel": 3}
 VIN_FAMILY = "hjvin.planners.networks."
 
-ADDED = {**V1_CONFIG_KEYS, **DATA_KEYS_ADDED, **MODEL_KEYS_ADDED}
+ADDED = {**V1_CONFIG_KEYS, **DATA_KEYS_ADDED, **MODEL_KEYS_ADDED, **OPTIM_KEYS_ADDED}
 
 # data keys a split's cache key and a row's data hash leave out at their old value (the keys
 # that were added after splits were cached, or rows hashed), and the keys that only count beside
@@ -102,13 +104,17 @@ def set_absent(config: dict, key: str, value) -> None:
 
 def fill_added(config: dict) -> None:
     """Add, in place, the keys added since version 2 that a run's config (of any version) lacks:
-    DATA_KEYS_ADDED where it has a data node, MODEL_KEYS_ADDED where a model node, and
+    DATA_KEYS_ADDED where it has a data node, MODEL_KEYS_ADDED where a model node,
+    OPTIM_KEYS_ADDED where an optim node, and
     NET_KEYS_ADDED to each net of the VIN family."""
     if isinstance(config.get("data"), dict):
         for key, value in DATA_KEYS_ADDED.items():
             set_absent(config, key, value)
     if isinstance(config.get("model"), dict):
         for key, value in MODEL_KEYS_ADDED.items():
+            set_absent(config, key, value)
+    if isinstance(config.get("optim"), dict):
+        for key, value in OPTIM_KEYS_ADDED.items():
             set_absent(config, key, value)
     for spec in (config.get("planner") or {}).values():
         net = spec.get("net") if isinstance(spec, dict) else None

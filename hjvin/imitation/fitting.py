@@ -217,12 +217,15 @@ class StopWhenAsked(L.Callback):
 
 
 def stage_trainer(cfg: DictConfig, out: Path, planner: str, max_epochs: int,
-                  extra: Sequence[L.Callback] = ()) -> tuple[L.Trainer, ModelCheckpoint | None]:
+                  extra: Sequence[L.Callback] = (), cycle: str = "",
+                  ) -> tuple[L.Trainer, ModelCheckpoint | None]:
     """The Trainer of ``planner`` in the run folder ``out``: the ``trainer`` node with the
     ``logger`` and the ``callbacks`` (in their config order, then ``extra``, e.g. stage 2's
-    transfer). Returns it and its :data:`BEST` checkpoint callback (None without one)."""
+    transfer). A second cycle of the same planner (``cycle="restart"``, ``optim.restart``)
+    checkpoints into ``<planner>/checkpoints/<cycle>`` and logs as ``<planner>/<cycle>``.
+    Returns it and its :data:`BEST` checkpoint callback (None without one)."""
     quiet_lightning()
-    callbacks = stage_callbacks(cfg, out / planner / "checkpoints")
+    callbacks = stage_callbacks(cfg, cycle_folder(out, planner, cycle))
     args = {k: v for k, v in OmegaConf.to_container(cfg.trainer, resolve=True).items()
             if k not in OWN_TRAINER_KEYS}
     plugins = hydra.utils.instantiate(args.pop("plugins", None) or [], _convert_="all")
@@ -232,11 +235,18 @@ def stage_trainer(cfg: DictConfig, out: Path, planner: str, max_epochs: int,
     make = hydra.utils.instantiate(args, _partial_=True, _convert_="all")
     try:
         trainer = make(max_epochs=max_epochs, default_root_dir=str(out / planner),
-                       enable_progress_bar=progress_bar(cfg), logger=stage_logger(cfg, out, planner),
+                       enable_progress_bar=progress_bar(cfg),
+                       logger=stage_logger(cfg, out, f"{planner}/{cycle}" if cycle else planner),
                        callbacks=[*callbacks.values(), *extra], plugins=plugins)
     except MisconfigurationException as err:  # e.g. more devices than the machine has
         raise ConfigError(f"trainer: {first_line(err)}") from None
     return trainer, callbacks.get(BEST)
+
+
+def cycle_folder(out: Path, planner: str, cycle: str = "") -> Path:
+    """Where a planner's training ``cycle`` keeps its checkpoints ("": the first)."""
+    folder = out / planner / "checkpoints"
+    return folder / cycle if cycle else folder
 
 
 def stage_logger(cfg: DictConfig, out: Path, planner: str) -> Logger | bool:

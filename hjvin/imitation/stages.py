@@ -6,6 +6,7 @@ in order."""
 from __future__ import annotations
 
 import logging
+import shutil
 import signal
 import sys
 from pathlib import Path
@@ -19,8 +20,10 @@ from omegaconf import DictConfig, OmegaConf
 from hjvin import config as C
 from hjvin.core.digest import file_sha256
 from hjvin.imitation.batches import GridDataModule
-from hjvin.imitation.fitting import PendingInterrupt, StopWhenAsked, stage_trainer, trainer_error
+from hjvin.imitation.fitting import (PendingInterrupt, StopWhenAsked, cycle_folder, stage_trainer,
+                                     trainer_error)
 from hjvin.imitation.lit import PlannerModule, load_module
+from hjvin.imitation.loader import read_checkpoint
 from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.planners.registry import PlannerSpec, build_transfer
 from hjvin.reporting.run_record import DONE, RunRecord, best_checkpoint, done_record, write_json_atomic
@@ -113,7 +116,9 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
                 checkpoints: dict[str, Path], progress: Progress) -> Path:
     """Train one planner (resuming from ``last.ckpt`` if present); return its best checkpoint.
     Scratch planners train for ``trainer.max_epochs`` at ``optim.lr``; transfer planners (stage
-    2) for ``stage2.max_epochs`` at ``stage2.lr``, from their source's checkpoint."""
+    2) for ``stage2.max_epochs`` at ``stage2.lr``, from their source's checkpoint. A scratch
+    planner whose best validation accuracy stays under ``optim.restart_below`` trains one more
+    cycle of ``optim.restart`` epochs from its best weights (:func:`restart_epochs`)."""
     done = out / spec.name / DONE
     progress.planner, progress.epoch = spec.name, None
     if done.exists():  # finished before an interruption: keep it
@@ -130,21 +135,65 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         load_module(source, "stage2.vin_checkpoint")  # a bad checkpoint fails here, before training
         callbacks.append(build_transfer(spec.transfer, f"planner.{spec.name}.transfer",
                                         source_checkpoint=str(source)))
+    best, score = fit_cycle(cfg, dm, out, spec, optim, max_epochs, callbacks, progress)
+    restart = restart_epochs(spec, optim, score)
+    if restart:
+        log.info("%s: best val/acc %.4f is under optim.restart_below=%s: a second cycle of %d "
+                 "epochs from its best weights", spec.display, score, optim["restart_below"], restart)
+        again, again_score = fit_cycle(cfg, dm, out, spec, optim | {"curriculum": 0}, restart, [],
+                                       progress, cycle=RESTART, start=best)
+        if again_score is not None and again_score > score:
+            best, score = again, again_score
+    if callbacks:
+        write_json_atomic(out / spec.name / "transfer.json", getattr(callbacks[0], "report", {}))
+    write_json_atomic(done, done_record(out, best, score) | ({"restart": restart} if restart else {}))
+    return best
+
+
+RESTART = "restart"  # the second cycle's folder under <planner>/checkpoints/
+
+
+def restart_epochs(spec: PlannerSpec, optim: dict, score: float | None) -> int:
+    """The epochs of a scratch planner's second cycle: ``optim.restart`` where its best
+    validation accuracy ``score`` is under ``optim.restart_below``, else 0. A cosine schedule
+    ends at lr 0, so a VIN stuck on a plateau at its end (28x28 seeds 3 and 6 of the thesis
+    recipe: 96 % validation accuracy) stays there; the second cycle restarts the schedule from
+    the best weights, the curriculum off (SGDR's warm restart, decided on the validation
+    maps alone). Transfer planners (stage 2) have none."""
+    epochs = int(optim.get("restart", 0) or 0)
+    if spec.role != "scratch" or not epochs or score is None:
+        return 0
+    return epochs if score < float(optim.get("restart_below", 1.0)) else 0
+
+
+def fit_cycle(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec, optim: dict,
+              max_epochs: int, callbacks: list, progress: Progress, cycle: str = "",
+              start: Path | None = None) -> tuple[Path, float | None]:
+    """One ``trainer.fit`` of ``spec`` (resumed from the cycle's ``last.ckpt`` where there is
+    one; else from the weights of checkpoint ``start``, or the init): its best checkpoint and
+    that checkpoint's validation accuracy. Signals end it as :class:`Interrupted`."""
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
     module.lr_key = lr_key(spec)  # what a blow-up blames
+    if cycle:
+        module.display = f"{spec.display} {cycle}"  # the epoch lines' name, not a hyperparameter
     stop_file = out / spec.name / STOP_FILE
     stop_file.unlink(missing_ok=True)  # an earlier start's
     trainer, best_ckpt = stage_trainer(cfg, out, spec.name, max_epochs,
                                        [*callbacks, PendingInterrupt(progress),
-                                        StopWhenAsked(stop_file)])
-    last = out / spec.name / "checkpoints" / "last.ckpt"
+                                        StopWhenAsked(stop_file)], cycle=cycle)
+    folder = cycle_folder(out, spec.name, cycle)
+    last = folder / "last.ckpt"
     if last.exists():
         readable_checkpoint(last, spec.name)
     else:  # a planner that starts over: no best of an earlier start may stand for this one
-        for stale in (out / spec.name / "checkpoints").glob("best*.ckpt"):
+        for stale in folder.glob("best*.ckpt"):
             stale.unlink()
+        if not cycle:  # nor a second cycle that grew from it
+            shutil.rmtree(folder / RESTART, ignore_errors=True)
+        if start is not None:
+            module.load_state_dict(read_checkpoint(start, f"{spec.name} checkpoint")[1]["state_dict"])
     progress.in_fit, progress.sigint, progress.sigterm = True, False, False
     spawned = trainer.strategy.launcher is not None and trainer.world_size > 1
     progress.stop_file = stop_file if spawned else None
@@ -188,12 +237,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     best = Path(best_ckpt.best_model_path or last) if best_ckpt is not None else last
     if not best.is_file():  # e.g. no training batch ran: nothing to resume or evaluate
         raise C.ConfigError(f"{spec.name}: training wrote no checkpoint ({best})")
-    if callbacks:
-        write_json_atomic(out / spec.name / "transfer.json", getattr(callbacks[0], "report", {}))
     score = getattr(best_ckpt, "best_model_score", None)
-    score = float(score) if score is not None else None
-    write_json_atomic(done, done_record(out, best, score))
-    return best
+    return best, float(score) if score is not None else None
 
 
 def lr_key(spec: PlannerSpec) -> str:

@@ -262,6 +262,9 @@ def same_file(run, what: str, path: str, said) -> Path:
 
 
 def checkpoint_run(checkpoint: str | Path) -> Path | None:
-    """The training run a checkpoint belongs to: the folder above ``<planner>/checkpoints/``."""
-    path = Path(checkpoint)
-    return path.parent.parent.parent if path.parent.name == "checkpoints" else None
+    """The training run a checkpoint belongs to: the folder above ``<planner>/checkpoints/``
+    (or ``<planner>/checkpoints/restart/``, a second cycle's, ``optim.restart``)."""
+    folder = Path(checkpoint).parent
+    if folder.name == "restart" and folder.parent.name == "checkpoints":
+        folder = folder.parent
+    return folder.parent.parent if folder.name == "checkpoints" else None
