@@ -1,0 +1,103 @@
+"""Stage 1's second cycle (``optim.restart``): a scratch planner whose best validation accuracy
+stays under ``optim.restart_below`` trains the schedule again from its best weights; one over
+the bar trains exactly as without the key, and stage 2 never restarts."""
+
+from __future__ import annotations
+
+import json
+from types import SimpleNamespace
+
+import pytest
+import torch
+from test_train import run_in
+
+import hjvin.imitation.lit
+from hjvin.imitation.stages import restart_epochs
+
+FIRST = ["planner=[vin]", "recipe=thesis", "trainer.max_epochs=2"]
+
+
+@pytest.mark.parametrize("role, score, below, epochs, want", [
+    ("scratch", 0.95, 0.99, 45, 45),   # under the bar: a second cycle
+    ("scratch", 0.99, 0.99, 45, 0),    # at it: none
+    ("scratch", 0.95, 0.99, 0, 0),     # off
+    ("scratch", None, 0.99, 45, 0),    # no best checkpoint to judge by
+    ("transfer", 0.5, 0.99, 45, 0),    # stage 2 never restarts
+])
+def test_the_rule(role, score, below, epochs, want):
+    optim = {"restart": epochs, "restart_below": below}
+    assert restart_epochs(SimpleNamespace(role=role), optim, score) == want
+
+
+def state_at_fit_start(monkeypatch) -> list[dict]:
+    """The planner's parameters as each fit starts (after Lightning restored any checkpoint)."""
+    seen = []
+    original = hjvin.imitation.lit.PlannerModule.on_fit_start
+
+    def record(self):
+        seen.append({k: v.detach().clone() for k, v in self.state_dict().items()})
+        return original(self)
+
+    monkeypatch.setattr(hjvin.imitation.lit.PlannerModule, "on_fit_start", record, raising=False)
+    return seen
+
+
+def weights(path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
+
+
+def test_under_the_bar_a_second_cycle_starts_from_the_best_weights(tmp_path, monkeypatch):
+    seen = state_at_fit_start(monkeypatch)
+    metrics = run_in(tmp_path / "run", *FIRST, "optim.restart=2", "optim.restart_below=1.0")
+    assert metrics["status"] == "ok"
+    vin = tmp_path / "run" / "vin"
+    first_best = weights(vin / "checkpoints" / "best.ckpt")
+    assert len(seen) == 2  # the first cycle, then the second
+    assert all(torch.equal(seen[1][k], first_best[k]) for k in first_best)  # from its best
+    assert not all(torch.equal(seen[0][k], first_best[k]) for k in first_best)  # not the init
+    done = json.loads((vin / "done.json").read_text())
+    assert done["restart"] == 2
+    second = torch.load(vin / "checkpoints" / "restart" / "best.ckpt", map_location="cpu",
+                        weights_only=True)
+    first = torch.load(vin / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=True)
+    score = {name: max(cb["best_model_score"].item() for key, cb in ckpt["callbacks"].items()
+                       if "'val/acc'" in key) for name, ckpt in (("first", first), ("second", second))}
+    assert done["best_val_acc"] == pytest.approx(max(score.values()))  # the better cycle's
+    chosen = "vin/checkpoints/restart/best.ckpt" if score["second"] > score["first"] else \
+        "vin/checkpoints/best.ckpt"
+    assert done["best"] == chosen
+    assert second["epoch"] == 1  # its own two epochs (0-based), a cycle of its own
+    assert (tmp_path / "run" / "tb" / "vin" / "restart").is_dir()  # logged apart
+
+
+def test_over_the_bar_the_planner_trains_as_without_the_key(tmp_path):
+    plain = run_in(tmp_path / "plain", *FIRST, "optim.restart=0")
+    never = run_in(tmp_path / "never", *FIRST, "optim.restart=2", "optim.restart_below=0.0")
+    assert not (tmp_path / "never" / "vin" / "checkpoints" / "restart").exists()
+    assert "restart" not in json.loads((tmp_path / "never" / "vin" / "done.json").read_text())
+    assert plain["results"] == never["results"]
+    a = weights(tmp_path / "plain" / "vin" / "checkpoints" / "best.ckpt")
+    b = weights(tmp_path / "never" / "vin" / "checkpoints" / "best.ckpt")
+    assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_stage_two_never_restarts_and_a_rerun_keeps_the_result(tmp_path):
+    overrides = ["planner=[vin,hjvin]", "recipe=thesis", "trainer.max_epochs=1",
+                 "stage2.max_epochs=1", "optim.restart=1", "optim.restart_below=1.0"]
+    first = run_in(tmp_path / "run", *overrides)
+    assert (tmp_path / "run" / "vin" / "checkpoints" / "restart").is_dir()
+    assert not (tmp_path / "run" / "hjvin" / "checkpoints" / "restart").exists()
+    # stopped after both cycles but before its record: the rerun trains nothing again
+    (tmp_path / "run" / "vin" / "done.json").unlink()
+    (tmp_path / "run" / "hjvin" / "done.json").unlink()
+    again = run_in(tmp_path / "run", *overrides)
+    assert again["results"] == first["results"]
+
+
+@pytest.mark.parametrize("key, value", [("optim.restart", "-1"), ("optim.restart_below", "1.5")])
+def test_a_bad_value_is_one_line_naming_the_key(tmp_path, capfd, key, value):
+    with pytest.raises(SystemExit) as stopped:
+        run_in(tmp_path / "run", *FIRST, f"{key}={value}")
+    assert stopped.value.code != 0
+    err = capfd.readouterr().err.strip().splitlines()
+    assert err[-1].startswith(f"error: {key}={value}:") and "Traceback" not in "".join(err)
