@@ -296,7 +296,14 @@ def main(argv: list[str] | None = None) -> int:
             results[label] = result
             said = f", the filter changed {result.interventions} moves" if args.filter else ""
             print(f"{label:<{width}} {result.outcome:<9} {result.steps:>4} moves (K = {result.k}){said}")
-            print("  path: " + " ".join(f"{r},{c}" for r, c in result.path))
+            into = ""
+            if result.attempted is not None:  # where the violating move led
+                r, c = result.attempted
+                inside = 0 <= r < h and 0 <= c < w
+                what = ("off the map" if not inside else "an obstacle" if grid.obstacles[r, c]
+                        else "a cut corner")
+                into = f" -> {r},{c} ({what})"
+            print("  path: " + " ".join(f"{r},{c}" for r, c in result.path) + into)
         print(f"{'Expert (Dijkstra)':<{width}} {'success':<9} {len(result.expert_path) - 1:>4} moves")
         out = args.out or Path(args.map.name).with_suffix(".plan.png")
         print(f"figure: {draw(grid.obstacles, results, start, goal, out)}")

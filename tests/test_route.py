@@ -90,6 +90,8 @@ def test_the_command_line_prints_each_planners_path_and_draws_them(tmp_path, cap
     assert main([str(DETOUR), "--planner", "thesis-16x16-seed0", "--out", str(out)]) == 0
     said = capsys.readouterr().out
     assert "VIN                          violation    0 moves (K = 20)" in said
+    assert "  path: 9,1 -> 8,1 (an obstacle)\n" in said  # row 8 of the map is a wall: its first move
+    assert DETOUR.read_text().splitlines()[8][1] == "#"
     assert "HJ-VIN                       success     22 moves (K = 20)" in said
     assert out.stat().st_size > 0
     assert main([str(DETOUR), "--planner", "nowhere"]) == 2
