@@ -142,11 +142,17 @@ def hydra_quoted(text: str) -> str:
 def interruptible() -> Iterator[None]:
     """An entry point's whole command: Ctrl-C where the run does not catch it itself (while
     Hydra starts, or the config is checked) ends in one line and exit status 130, not a
-    traceback."""
+    traceback; so does one noted after the results were complete."""
+    from hjvin.core.finished import late_interrupt
+
     try:
         yield
     except KeyboardInterrupt:
         print("error: interrupted by SIGINT", file=sys.stderr)
+        sys.exit(130)
+    late = late_interrupt()  # a Ctrl-C after the results were complete (hjvin.core.finished)
+    if late is not None:
+        print(f"error: {late}", file=sys.stderr)
         sys.exit(130)
 
 

@@ -25,6 +25,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin import config as C
 from hjvin.core.errors import FolderRefused
+from hjvin.core.finished import reopen, results_complete
 from hjvin.core.logfile import to_log_file
 from hjvin.imitation.eval_setup import (
     asked_k,
@@ -82,10 +83,7 @@ def main(cfg: DictConfig) -> None:
     except KeyboardInterrupt as err:
         written = run_dir() / "metrics.json"
         name = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
-        if getattr(err, "after_results", False):  # the record was complete: say so, keep it
-            said = f" after the evaluation finished: its results are complete in {written}"
-        else:
-            said = f" (recorded in {written})" if written.is_file() else ""
+        said = f" (recorded in {written})" if written.is_file() else ""
         print(f"error: interrupted by {name}{said}", file=sys.stderr)
         sys.exit(143 if name == "SIGTERM" else 130)
     except (C.ConfigError, OSError) as err:  # a bad value or file; a disk error (exit 1)
@@ -99,6 +97,8 @@ def main(cfg: DictConfig) -> None:
         log.error("job failed: %s", err)
     finally:
         signal.signal(signal.SIGTERM, previous)
+        if multirun:  # the next job is interruptible again
+            reopen()
 
 
 def note_npz_size(record: RunRecord, trained: TrainedRun, size: int, npz: str) -> None:
@@ -148,12 +148,9 @@ def evaluate_run(cfg: DictConfig) -> None:
     except BaseException as err:
         record.finish(err)
         raise
-    try:  # the record is written: a Ctrl-C from here on leaves it as it is, and says so
-        print(f"wrote {record.path}")
-        to_log_file(f"results ({record.path}):\n{summary}")
-    except KeyboardInterrupt as err:
-        err.after_results = True
-        raise
+    results_complete(record.path)  # a Ctrl-C from here on leaves the record as it is, and says so
+    print(f"wrote {record.path}")
+    to_log_file(f"results ({record.path}):\n{summary}")
 
 
 def names_run_dir(argv: list[str]) -> bool:

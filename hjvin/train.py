@@ -21,6 +21,7 @@ from omegaconf import DictConfig
 
 from hjvin import config as C
 from hjvin.core.errors import FolderRefused
+from hjvin.core.finished import reopen, results_complete
 from hjvin.core.logfile import to_log_file
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.checks import validate
@@ -84,6 +85,7 @@ def run(cfg: DictConfig) -> float:
         progress.planner = progress.epoch = None
         evaluate_trained(cfg, record, specs, checkpoints, dm)
         record.finish()
+        results_complete(record.path)  # a Ctrl-C from here on cannot rewrite it as interrupted
         logs = logger_folder(cfg, out)
         if writes_tensorboard(cfg):
             log_hparams(cfg, logs, record)
@@ -131,6 +133,8 @@ def run(cfg: DictConfig) -> float:
         signal.signal(signal.SIGTERM, previous)
         if release is not None:
             release()
+        if multirun:  # the next job is interruptible again
+            reopen()
     return objective(out, specs[-1].name)
 
 

@@ -6,7 +6,9 @@ run is refused in one line unless asked for."""
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
 import subprocess
 import sys
 from pathlib import Path
@@ -16,7 +18,9 @@ from hydra import compose, initialize_config_dir
 from hydra.core.hydra_config import HydraConfig
 from omegaconf import open_dict
 
+from hjvin import config as C
 from hjvin import evaluate
+from hjvin.core import finished
 from hjvin.imitation import eval_setup
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -123,20 +127,27 @@ def unfinished_copy(run: Path, where: Path, status: str | None) -> Path:
 
 def test_a_ctrl_c_after_the_record_keeps_it_and_says_it_is_complete(run, tmp_path, monkeypatch,
                                                                    capsys):
-    # pressed while the results go into evaluate.log, after metrics.json was written "ok"
-    def pressed(*args, **kwargs):
-        raise KeyboardInterrupt
+    # a real SIGINT while the results go into evaluate.log, after metrics.json was written "ok"
+    written = []
+
+    def pressed(text):
+        written.append(text)
+        os.kill(os.getpid(), signal.SIGINT)
 
     monkeypatch.setattr(evaluate, "to_log_file", pressed)
     out = tmp_path / "late"
-    with pytest.raises(SystemExit) as stopped:
+    with pytest.raises(SystemExit) as stopped, C.interruptible():
         evaluate_in(out, f"eval.run={run[0]}")
     assert stopped.value.code == 130
-    assert json.loads((out / "metrics.json").read_text())["status"] == "ok"
+    assert written and json.loads((out / "metrics.json").read_text())["status"] == "ok"
     assert not (out / "metrics.interrupted.json").exists()
     err = capsys.readouterr().err.strip()
-    assert err == ("error: interrupted by SIGINT after the evaluation finished: its results are "
-                   f"complete in {out / 'metrics.json'}")
+    assert err == ("error: interrupted by SIGINT after the results were complete: they are in "
+                   f"{out / 'metrics.json'}")
+    assert signal.getsignal(signal.SIGINT) is not signal.default_int_handler  # noted, until exit
+    with pytest.raises(KeyboardInterrupt):  # as a sweep's next job would: the noted one raised
+        finished.reopen()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_an_unfinished_run_is_refused_in_one_line_before_hydra_makes_a_folder(run, tmp_path):

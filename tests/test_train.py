@@ -223,3 +223,20 @@ def test_the_interrupt_callback_pickles_for_ddp_workers():
     copy.progress.sigint = True
     with pytest.raises(KeyboardInterrupt):
         copy.check()
+
+
+def test_a_ctrl_c_after_the_record_cannot_rewrite_it_as_interrupted(tmp_path, monkeypatch):
+    # a real SIGINT while the hyperparameters go to TensorBoard, after metrics.json says "ok":
+    # it was caught as an interruption and the complete record rewritten "interrupted"
+    import os
+
+    from hjvin import train
+    from hjvin.core import finished
+
+    monkeypatch.setattr(train, "log_hparams", lambda *a: os.kill(os.getpid(), signal.SIGINT))
+    record = run_in(tmp_path / "late", "trainer.max_epochs=1")
+    assert record["status"] == "ok" and record["results"]
+    assert finished.late_interrupt() == ("interrupted by SIGINT after the results were complete: "
+                                         f"they are in {tmp_path / 'late' / 'metrics.json'}")
+    with pytest.raises(KeyboardInterrupt):  # a sweep's next job would raise it
+        finished.reopen()
