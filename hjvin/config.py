@@ -101,9 +101,53 @@ def check_argv(argv: list[str], then: Callable[[DictConfig], None] | None = None
                 run_name(str(named))
         if then is not None and cfg is not None and not {"-m", "--multirun"} & set(argv):
             then(cfg)
+        check_writable(run_root(argv, cfg))
     except ConfigError as err:
         print(f"error: {err}", file=sys.stderr)
         sys.exit(2)
+    except OSError as err:  # a full disk, a read-only folder: the run's fault, not the code's
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(1)
+
+
+WRITE_CHECK = 64 * 1024  # bytes: more than Hydra's .hydra/*.yaml and the first record
+
+
+def run_root(argv: list[str], cfg: DictConfig | None) -> Path:
+    """Where the command will write: the folder the line names (``hydra.run.dir``, or
+    ``hydra.sweep.dir`` for a sweep), else ``paths.output_dir`` (the default folders' root)."""
+    sweep = bool({"-m", "--multirun"} & set(argv))
+    named = argv_value([a for a in argv if a not in ("-m", "--multirun")],
+                       "hydra.sweep.dir" if sweep else "hydra.run.dir")
+    if named is not None:
+        return Path(named)
+    try:
+        root = OmegaConf.select(cfg, "paths.output_dir") if cfg is not None else None
+    except Exception:  # an interpolation Hydra's runtime fills in
+        root = None
+    return Path(str(root)) if root else Path("outputs")
+
+
+def check_writable(folder: Path) -> None:
+    """``folder``'s nearest existing ancestor takes a small file, written, synced and removed,
+    else an OSError naming the folder: Hydra writes ``.hydra/*.yaml`` before any code of ours
+    runs, and a full disk or a read-only folder there was Hydra's traceback."""
+    import os
+
+    where = folder.absolute()
+    while not where.is_dir() and where != where.parent:
+        where = where.parent
+    probe = where / f".hjvin-write-check-{os.getpid()}"
+    try:
+        with open(probe, "wb") as f:
+            f.write(b"\0" * WRITE_CHECK)
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as err:
+        raise OSError(f"cannot write the run's folder {str(folder)!r} ({where} "
+                      f"refuses a {WRITE_CHECK // 1024} KB file: {err.strerror})") from None
+    finally:
+        probe.unlink(missing_ok=True)
 
 
 def check_interpolations(argv: list[str], cfg: DictConfig) -> None:

@@ -28,10 +28,11 @@ model:
     source: reward    # HJ-VIN's margin from the VIN's own reward and value, no obstacle label read
 optim:
   curriculum: 20
-  # a VIN whose best validation accuracy is under 99 % after its 45 epochs trains 45 more from its
-  # best weights, the schedule restarted (stage 1 only; hjvin/imitation/stages.py restart_epochs).
-  # At 28x28, seeds 3 and 6 ended on a plateau at 96 % validation accuracy, where the cosine's lr
-  # is 0 (docs/results/learning.md); every other seed's VIN passes 99 % and trains as before
+  # a VIN whose best validation accuracy is under 99 % after its 45 epochs is trained again from a
+  # fresh init under seed + 1000, and the better of the two is kept (stage 1 only; a random
+  # restart decided on the validation maps; hjvin/imitation/stages.py restart_epochs). At 28x28
+  # seeds 3 and 6 ended on a plateau at 96 % validation accuracy (docs/results/learning.md);
+  # every VIN over the bar trains as before
   restart: 45
 trainer:
   max_epochs: 45

@@ -23,7 +23,6 @@ from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.fitting import (PendingInterrupt, StopWhenAsked, cycle_folder, stage_trainer,
                                      trainer_error)
 from hjvin.imitation.lit import PlannerModule, load_module
-from hjvin.imitation.loader import read_checkpoint
 from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.planners.registry import PlannerSpec, build_transfer
 from hjvin.reporting.run_record import DONE, RunRecord, best_checkpoint, done_record, write_json_atomic
@@ -117,8 +116,8 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     """Train one planner (resuming from ``last.ckpt`` if present); return its best checkpoint.
     Scratch planners train for ``trainer.max_epochs`` at ``optim.lr``; transfer planners (stage
     2) for ``stage2.max_epochs`` at ``stage2.lr``, from their source's checkpoint. A scratch
-    planner whose best validation accuracy stays under ``optim.restart_below`` trains one more
-    cycle of ``optim.restart`` epochs from its best weights (:func:`restart_epochs`)."""
+    planner whose best validation accuracy stays under ``optim.restart_below`` gets a second
+    start: ``optim.restart`` epochs from a fresh init under another seed (:func:`restart_epochs`)."""
     done = out / spec.name / DONE
     progress.planner, progress.epoch = spec.name, None
     if done.exists():  # finished before an interruption: keep it
@@ -138,10 +137,11 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     best, score = fit_cycle(cfg, dm, out, spec, optim, max_epochs, callbacks, progress)
     restart = restart_epochs(spec, optim, score)
     if restart:
-        log.info("%s: best val/acc %.4f is under optim.restart_below=%s: a second cycle of %d "
-                 "epochs from its best weights", spec.display, score, optim["restart_below"], restart)
-        again, again_score = fit_cycle(cfg, dm, out, spec, optim | {"curriculum": 0}, restart, [],
-                                       progress, cycle=RESTART, start=best)
+        log.info("%s: best val/acc %.4f is under optim.restart_below=%s: trained again, %d epochs "
+                 "from a fresh init (seed %d)", spec.display, score, optim["restart_below"],
+                 restart, cfg.seed + RESTART_SEED)
+        again, again_score = fit_cycle(cfg, dm, out, spec, optim, restart, [], progress,
+                                       cycle=RESTART, seed=cfg.seed + RESTART_SEED)
         if again_score is not None and again_score > score:
             best, score = again, again_score
     if callbacks:
@@ -150,16 +150,19 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     return best
 
 
-RESTART = "restart"  # the second cycle's folder under <planner>/checkpoints/
+RESTART = "restart"  # the second start's folder under <planner>/checkpoints/
+RESTART_SEED = 1000  # its seed: the run's plus this
 
 
 def restart_epochs(spec: PlannerSpec, optim: dict, score: float | None) -> int:
-    """The epochs of a scratch planner's second cycle: ``optim.restart`` where its best
-    validation accuracy ``score`` is under ``optim.restart_below``, else 0. A cosine schedule
-    ends at lr 0, so a VIN stuck on a plateau at its end (28x28 seeds 3 and 6 of the thesis
-    recipe: 96 % validation accuracy) stays there; the second cycle restarts the schedule from
-    the best weights, the curriculum off (SGDR's warm restart, decided on the validation
-    maps alone). Transfer planners (stage 2) have none."""
+    """The epochs of a scratch planner's second start: ``optim.restart`` where its best
+    validation accuracy ``score`` is under ``optim.restart_below``, else 0. The second start is
+    a fresh init under another seed (the run's + :data:`RESTART_SEED`), the same schedule and
+    curriculum, and the better start's best checkpoint is kept: a random restart decided on
+    the validation maps alone. 28x28 VINs of the thesis recipe on seeds 3 and 6 ended on a
+    plateau at 96 % validation accuracy, and a warm restart from their best weights stayed on
+    it (seed 3) or blew up (seed 6; docs/results/learning.md). Transfer planners (stage 2)
+    have none."""
     epochs = int(optim.get("restart", 0) or 0)
     if spec.role != "scratch" or not epochs or score is None:
         return 0
@@ -168,11 +171,11 @@ def restart_epochs(spec: PlannerSpec, optim: dict, score: float | None) -> int:
 
 def fit_cycle(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec, optim: dict,
               max_epochs: int, callbacks: list, progress: Progress, cycle: str = "",
-              start: Path | None = None) -> tuple[Path, float | None]:
-    """One ``trainer.fit`` of ``spec`` (resumed from the cycle's ``last.ckpt`` where there is
-    one; else from the weights of checkpoint ``start``, or the init): its best checkpoint and
-    that checkpoint's validation accuracy. Signals end it as :class:`Interrupted`."""
-    L.seed_everything(cfg.seed, workers=True, verbose=False)
+              seed: int | None = None) -> tuple[Path, float | None]:
+    """One ``trainer.fit`` of ``spec`` from its init under ``seed`` (default: the run's), or
+    resumed from the cycle's ``last.ckpt``: its best checkpoint and that checkpoint's
+    validation accuracy. Signals end it as :class:`Interrupted`."""
+    L.seed_everything(cfg.seed if seed is None else seed, workers=True, verbose=False)
     module = PlannerModule(spec.name, spec.net, optim, OmegaConf.to_container(cfg.eval, resolve=True),
                            spec.display)
     module.lr_key = lr_key(spec)  # what a blow-up blames
@@ -190,10 +193,8 @@ def fit_cycle(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec,
     else:  # a planner that starts over: no best of an earlier start may stand for this one
         for stale in folder.glob("best*.ckpt"):
             stale.unlink()
-        if not cycle:  # nor a second cycle that grew from it
+        if not cycle:  # nor a second start that followed it
             shutil.rmtree(folder / RESTART, ignore_errors=True)
-        if start is not None:
-            module.load_state_dict(read_checkpoint(start, f"{spec.name} checkpoint")[1]["state_dict"])
     progress.in_fit, progress.sigint, progress.sigterm = True, False, False
     spawned = trainer.strategy.launcher is not None and trainer.world_size > 1
     progress.stop_file = stop_file if spawned else None

@@ -1,6 +1,7 @@
-"""Stage 1's second cycle (``optim.restart``): a scratch planner whose best validation accuracy
-stays under ``optim.restart_below`` trains the schedule again from its best weights; one over
-the bar trains exactly as without the key, and stage 2 never restarts."""
+"""Stage 1's second start (``optim.restart``): a scratch planner whose best validation accuracy
+stays under ``optim.restart_below`` is trained again from a fresh init under another seed, and
+the better start is kept; one over the bar trains exactly as without the key, and stage 2
+never restarts."""
 
 from __future__ import annotations
 
@@ -12,7 +13,7 @@ import torch
 from test_train import run_in
 
 import hjvin.imitation.lit
-from hjvin.imitation.stages import restart_epochs
+from hjvin.imitation.stages import RESTART_SEED, restart_epochs
 
 FIRST = ["planner=[vin]", "recipe=thesis", "trainer.max_epochs=2"]
 
@@ -46,15 +47,19 @@ def weights(path) -> dict:
     return torch.load(path, map_location="cpu", weights_only=True)["state_dict"]
 
 
-def test_under_the_bar_a_second_cycle_starts_from_the_best_weights(tmp_path, monkeypatch):
+def test_under_the_bar_a_second_start_from_a_fresh_init_and_the_better_is_kept(tmp_path,
+                                                                                monkeypatch):
     seen = state_at_fit_start(monkeypatch)
-    metrics = run_in(tmp_path / "run", *FIRST, "optim.restart=2", "optim.restart_below=1.0")
+    metrics = run_in(tmp_path / "run", *FIRST, "seed=0", "optim.restart=2", "optim.restart_below=1.0")
     assert metrics["status"] == "ok"
+    assert len(seen) == 2  # the first start, then the second
+    # the second start's init is the one a run of seed 0 + RESTART_SEED starts from (its maps,
+    # drawn from the run's seed, are another matter)
+    other = run_in(tmp_path / "other", *FIRST, f"seed={RESTART_SEED}", "optim.restart=0")
+    assert other["status"] == "ok" and len(seen) == 3
+    assert all(torch.equal(seen[1][k], seen[2][k]) for k in seen[2])
+    assert not all(torch.equal(seen[0][k], seen[1][k]) for k in seen[1])  # not the first's
     vin = tmp_path / "run" / "vin"
-    first_best = weights(vin / "checkpoints" / "best.ckpt")
-    assert len(seen) == 2  # the first cycle, then the second
-    assert all(torch.equal(seen[1][k], first_best[k]) for k in first_best)  # from its best
-    assert not all(torch.equal(seen[0][k], first_best[k]) for k in first_best)  # not the init
     done = json.loads((vin / "done.json").read_text())
     assert done["restart"] == 2
     second = torch.load(vin / "checkpoints" / "restart" / "best.ckpt", map_location="cpu",
@@ -62,11 +67,11 @@ def test_under_the_bar_a_second_cycle_starts_from_the_best_weights(tmp_path, mon
     first = torch.load(vin / "checkpoints" / "best.ckpt", map_location="cpu", weights_only=True)
     score = {name: max(cb["best_model_score"].item() for key, cb in ckpt["callbacks"].items()
                        if "'val/acc'" in key) for name, ckpt in (("first", first), ("second", second))}
-    assert done["best_val_acc"] == pytest.approx(max(score.values()))  # the better cycle's
+    assert done["best_val_acc"] == pytest.approx(max(score.values()))  # the better start's
     chosen = "vin/checkpoints/restart/best.ckpt" if score["second"] > score["first"] else \
         "vin/checkpoints/best.ckpt"
     assert done["best"] == chosen
-    assert second["epoch"] == 1  # its own two epochs (0-based), a cycle of its own
+    assert second["epoch"] == 1  # its own two epochs (0-based), a start of its own
     assert (tmp_path / "run" / "tb" / "vin" / "restart").is_dir()  # logged apart
 
 
