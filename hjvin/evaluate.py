@@ -15,25 +15,26 @@ from __future__ import annotations
 import logging
 import signal
 import sys
-from datetime import datetime
-from pathlib import Path
 
 import hydra
 from hydra.core.hydra_config import HydraConfig
 from hydra.types import RunMode
-from omegaconf import DictConfig, OmegaConf
+from omegaconf import DictConfig
 
 from hjvin import config as C
 from hjvin.core.errors import FolderRefused
 from hjvin.core.finished import reopen, results_complete
 from hjvin.core.logfile import to_log_file
+from hjvin.imitation.eval_folder import evaluation_folder, shipped_run, sweep_folders
 from hjvin.imitation.eval_setup import (
     asked_k,
     datasets,
     evaluated_run,
     evaluation_config,
+    note_npz_size,
     provenance,
     ran_config,
+    refuse_planner,
     training_only,
 )
 from hjvin.imitation.lit import load_module
@@ -41,8 +42,6 @@ from hjvin.imitation.scoring import eval_options, evaluate_into, other_sizes
 from hjvin.metrics.protocol import headline
 from hjvin.reporting.run_folder import (
     EVALUATION,
-    TrainedRun,
-    checkpoint_run,
     claim,
     hold,
     keep_hydra_files,
@@ -101,18 +100,6 @@ def main(cfg: DictConfig) -> None:
             reopen()
 
 
-def note_npz_size(record: RunRecord, trained: TrainedRun, size: int, npz: str) -> None:
-    """The record of an evaluation on a VIN-format file says the file's grid size, and, where it
-    is not the size the run trained at, says so in ``evaluated.data_changed`` (and one warning)."""
-    record.payload["config"]["data"]["grid_size"] = size
-    ran = (trained.config.get("data") or {}).get("grid_size")
-    if ran is not None and ran != size:
-        log.warning("eval.npz=%s holds %dx%d maps; the run trained at %sx%s", npz, size, size,
-                    ran, ran)
-        record.payload["evaluated"]["data_changed"]["data.grid_size"] = {
-            "trained": ran, "evaluated": size}
-
-
 def evaluate_run(cfg: DictConfig) -> None:
     """The evaluation of one training run (or checkpoint) into the job's folder."""
     refuse_planner(overrides())
@@ -151,82 +138,6 @@ def evaluate_run(cfg: DictConfig) -> None:
     results_complete(record.path)  # a Ctrl-C from here on leaves the record as it is, and says so
     print(f"wrote {record.path}")
     to_log_file(f"results ({record.path}):\n{summary}")
-
-
-def names_run_dir(argv: list[str]) -> bool:
-    """True where the command line names the job's folder (``hydra.run.dir=...``)."""
-    return any(w.lstrip("+~").partition("=")[0] == "hydra.run.dir" for w in argv)
-
-
-def shipped_run(argv: list[str]) -> list[str]:
-    """``eval.run=NAME`` for a shipped run (``python -m hjvin.pretrained``): its folder in the
-    package, and, unless the line names one, the evaluation's folder under
-    ``outputs/pretrained/NAME/eval/<time>`` (the package's folder is not for writing)."""
-    from hjvin.core.shipped import SHIPPED, names
-
-    name = C.argv_value(argv, "eval.run")
-    if name not in names():
-        return argv
-    words = [w for w in argv if w.lstrip("+~").partition("=")[0] != "eval.run"]
-    words.append(f"eval.run={C.hydra_quoted(str(SHIPPED / name))}")
-    if not names_run_dir(argv):
-        out = C.argv_value(argv, "paths.output_dir") or "outputs"
-        folder = Path(out) / "pretrained" / name / "eval" / stamp()
-        words.append(f"hydra.run.dir={C.hydra_quoted(str(folder))}")
-    return words
-
-
-def evaluation_folder(argv: list[str]) -> str | None:
-    """``hydra.run.dir=RUN/eval/<timestamp>`` for a command line that evaluates a run (or one
-    of its checkpoints) and names no folder of its own, else None: an evaluation's record lives
-    beside its run, each in a folder of its own."""
-    if names_run_dir(argv):
-        return None
-    run, checkpoint = C.argv_value(argv, "eval.run"), C.argv_value(argv, "eval.checkpoint")
-    folder = Path(run) if run else checkpoint_run(checkpoint) if checkpoint else None
-    if folder is None or not folder.is_dir():
-        return None  # main says what is wrong with it
-    return f"hydra.run.dir={C.hydra_quoted(str(folder / 'eval' / stamp()))}"
-
-
-def stamp() -> str:
-    """An evaluation folder's name: when it started, to the microsecond."""
-    return datetime.now().strftime("%Y-%m-%d_%H-%M-%S_%f")
-
-
-def sweep_job_folder(run, checkpoint, num) -> str:
-    """Resolver ``eval_folder``: a sweep's job folder (``hydra.sweep.subdir``), ``RUN/eval/<time>``
-    (absolute: not below the sweep's folder) for the run that ``eval.run`` or ``eval.checkpoint``
-    names; the job's number where it names none (the job then says what is wrong)."""
-    folder = Path(str(run)) if run else checkpoint_run(checkpoint) if checkpoint else None
-    if folder is None or not folder.is_dir():
-        return str(num)
-    return str((folder / "eval" / stamp()).absolute())
-
-
-if not OmegaConf.has_resolver("eval_folder"):  # cached: one folder a job, however often read
-    OmegaConf.register_new_resolver("eval_folder", sweep_job_folder, use_cache=True)
-SWEEP_SUBDIR = "hydra.sweep.subdir='${eval_folder:${eval.run},${eval.checkpoint},${hydra.job.num}}'"
-
-
-def sweep_folders(argv: list[str]) -> str | None:
-    """For a sweep (``-m``) that names no job folder of its own: the override that puts each
-    job's evaluation beside its run (:func:`sweep_job_folder`), not in the sweep's folder."""
-    if not {"-m", "--multirun"} & set(argv):
-        return None
-    if any(w.lstrip("+~").partition("=")[0] == "hydra.sweep.subdir" for w in argv):
-        return None
-    return SWEEP_SUBDIR
-
-
-def refuse_planner(words: list[str]) -> None:
-    """``planner=...`` on an evaluation's command line: one line, for the planners it evaluates
-    are the run's (its checkpoints), never the command line's."""
-    for word in words:
-        if word.lstrip("+~").partition("=")[0].partition("@")[0] == "planner":
-            raise C.ConfigError(f"{word}: an evaluation evaluates its run's planners, from their "
-                                "checkpoints; evaluate one of them with "
-                                "eval.checkpoint=RUN/<planner>/checkpoints/best.ckpt")
 
 
 def before_hydra(argv: list[str]):

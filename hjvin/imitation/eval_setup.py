@@ -17,7 +17,7 @@ from hjvin.planners.contracts import planning_k
 from hjvin.reporting.collect import has_prefix
 from hjvin.reporting.provenance import NOT_DATA
 from hjvin.reporting.run_folder import TrainedRun, checkpoint_run, run_checkpoints, trained_run
-from hjvin.reporting.run_record import overrides
+from hjvin.reporting.run_record import RunRecord, overrides
 
 log = logging.getLogger("hjvin.evaluate")  # said as the command's own lines
 
@@ -249,3 +249,25 @@ def provenance(trained: TrainedRun, cfg: DictConfig, checkpoints: list[str]) -> 
     return {"run": str(trained.folder), "run_status": trained.status,
             "unfinished": not trained.finished, "checkpoints": checkpoints,
             "data_changed": changed}
+
+
+def note_npz_size(record: RunRecord, trained: TrainedRun, size: int, npz: str) -> None:
+    """The record of an evaluation on a VIN-format file says the file's grid size, and, where it
+    is not the size the run trained at, says so in ``evaluated.data_changed`` (and one warning)."""
+    record.payload["config"]["data"]["grid_size"] = size
+    ran = (trained.config.get("data") or {}).get("grid_size")
+    if ran is not None and ran != size:
+        log.warning("eval.npz=%s holds %dx%d maps; the run trained at %sx%s", npz, size, size,
+                    ran, ran)
+        record.payload["evaluated"]["data_changed"]["data.grid_size"] = {
+            "trained": ran, "evaluated": size}
+
+
+def refuse_planner(words: list[str]) -> None:
+    """``planner=...`` on an evaluation's command line: one line, for the planners it evaluates
+    are the run's (its checkpoints), never the command line's."""
+    for word in words:
+        if word.lstrip("+~").partition("=")[0].partition("@")[0] == "planner":
+            raise C.ConfigError(f"{word}: an evaluation evaluates its run's planners, from their "
+                                "checkpoints; evaluate one of them with "
+                                "eval.checkpoint=RUN/<planner>/checkpoints/best.ckpt")

@@ -20,8 +20,13 @@ from omegaconf import DictConfig, OmegaConf
 from hjvin import config as C
 from hjvin.core.digest import file_sha256
 from hjvin.imitation.batches import GridDataModule
-from hjvin.imitation.fitting import (PendingInterrupt, StopWhenAsked, cycle_folder, stage_trainer,
-                                     trainer_error)
+from hjvin.imitation.fitting import (
+    PendingInterrupt,
+    StopWhenAsked,
+    cycle_folder,
+    stage_trainer,
+    trainer_error,
+)
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.planners.registry import PlannerSpec, build_transfer
