@@ -22,7 +22,7 @@ import torch.nn.functional as F
 import yaml
 from omegaconf import OmegaConf
 
-from hjvin.config import data_params, one_line_errors
+from hjvin.config import CONF, data_params, one_line_errors
 from hjvin.core.compat import V1_CONFIG_KEYS
 from hjvin.core.errors import ConfigError
 from hjvin.data.cache import load_splits
@@ -33,7 +33,12 @@ from hjvin.planners.registry import TRANSFERS, build_net, plain_arguments, plain
 from hjvin.reporting.run_record import best_checkpoint
 
 REPORT_AT = (1, 2, 5, 10, 20, 40, 80, 120, 200, 400)
-HJVIN_NODE = Path(__file__).resolve().parents[1] / "conf" / "planner" / "hjvin.yaml"
+HJVIN_NODE = CONF / "planner" / "hjvin.yaml"
+# the probe steps the nets by hand and builds no Trainer, logger or callback: a run folder's
+# nodes for them are replaced by the project's own, so that no class a folder names is imported
+# (a folder's `trainer._target_: mymodule.Trainer` would import mymodule from the working folder)
+OWN_NODES = {"trainer": CONF / "trainer" / "default.yaml",
+             "callbacks": CONF / "callbacks" / "default.yaml", "logger": None}
 
 
 def run_config(run: Path, overrides: list[str]):
@@ -41,6 +46,8 @@ def run_config(run: Path, overrides: list[str]):
     if not path.is_file():
         raise ConfigError(f"{run}: no .hydra/config.yaml (not a training run folder?)")
     cfg = OmegaConf.load(path)
+    for key, own in OWN_NODES.items():
+        cfg[key] = OmegaConf.load(own) if own is not None else None
     for key, value in V1_CONFIG_KEYS.items():  # records written before a key existed
         if OmegaConf.select(cfg, key) is None:
             OmegaConf.update(cfg, key, value, force_add=True)

@@ -280,6 +280,36 @@ def test_stage2_probe_refuses_a_run_folder_whose_net_names_code(tmp_path):
     assert not marker.exists()
 
 
+@pytest.mark.parametrize("node", ["trainer", "logger", "callbacks.epoch_summary"])
+def test_stage2_probe_imports_no_class_a_run_folder_names(tmp_path, monkeypatch, node):
+    """N6 of the second probe round: a run folder's trainer, logger or callback ``_target_`` was
+    imported by the probe's checks (a module in the working folder ran at import)."""
+    import yaml
+    from hydra import compose, initialize_config_dir
+    from omegaconf import OmegaConf
+
+    from hjvin import stage2_probe
+    from hjvin.imitation.checks import validate
+
+    marker = tmp_path / "ran"
+    (tmp_path / "planted.py").write_text(
+        f"import pathlib\npathlib.Path({str(marker)!r}).touch()\nclass Thing:\n    pass\n")
+    monkeypatch.syspath_prepend(str(tmp_path))  # as `python -m` puts the working folder first
+    monkeypatch.delitem(sys.modules, "planted", raising=False)  # an earlier case's import
+    run = tmp_path / "run"
+    (run / ".hydra").mkdir(parents=True)
+    with initialize_config_dir(config_dir=str(ROOT / "conf"), version_base="1.3"):
+        cfg = OmegaConf.to_container(compose("config", overrides=["+experiment=smoke"]))
+    where = cfg
+    *parents, leaf = node.split(".")
+    for part in parents:
+        where = where.setdefault(part, {})
+    where[leaf] = {"_target_": "planted.Thing"}
+    (run / ".hydra" / "config.yaml").write_text(yaml.safe_dump(cfg))
+    validate(stage2_probe.run_config(run, []))  # what main() checks before it probes
+    assert not marker.exists()
+
+
 def test_stage2_probe_reads_a_transfer_node_as_plain_registered_arguments(tmp_path):
     """A run folder's planner.hjvin.transfer edited to name code or odd arguments: refused in one
     line (the probe's N2 was a TypeError traceback from deep inside the calibration)."""
