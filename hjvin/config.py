@@ -184,20 +184,26 @@ def hydra_quoted(text: str) -> str:
 
 @contextmanager
 def interruptible() -> Iterator[None]:
-    """An entry point's whole command: Ctrl-C where the run does not catch it itself (while
-    Hydra starts, or the config is checked) ends in one line and exit status 130, not a
-    traceback; so does one noted after the results were complete."""
-    from hjvin.core.finished import late_interrupt
+    """An entry point's whole command: Ctrl-C or SIGTERM where the run does not catch it itself
+    (while Hydra starts, or the config is checked) ends in one line and exit status 130 or 143,
+    not a traceback, nor a silent kill that leaves a claimed folder behind; so does one that
+    came after the results were complete (:mod:`hjvin.core.finished`), which says so."""
+    import signal
 
+    from hjvin.core.finished import EXIT_CODES, give_back, late_interrupt, noted, on_sigterm, signal_name
+
+    previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         yield
-    except KeyboardInterrupt:
-        print("error: interrupted by SIGINT", file=sys.stderr)
-        sys.exit(130)
-    late = late_interrupt()  # a Ctrl-C after the results were complete (hjvin.core.finished)
-    if late is not None:
-        print(f"error: {late}", file=sys.stderr)
-        sys.exit(130)
+    except KeyboardInterrupt as err:
+        name = signal_name(err)
+        print(f"error: {late_interrupt(name) or f'interrupted by {name}'}", file=sys.stderr)
+        sys.exit(EXIT_CODES[name])
+    finally:
+        give_back(signal.SIGTERM, previous, on_sigterm)
+    if noted() is not None:  # a signal that came after the results were complete
+        print(f"error: {late_interrupt()}", file=sys.stderr)
+        sys.exit(EXIT_CODES[noted()])
 
 
 def argv_value(argv: list[str], key: str) -> str | None:

@@ -23,7 +23,15 @@ from omegaconf import DictConfig
 
 from hjvin import config as C
 from hjvin.core.errors import FolderRefused
-from hjvin.core.finished import reopen, results_complete
+from hjvin.core.finished import (
+    EXIT_CODES,
+    give_back,
+    on_sigterm,
+    reopen,
+    results_complete,
+    signal_name,
+    signalled,
+)
 from hjvin.core.logfile import to_log_file
 from hjvin.imitation.eval_folder import evaluation_folder, shipped_run, sweep_folders
 from hjvin.imitation.eval_setup import (
@@ -56,15 +64,6 @@ from hjvin.reporting.run_record import (
 log = logging.getLogger(__name__)
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (a scheduler's stop, ``kill``), raised where the evaluation is, so that it ends
-    as Ctrl-C does: a record that says "interrupted", its lock given back, one line."""
-
-
-def on_sigterm(signum, frame) -> None:
-    raise Terminated("SIGTERM")
-
-
 @hydra.main(config_path=str(C.CONF), config_name="config", version_base="1.3")
 def main(cfg: DictConfig) -> None:
     """One evaluation. Alone: a bad value or folder ends it in one line (exit 2), Ctrl-C too
@@ -79,25 +78,33 @@ def main(cfg: DictConfig) -> None:
             evaluate_run(cfg)
         finally:
             release()
-    except KeyboardInterrupt as err:
+    except (KeyboardInterrupt, Exception) as err:
+        name = signal_name(err) if isinstance(err, KeyboardInterrupt) else signalled()
+        if name is None:  # not a signal's doing
+            return failed(cfg, err, multirun)
         written = run_dir() / "metrics.json"
-        name = "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
         said = f" (recorded in {written})" if written.is_file() else ""
         print(f"error: interrupted by {name}{said}", file=sys.stderr)
-        sys.exit(143 if name == "SIGTERM" else 130)
-    except (C.ConfigError, OSError) as err:  # a bad value or file; a disk error (exit 1)
-        if not multirun:
-            print(f"error: {err}", file=sys.stderr)
-            sys.exit(2 if isinstance(err, C.ConfigError | FileNotFoundError) else 1)
-        if isinstance(err, FolderRefused):  # another's folder: nothing is written into it
-            mark_refused(run_dir(), err)
-        elif not (run_dir() / "metrics.json").exists():  # refused before it began: say why
-            RunRecord(cfg, run_dir() / "metrics.json", kind=EVALUATION).finish(err)
-        log.error("job failed: %s", err)
+        sys.exit(EXIT_CODES[name])
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        give_back(signal.SIGTERM, previous, on_sigterm)
         if multirun:  # the next job is interruptible again
             reopen()
+
+
+def failed(cfg: DictConfig, err: Exception, multirun: bool) -> None:
+    """An evaluation that failed: a bad value or file, a disk error, in one line (exit 2 or 1)
+    alone, logged in a sweep (whose other jobs go on); anything else raised as it is."""
+    if not isinstance(err, C.ConfigError | OSError):
+        raise err
+    if not multirun:
+        print(f"error: {err}", file=sys.stderr)
+        sys.exit(2 if isinstance(err, C.ConfigError | FileNotFoundError) else 1)
+    if isinstance(err, FolderRefused):  # another's folder: nothing is written into it
+        mark_refused(run_dir(), err)
+    elif not (run_dir() / "metrics.json").exists():  # refused before it began: say why
+        RunRecord(cfg, run_dir() / "metrics.json", kind=EVALUATION).finish(err)
+    log.error("job failed: %s", err)
 
 
 def evaluate_run(cfg: DictConfig) -> None:
@@ -132,8 +139,8 @@ def evaluate_run(cfg: DictConfig) -> None:
     except KeyboardInterrupt as err:  # Ctrl-C: not a failure of the run or of its evaluation
         record.finish(err, status="interrupted")
         raise
-    except BaseException as err:
-        record.finish(err)
+    except BaseException as err:  # failed, or a signal's doing (hjvin.core.finished.signalled)
+        record.finish(err, **({"status": "interrupted"} if signalled() else {}))
         raise
     results_complete(record.path)  # a Ctrl-C from here on leaves the record as it is, and says so
     print(f"wrote {record.path}")

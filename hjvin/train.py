@@ -21,7 +21,7 @@ from omegaconf import DictConfig
 
 from hjvin import config as C
 from hjvin.core.errors import FolderRefused
-from hjvin.core.finished import reopen, results_complete
+from hjvin.core.finished import give_back, reopen, results_complete
 from hjvin.core.logfile import to_log_file
 from hjvin.imitation.batches import GridDataModule
 from hjvin.imitation.checks import validate
@@ -130,7 +130,7 @@ def run(cfg: DictConfig) -> float:
             sys.exit(1)
         raise
     finally:
-        signal.signal(signal.SIGTERM, previous)
+        give_back(signal.SIGTERM, previous, progress.on_sigterm)
         if release is not None:
             release()
         if multirun:  # the next job is interruptible again

@@ -239,3 +239,25 @@ def test_a_run_is_evaluated_on_its_own_data_cache_from_another_working_directory
     assert run_data_dir(trained, "outputs/data") == str(tmp_path / "proj" / "outputs" / "data")
     (away / ".hydra" / "hydra.yaml").write_text("[unreadable")
     assert run_data_dir(trained, "outputs/data") == "outputs/data"
+
+
+def test_an_error_a_sigterm_caused_is_an_interruption_not_a_failure(run, tmp_path, monkeypatch,
+                                                                    capsys):
+    # a SIGTERM raised inside numba's cache loader came out as "RuntimeError: generator raised
+    # StopIteration" and Hydra's traceback; the record said "failed"
+    monkeypatch.setattr(finished.Signalled, "name", None)
+
+    def torn(*args, **kwargs):
+        try:
+            os.kill(os.getpid(), signal.SIGTERM)  # main's handler raises Terminated here
+        except finished.Terminated:
+            raise RuntimeError("generator raised StopIteration") from None
+
+    monkeypatch.setattr(evaluate, "evaluate_into", torn)
+    out = tmp_path / "torn"
+    with pytest.raises(SystemExit) as stopped:
+        evaluate_in(out, f"eval.run={run[0]}")
+    assert stopped.value.code == 143
+    assert json.loads((out / "metrics.json").read_text())["status"] == "interrupted"
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: interrupted by SIGTERM (recorded in {out / 'metrics.json'})"

@@ -115,14 +115,28 @@ _POOL_LOCK = threading.Lock()
 
 
 def _pool(workers: int) -> ThreadPoolExecutor:
-    """One process-wide pool of at least ``workers`` threads (grown, never shrunk)."""
+    """One process-wide pool of at least ``workers`` threads (grown, never shrunk), its threads
+    all started at once (:func:`_started`)."""
     with _POOL_LOCK:
         if _POOL[1] < workers:
             old = _POOL[0]
-            _POOL[:] = ThreadPoolExecutor(workers, thread_name_prefix="hjvin-vi"), workers
+            _POOL[:] = _started(ThreadPoolExecutor(workers, thread_name_prefix="hjvin-vi"), workers), workers
             if old is not None:
                 old.shutdown(wait=False)  # its running chunks still finish
         return _POOL[0]
+
+
+def _started(pool: ThreadPoolExecutor, workers: int) -> ThreadPoolExecutor:
+    """``pool`` with its ``workers`` threads running. The executor starts a thread inside
+    ``submit``; a Ctrl-C or SIGTERM raised there, between the thread's start and its entry in
+    the executor's exit registry, left a worker that Python's exit waited on for ever (a
+    SIGTERM 1.1 s into an evaluation hung it). Started here once, ``submit`` starts none later."""
+    gate = threading.Barrier(workers + 1)
+    waits = [pool.submit(gate.wait) for _ in range(workers)]  # each holds a thread till all run
+    gate.wait()
+    for done in waits:
+        done.result()
+    return pool
 
 
 def _over_chunks(fn, spans: list[tuple[int, int]], flush: bool = True) -> list:

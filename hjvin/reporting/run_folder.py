@@ -118,10 +118,15 @@ def claim(folder: str | Path, kind: str) -> None:
     created = not Path(folder).exists()
     check_kind(folder, kind)
     lock = FolderLock(folder, A_RUN_OF[kind], RECORD)
-    if lock.acquire():
-        if created:  # registered first, so it runs last: after the lock is given back
-            atexit.register(remove_if_unused, Path(folder))
-        atexit.register(lock.release)
+    if lock.mine():
+        return  # claimed already by this process
+    # registered before the lock is taken, so that a signal between the two leaves no lock
+    # behind (release gives back only this process's); the folder's removal first, so that it
+    # runs last, after the lock is given back
+    if created:
+        atexit.register(remove_if_unused, Path(folder))
+    atexit.register(lock.release)
+    lock.acquire()
 
 
 def remove_if_unused(folder: Path) -> None:
