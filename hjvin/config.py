@@ -193,6 +193,7 @@ def interruptible() -> Iterator[None]:
     from hjvin.core.finished import EXIT_CODES, give_back, late_interrupt, noted, on_sigterm, signal_name
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)
+    quiet_writer_threads()
     try:
         yield
     except KeyboardInterrupt as err:
@@ -204,6 +205,23 @@ def interruptible() -> Iterator[None]:
     if noted() is not None:  # a signal that came after the results were complete
         print(f"error: {late_interrupt()}", file=sys.stderr)
         sys.exit(EXIT_CODES[noted()])
+
+
+def quiet_writer_threads() -> None:
+    """A background writer that hits a full disk (TensorBoard's event thread) ends in one line,
+    not threading's traceback; the command's own error, when its next write fails, follows."""
+    import threading
+
+    shown = threading.excepthook
+
+    def hook(args) -> None:
+        if issubclass(args.exc_type, OSError):
+            name = args.thread.name if args.thread is not None else "a thread"
+            sys.stderr.write(f"warning: {name} (a background writer) stopped: {args.exc_value}\n")
+            return  # one write: a line of the main thread's is not cut in two
+        shown(args)
+
+    threading.excepthook = hook
 
 
 def argv_value(argv: list[str], key: str) -> str | None:

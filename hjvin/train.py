@@ -126,7 +126,8 @@ def run(cfg: DictConfig) -> float:
             print(f"error: {err}", file=sys.stderr)
             sys.exit(2)
         if isinstance(err, FloatingPointError | OSError):  # a divergence, a full disk: the run's
-            print(f"error: {err}", file=sys.stderr)  # fault, not the code's; said in one line
+            where = f" (writing into {out})" if isinstance(err, OSError) and not err.filename else ""
+            sys.stderr.write(f"error: {err}{where}\n")  # fault, not the code's; one line
             sys.exit(1)
         raise
     finally:
