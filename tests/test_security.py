@@ -55,6 +55,19 @@ def test_a_planted_pickle_never_runs_where_checkpoints_are_read(tmp_path):
     assert marker.exists()
 
 
+def test_a_refused_pickle_is_said_without_torchs_advice_to_load_it_unsafely(tmp_path, recwarn):
+    from hjvin.imitation.loader import read_checkpoint
+
+    best = plant(tmp_path / "best.ckpt", tmp_path / "ran")
+    with pytest.raises(ConfigError) as refused:
+        read_checkpoint(best)
+    said = str(refused.value)
+    assert said.startswith(f"eval.checkpoint={str(best)!r}: not a hjvin checkpoint (it holds "
+                           "pickled Python objects, which hjvin never loads")
+    assert "weights_only" not in said and "\n" not in said  # torch's "set it to False" advice
+    assert not [w for w in recwarn if "pickle protocol" in str(w.message)]  # nor its warning
+
+
 def test_the_resume_command_quotes_shell_metacharacters(tmp_path, monkeypatch):
     import hjvin.train as train
 

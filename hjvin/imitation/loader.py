@@ -5,6 +5,7 @@ half of ``from hjvin import load_planners, plan`` (:mod:`hjvin.route`)."""
 from __future__ import annotations
 
 import re
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -35,15 +36,30 @@ def read_checkpoint(path: str | Path, key: str = "eval.checkpoint") -> tuple[dic
     if not path.is_file():
         raise ConfigError(f"{key}={str(path)!r}: no such checkpoint file")
     try:
-        ckpt = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():  # torch's note on the pickle protocol: the line says it
+            warnings.filterwarnings("ignore", message=".*pickle protocol.*")
+            ckpt = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as err:
-        raise not_a_checkpoint(path, key, str(err).splitlines()[0] if str(err)
-                               else type(err).__name__) from None
+        raise not_a_checkpoint(path, key, load_error(err)) from None
     hp = ckpt.get("hyper_parameters") if isinstance(ckpt, dict) else None
     if not isinstance(hp, dict) or not all(isinstance(hp.get(k), dict) for k in ("net", "optim", "eval")) \
             or not isinstance(hp.get("name"), str) or not isinstance(ckpt.get("state_dict"), dict):
         raise not_a_checkpoint(path, key, "no planner hyper_parameters and state_dict")
     return hp, ckpt
+
+
+def load_error(err: Exception) -> str:
+    """Why ``torch.load(weights_only=True)`` refused a file, without torch's advice to load it
+    with ``weights_only=False`` (which would run the code in it): the global it would have
+    built, where it names one."""
+    lines = [line.strip() for line in str(err).splitlines() if line.strip()]
+    if lines and lines[0].startswith("Weights only load failed"):
+        at = next((i for i, line in enumerate(lines) if "WeightsUnpickler error:" in line), None)
+        said = "" if at is None else (lines[at].partition("WeightsUnpickler error:")[2].strip()
+                                      or (lines[at + 1] if at + 1 < len(lines) else ""))
+        said = "" if said.startswith("Check the documentation") else said
+        return "it holds pickled Python objects, which hjvin never loads" + (f": {said}" if said else "")
+    return lines[0] if lines else type(err).__name__
 
 
 def not_a_checkpoint(path: Path, key: str, why: str) -> ConfigError:

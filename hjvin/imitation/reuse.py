@@ -88,7 +88,7 @@ def not_ours(checkpoint: Path, spec: PlannerSpec) -> str | None:
     try:
         load_net(checkpoint, f"{spec.name} checkpoint")
     except ConfigError as err:
-        return f"not a hjvin checkpoint ({str(err).partition(': ')[2] or err})"
+        return str(err).partition(": ")[2] or str(err)  # "not a hjvin checkpoint (...)"
     return None
 
 
