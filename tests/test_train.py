@@ -240,3 +240,18 @@ def test_a_ctrl_c_after_the_record_cannot_rewrite_it_as_interrupted(tmp_path, mo
                                          f"they are in {tmp_path / 'late' / 'metrics.json'}")
     with pytest.raises(KeyboardInterrupt):  # a sweep's next job would raise it
         finished.reopen()
+
+
+def test_the_record_says_whether_the_code_that_ran_is_the_commits(tmp_path):
+    # a run from a tree with uncommitted changes named the commit alone (second probe round)
+    import subprocess
+
+    from hjvin.core.digest import source_sha256
+
+    record = run_in(tmp_path / "run", "trainer.max_epochs=1")
+    assert record["source_sha256"] == source_sha256()
+    root = Path(__file__).resolve().parent.parent
+    status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", "hjvin",
+                             "conf"], cwd=root, capture_output=True, text=True)
+    want = bool(status.stdout.strip()) if status.returncode == 0 else None
+    assert record["git_dirty"] is want

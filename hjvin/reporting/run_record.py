@@ -18,7 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from hjvin.core.atomic import write_json_atomic
 from hjvin.core.compat import locked_before
-from hjvin.core.digest import file_sha256
+from hjvin.core.digest import file_sha256, source_sha256
 from hjvin.core.errors import FolderRefused
 from hjvin.core.lock import alive, process_start
 from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, ROW_KEY, json_row
@@ -35,6 +35,18 @@ def git_commit() -> str:
         return out.stdout.strip() or "unknown"
     except Exception:
         return "unknown"
+
+
+def git_dirty() -> bool | None:
+    """True where the package's tracked files (hjvin/, conf/) differ from the commit, so that
+    ``git_commit`` alone does not name the code that ran; None where git cannot say."""
+    try:
+        root = Path(__file__).resolve().parents[2]
+        out = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--",
+                              "hjvin", "conf"], cwd=root, capture_output=True, text=True, timeout=5)
+        return bool(out.stdout.strip()) if out.returncode == 0 else None
+    except Exception:
+        return None
 
 
 def now() -> str:
@@ -173,6 +185,9 @@ class RunRecord:
             "seed": seed if isinstance(seed, int) and not isinstance(seed, bool) else str(seed),
             "overrides": overrides(),
             "git_commit": git_commit(),
+            # the commit alone does not say what ran where the tree has uncommitted changes
+            "git_dirty": git_dirty(),
+            "source_sha256": source_sha256(),
             "started": now(),
             "resumes": [],
             "finished": None,
