@@ -25,6 +25,7 @@ from hjvin import config as C
 from hjvin.core.errors import FolderRefused
 from hjvin.core.finished import (
     EXIT_CODES,
+    clear_signalled,
     give_back,
     on_sigterm,
     reopen,
@@ -71,6 +72,7 @@ def main(cfg: DictConfig) -> None:
     error and the sweep goes on, to exit non-zero at its end
     (:class:`hjvin.reporting.run_record.SweepStatus`)."""
     multirun = HydraConfig.get().mode == RunMode.MULTIRUN
+    clear_signalled()
     previous = signal.signal(signal.SIGTERM, on_sigterm)
     try:
         release = hold(run_dir(), EVALUATION)  # its own folder: no record is ever overwritten

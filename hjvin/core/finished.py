@@ -38,6 +38,11 @@ def signalled() -> str | None:
     return Signalled.name
 
 
+def clear_signalled() -> None:
+    """A new job (a sweep's next, a test's next command in one process): no SIGTERM yet."""
+    Signalled.name = None
+
+
 def signal_name(err: BaseException) -> str:
     """The signal behind a KeyboardInterrupt: SIGTERM for :class:`Terminated`, else SIGINT."""
     return "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
