@@ -535,7 +535,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = Path(args.out) if args.out else Path(args.roots[0]) / "figures"
     if args.run and (problem := run_problem(Path(args.run))):
-        print(f"--run={args.run!r}: {problem}")
+        print(f"error: --run={args.run!r}: {problem}", file=sys.stderr)
         return 2
     run_dir = Path(args.run) if args.run else pick_run(args.roots)
     written = []

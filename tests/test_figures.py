@@ -162,8 +162,9 @@ def test_run_without_checkpoints_is_refused_in_one_line(smoke_run, tmp_path, cap
     copy_dir.mkdir()
     shutil.copy(smoke_run / "metrics.json", copy_dir / "metrics.json")
     assert figures.main([str(tmp_path), "--run", str(copy_dir), "--out", str(tmp_path / "f")]) == 2
-    printed = capsys.readouterr().out.strip().splitlines()
-    assert len(printed) == 1 and "no best checkpoint of vin" in printed[0]
+    printed = capsys.readouterr().err.strip().splitlines()
+    assert len(printed) == 1 and printed[0].startswith(f"error: --run={str(copy_dir)!r}: ")
+    assert "no best checkpoint of vin" in printed[0]
 
 
 def test_violation_cell_is_the_obstacle_the_agent_ran_into():
