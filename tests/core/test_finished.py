@@ -64,3 +64,25 @@ def test_a_ctrl_c_during_pythons_exit_does_not_kill_a_finished_command(tmp_path)
     child.send_signal(signal.SIGINT)
     out, err = child.communicate(timeout=60)
     assert child.returncode == 0 and err == ""
+
+
+CLAIMED = """
+import os, signal, sys, time
+from hjvin import config as C
+from hjvin.reporting.run_folder import TRAINING, claim
+with C.interruptible():
+    claim(sys.argv[1], TRAINING)
+    os.kill(os.getpid(), signal.SIGTERM)  # before any entry point's own handler
+    time.sleep(30)
+"""
+
+
+def test_a_sigterm_before_the_run_starts_leaves_no_claimed_folder(tmp_path):
+    # second probe round, N7: a SIGTERM in an evaluation's first 0.3 s killed it silently and left
+    # its folder holding a .lock
+    folder = tmp_path / "run"
+    done = subprocess.run([sys.executable, "-c", CLAIMED, str(folder)], capture_output=True,
+                          text=True, timeout=120)
+    assert done.returncode == 143, done.stderr
+    assert done.stderr == "error: interrupted by SIGTERM\n"
+    assert not folder.exists()
