@@ -60,14 +60,18 @@ def test_the_epoch_of_an_interruption_comes_from_last_ckpt_when_workers_trained(
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name, code", [("SIGTERM", 143), ("SIGINT", 130)])
-def test_a_signal_to_the_launcher_alone_stops_its_workers_and_is_recorded(tmp_path, name, code):
+@pytest.mark.parametrize("name, code, group", [("SIGTERM", 143, False), ("SIGINT", 130, False),
+                                               ("SIGTERM", 143, True)])
+def test_a_signal_to_the_launcher_alone_stops_its_workers_and_is_recorded(tmp_path, name, code,
+                                                                          group):
     """A SIGTERM (a scheduler's time limit, a ``kill``) or a SIGINT (``kill -INT``) to the
     launcher of ddp_spawn workers alone, not to its process group: the workers stop at the end
     of the epoch they are in, the run is recorded as interrupted with the resume command and the
     epoch it reached, it exits 143 or 130, and no worker is left behind. Before the stop file,
     the launcher swallowed SIGTERM and the workers trained on to max_epochs (exit 0); after a
-    SIGINT they trained on too, and the record named the epoch of the signal."""
+    SIGINT they trained on too, and the record named the epoch of the signal. A SIGTERM to the
+    whole group (SLURM's scancel) reached the workers too, whose Lightning handlers deadlocked:
+    the run hung for ever; the workers now ignore it and stop by the stop file."""
     import os
     import signal
     import time
@@ -84,7 +88,10 @@ def test_a_signal_to_the_launcher_alone_stops_its_workers_and_is_recorded(tmp_pa
         while not (log.is_file() and "VIN epoch 1/" in log.read_text()):
             assert job.poll() is None and time.monotonic() < deadline, "no VIN epoch 1"
             time.sleep(1)
-        job.send_signal(getattr(signal, name))
+        if group:
+            os.killpg(job.pid, getattr(signal, name))
+        else:
+            job.send_signal(getattr(signal, name))
         _, err = job.communicate(timeout=300)
     finally:
         if job.poll() is None:

@@ -14,7 +14,9 @@ from __future__ import annotations
 import inspect
 import io
 import logging
+import os
 import re
+import signal
 import sys
 import warnings
 from collections.abc import Mapping, Sequence
@@ -209,6 +211,15 @@ class StopWhenAsked(L.Callback):
 
     def __init__(self, path: Path):
         self.path = Path(path)
+        self.launcher = os.getpid()  # the process that made it; spawned workers are others
+
+    def on_train_start(self, trainer, pl_module) -> None:
+        """In a spawned worker, after Lightning registered its handlers: SIGTERM ignored. A
+        SIGTERM to the whole process group (what SLURM's scancel sends) reached both workers,
+        whose Lightning handlers broadcast inside the handler and deadlocked; the launcher's
+        handler writes the stop file, which stops the workers at the epoch's end."""
+        if trainer.world_size > 1 and os.getpid() != self.launcher:
+            signal.signal(signal.SIGTERM, signal.SIG_IGN)
 
     def on_train_epoch_end(self, trainer, pl_module) -> None:
         asked = trainer.strategy.reduce_boolean_decision(self.path.exists(), all=False)
