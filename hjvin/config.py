@@ -4,7 +4,9 @@ allowed, and the resolver that lets K follow the grid size."""
 from __future__ import annotations
 
 import copy
+import os
 import re
+import signal
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -132,8 +134,6 @@ def check_writable(folder: Path) -> None:
     """``folder``'s nearest existing ancestor takes a small file, written, synced and removed,
     else an OSError naming the folder: Hydra writes ``.hydra/*.yaml`` before any code of ours
     runs, and a full disk or a read-only folder there was Hydra's traceback."""
-    import os
-
     where = folder.absolute()
     while not where.is_dir() and where != where.parent:
         where = where.parent
@@ -188,8 +188,6 @@ def interruptible() -> Iterator[None]:
     (while Hydra starts, or the config is checked) ends in one line and exit status 130 or 143,
     not a traceback, nor a silent kill that leaves a claimed folder behind; so does one that
     came after the results were complete (:mod:`hjvin.core.finished`), which says so."""
-    import signal
-
     from hjvin.core.finished import EXIT_CODES, give_back, late_interrupt, noted, on_sigterm, signal_name
 
     previous = signal.signal(signal.SIGTERM, on_sigterm)

@@ -245,7 +245,7 @@ def test_an_error_a_sigterm_caused_is_an_interruption_not_a_failure(run, tmp_pat
                                                                     capsys):
     # a SIGTERM raised inside numba's cache loader came out as "RuntimeError: generator raised
     # StopIteration" and Hydra's traceback; the record said "failed"
-    monkeypatch.setattr(finished.Signalled, "name", None)
+    monkeypatch.setattr(finished.State, "terminated", None)
 
     def torn(*args, **kwargs):
         try:

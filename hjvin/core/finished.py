@@ -22,36 +22,33 @@ class Terminated(KeyboardInterrupt):
     Ctrl-C does: a record that says "interrupted", its lock given back, one line."""
 
 
+class State:
+    terminated: str | None = None  # "SIGTERM" once on_sigterm raised in this job
+    written: Path | None = None  # the record that is complete
+    asked: str | None = None  # the signal that arrived after it
+    previous: dict = {}  # the handlers before
+
+
 def on_sigterm(signum, frame) -> None:
-    Signalled.name = "SIGTERM"
+    State.terminated = "SIGTERM"
     raise Terminated("SIGTERM")
-
-
-class Signalled:
-    name: str | None = None  # a SIGTERM was raised as Terminated in this process
 
 
 def signalled() -> str | None:
     """"SIGTERM" once :func:`on_sigterm` has raised: an exception other than Terminated after
     it (numba's cache loader turns one raised inside a generator into "RuntimeError: generator
     raised StopIteration") is the signal's doing, not a failure of the code."""
-    return Signalled.name
+    return State.terminated
 
 
 def clear_signalled() -> None:
     """A new job (a sweep's next, a test's next command in one process): no SIGTERM yet."""
-    Signalled.name = None
+    State.terminated = None
 
 
 def signal_name(err: BaseException) -> str:
     """The signal behind a KeyboardInterrupt: SIGTERM for :class:`Terminated`, else SIGINT."""
     return "SIGTERM" if isinstance(err, Terminated) else "SIGINT"
-
-
-class State:
-    written: Path | None = None  # the record that is complete
-    asked: str | None = None  # the signal that arrived after it
-    previous: dict = {}  # the handlers before
 
 
 def results_complete(path: Path) -> None:
@@ -64,6 +61,7 @@ def results_complete(path: Path) -> None:
             continue
         State.previous[sig] = current
         signal.signal(sig, note)
+    atexit.unregister(ignore_at_exit)  # once, however many jobs: and the first to run at exit
     atexit.register(ignore_at_exit)
 
 

@@ -50,7 +50,7 @@ def read_checkpoint(path: str | Path, key: str = "eval.checkpoint") -> tuple[dic
 
 def load_error(err: Exception) -> str:
     """Why ``torch.load(weights_only=True)`` refused a file, without torch's advice to load it
-    with ``weights_only=False`` (which would run the code in it): the global it would have
+    with pickle turned back on (which would run the code in it): the global it would have
     built, where it names one."""
     lines = [line.strip() for line in str(err).splitlines() if line.strip()]
     if lines and lines[0].startswith("Weights only load failed"):

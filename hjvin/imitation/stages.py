@@ -30,6 +30,7 @@ from hjvin.imitation.fitting import (
 from hjvin.imitation.lit import PlannerModule, load_module
 from hjvin.imitation.reuse import adopt_stage1, cached_stage1, remember_stage1, reusable, stage1_source
 from hjvin.planners.registry import PlannerSpec, build_transfer
+from hjvin.reporting.run_folder import RESTART
 from hjvin.reporting.run_record import DONE, RunRecord, best_checkpoint, done_record, write_json_atomic
 
 log = logging.getLogger(__name__)
@@ -155,7 +156,6 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
     return best
 
 
-RESTART = "restart"  # the second start's folder under <planner>/checkpoints/
 RESTART_SEED = 1000  # its seed: the run's plus this
 
 

@@ -266,10 +266,13 @@ def same_file(run, what: str, path: str, said) -> Path:
     return Path(path)
 
 
+RESTART = "restart"  # a second start's folder under <planner>/checkpoints/ (optim.restart)
+
+
 def checkpoint_run(checkpoint: str | Path) -> Path | None:
     """The training run a checkpoint belongs to: the folder above ``<planner>/checkpoints/``
-    (or ``<planner>/checkpoints/restart/``, a second cycle's, ``optim.restart``)."""
+    (or ``<planner>/checkpoints/restart/``, a second start's, ``optim.restart``)."""
     folder = Path(checkpoint).parent
-    if folder.name == "restart" and folder.parent.name == "checkpoints":
+    if folder.name == RESTART and folder.parent.name == "checkpoints":
         folder = folder.parent
     return folder.parent.parent if folder.name == "checkpoints" else None
