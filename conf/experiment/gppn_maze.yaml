@@ -11,6 +11,7 @@
 defaults:
   - maze
   - override /world: gppn_maze
+  - override /planner: [vin, hjvin, gppn_their]   # gppn_their: GPPN at their K = 20, F = 9
 name: gppn_maze
 data:
   n_train: 10000
@@ -19,11 +20,6 @@ data:
   train_labels: all_cells
 model:
   k: 30                 # their VIN's K on m15_news_10k
-planner:
-  gppn:
-    net:
-      k: 20             # their GPPN's K and F on m15_news_10k
-      kernel: 9
 eval:
   splits: [test]
 hydra:

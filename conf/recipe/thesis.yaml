@@ -32,8 +32,10 @@ optim:
   # fresh init under seed + 1000, and the better of the two is kept (stage 1 only; a random
   # restart decided on the validation maps; hjvin/imitation/stages.py restart_epochs). At 28x28
   # seeds 3 and 6 ended on a plateau at 96 % validation accuracy (docs/results/learning.md);
-  # every VIN over the bar trains as before
+  # every VIN over the bar trains as before. A second start that stalls too gets a third (seed +
+  # 2000): 28x28 seed 6 stalled on both of its first two
   restart: 45
+  restarts: 2
 trainer:
   max_epochs: 45
 stage2:

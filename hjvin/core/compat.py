@@ -41,8 +41,9 @@ V1_NET_FROM_DATA = {name: {"corner_cutting": "data.corner_cutting"}
 DATA_KEYS_ADDED = {"data.expert": "dijkstra", "data.expert_slip": 0.0, "data.train_labels": "paths",
                    "data.moves": "moore"}
 MODEL_KEYS_ADDED = {"model.h_kernel": 3}
-# stage 1's second cycle (optim.restart), which no run before it had
-OPTIM_KEYS_ADDED = {"optim.restart": 0, "optim.restart_below": 0.99}
+# stage 1's further starts (optim.restart), which no run before it had; one at most before
+# optim.restarts
+OPTIM_KEYS_ADDED = {"optim.restart": 0, "optim.restart_below": 0.99, "optim.restarts": 1}
 NET_KEYS_ADDED = {"h_kernel": 3}
 VIN_FAMILY = "hjvin.planners.networks."
 

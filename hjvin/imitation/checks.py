@@ -49,6 +49,7 @@ def validate(cfg: DictConfig) -> list[PlannerSpec]:
     C.check_choice(cfg, "optim.scheduler", ("cosine", "none"))
     C.check_float(cfg, "optim.lr", 0.0, 10.0, lo_open=True)
     C.check_int(cfg, "optim.restart", 0)
+    C.check_int(cfg, "optim.restarts", 0)
     C.check_float(cfg, "optim.restart_below", 0.0, 1.0)
     C.check_float(cfg, "stage2.lr", 0.0, 10.0, lo_open=True)
     check_trainer(cfg)  # the trainer, logger and callbacks nodes check their own keys

@@ -141,22 +141,36 @@ def fit_planner(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpe
         callbacks.append(build_transfer(spec.transfer, f"planner.{spec.name}.transfer",
                                         source_checkpoint=str(source)))
     best, score = fit_cycle(cfg, dm, out, spec, optim, max_epochs, callbacks, progress)
-    restart = restart_epochs(spec, optim, score)
-    if restart:
+    restart, starts = restart_epochs(spec, optim, score), 1
+    while restart and starts <= max_restarts(optim) and score < float(optim["restart_below"]):
+        seed = cfg.seed + RESTART_SEED * starts
         log.info("%s: best val/acc %.4f is under optim.restart_below=%s: trained again, %d epochs "
                  "from a fresh init (seed %d)", spec.display, score, optim["restart_below"],
-                 restart, cfg.seed + RESTART_SEED)
+                 restart, seed)
         again, again_score = fit_cycle(cfg, dm, out, spec, optim, restart, [], progress,
-                                       cycle=RESTART, seed=cfg.seed + RESTART_SEED)
+                                       cycle=restart_cycle(starts), seed=seed)
+        starts += 1
         if again_score is not None and again_score > score:
             best, score = again, again_score
     if callbacks:
         write_json_atomic(out / spec.name / "transfer.json", getattr(callbacks[0], "report", {}))
-    write_json_atomic(done, done_record(out, best, score) | ({"restart": restart} if restart else {}))
+    more = {"restart": restart} | ({"starts": starts} if starts > 2 else {}) if restart else {}
+    write_json_atomic(done, done_record(out, best, score) | more)
     return best
 
 
-RESTART_SEED = 1000  # its seed: the run's plus this
+RESTART_SEED = 1000  # the n-th further start's seed: the run's plus n times this
+
+
+def max_restarts(optim: dict) -> int:
+    """How many further starts a stalled planner gets at most (``optim.restarts``, 1 in runs from
+    before the key): each from a fresh init, until one ends over the bar."""
+    return int(optim.get("restarts", 1))
+
+
+def restart_cycle(n: int) -> str:
+    """The n-th further start's folder name (and TensorBoard run): ``restart``, ``restart2``, ..."""
+    return RESTART if n == 1 else f"{RESTART}{n}"
 
 
 def restart_epochs(spec: PlannerSpec, optim: dict, score: float | None) -> int:
@@ -198,8 +212,9 @@ def fit_cycle(cfg: DictConfig, dm: GridDataModule, out: Path, spec: PlannerSpec,
     else:  # a planner that starts over: no best of an earlier start may stand for this one
         for stale in folder.glob("best*.ckpt"):
             stale.unlink()
-        if not cycle:  # nor a second start that followed it
-            shutil.rmtree(folder / RESTART, ignore_errors=True)
+        if not cycle:  # nor the further starts that followed it
+            for again in folder.glob(f"{RESTART}*"):
+                shutil.rmtree(again, ignore_errors=True)
     progress.in_fit, progress.sigint, progress.sigterm = True, False, False
     spawned = trainer.strategy.launcher is not None and trainer.world_size > 1
     progress.stop_file = stop_file if spawned else None

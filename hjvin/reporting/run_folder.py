@@ -266,13 +266,15 @@ def same_file(run, what: str, path: str, said) -> Path:
     return Path(path)
 
 
-RESTART = "restart"  # a second start's folder under <planner>/checkpoints/ (optim.restart)
+RESTART = "restart"  # a further start's folder under <planner>/checkpoints/ (optim.restart): restart, restart2, ...
 
 
 def checkpoint_run(checkpoint: str | Path) -> Path | None:
     """The training run a checkpoint belongs to: the folder above ``<planner>/checkpoints/``
-    (or ``<planner>/checkpoints/restart/``, a second start's, ``optim.restart``)."""
+    (or ``<planner>/checkpoints/restart*/``, a further start's, ``optim.restart``)."""
     folder = Path(checkpoint).parent
-    if folder.name == RESTART and folder.parent.name == "checkpoints":
+    further = folder.name.removeprefix(RESTART)
+    if folder.name.startswith(RESTART) and (not further or further.isdigit()) \
+            and folder.parent.name == "checkpoints":
         folder = folder.parent
     return folder.parent.parent if folder.name == "checkpoints" else None

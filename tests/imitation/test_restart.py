@@ -50,7 +50,8 @@ def weights(path) -> dict:
 def test_under_the_bar_a_second_start_from_a_fresh_init_and_the_better_is_kept(tmp_path,
                                                                                 monkeypatch):
     seen = state_at_fit_start(monkeypatch)
-    metrics = run_in(tmp_path / "run", *FIRST, "seed=0", "optim.restart=2", "optim.restart_below=1.0")
+    metrics = run_in(tmp_path / "run", *FIRST, "seed=0", "optim.restart=2", "optim.restart_below=1.0",
+                     "optim.restarts=1")
     assert metrics["status"] == "ok"
     assert len(seen) == 2  # the first start, then the second
     # the second start's init is the one a run of seed 0 + RESTART_SEED starts from (its maps,
@@ -75,6 +76,26 @@ def test_under_the_bar_a_second_start_from_a_fresh_init_and_the_better_is_kept(t
     assert (tmp_path / "run" / "tb" / "vin" / "restart").is_dir()  # logged apart
 
 
+def test_a_stalled_second_start_gets_a_third_under_its_own_seed(tmp_path, monkeypatch):
+    seen = state_at_fit_start(monkeypatch)
+    one = ["planner=[vin]", "recipe=thesis", "trainer.max_epochs=1", "optim.restart=1"]
+    metrics = run_in(tmp_path / "run", *one, "seed=0", "optim.restarts=2", "optim.restart_below=1.0")
+    assert metrics["status"] == "ok" and len(seen) == 3  # never over a bar of 1.0: every start
+    vin = tmp_path / "run" / "vin"
+    assert (vin / "checkpoints" / "restart2" / "best.ckpt").is_file()
+    assert (tmp_path / "run" / "tb" / "vin" / "restart2").is_dir()
+    done = json.loads((vin / "done.json").read_text())
+    assert done["starts"] == 3 and done["restart"] == 1
+    other = run_in(tmp_path / "other", *one, f"seed={2 * RESTART_SEED}", "optim.restart=0")
+    assert other["status"] == "ok" and len(seen) == 4
+    assert all(torch.equal(seen[2][k], seen[3][k]) for k in seen[3])  # seed + 2000's init
+    assert not all(torch.equal(seen[1][k], seen[2][k]) for k in seen[2])
+    # a planner's checkpoint in any start's folder belongs to the run
+    from hjvin.reporting.run_folder import checkpoint_run
+    assert checkpoint_run(vin / "checkpoints" / "restart2" / "best.ckpt") == tmp_path / "run"
+    assert checkpoint_run(vin / "checkpoints" / "restartx" / "best.ckpt") is None
+
+
 def test_over_the_bar_the_planner_trains_as_without_the_key(tmp_path):
     plain = run_in(tmp_path / "plain", *FIRST, "optim.restart=0")
     never = run_in(tmp_path / "never", *FIRST, "optim.restart=2", "optim.restart_below=0.0")
@@ -88,7 +109,8 @@ def test_over_the_bar_the_planner_trains_as_without_the_key(tmp_path):
 
 def test_stage_two_never_restarts_and_a_rerun_keeps_the_result(tmp_path):
     overrides = ["planner=[vin,hjvin]", "recipe=thesis", "trainer.max_epochs=1",
-                 "stage2.max_epochs=1", "optim.restart=1", "optim.restart_below=1.0"]
+                 "stage2.max_epochs=1", "optim.restart=1", "optim.restart_below=1.0",
+                 "optim.restarts=1"]
     first = run_in(tmp_path / "run", *overrides)
     assert (tmp_path / "run" / "vin" / "checkpoints" / "restart").is_dir()
     assert not (tmp_path / "run" / "hjvin" / "checkpoints" / "restart").exists()
@@ -99,7 +121,8 @@ def test_stage_two_never_restarts_and_a_rerun_keeps_the_result(tmp_path):
     assert again["results"] == first["results"]
 
 
-@pytest.mark.parametrize("key, value", [("optim.restart", "-1"), ("optim.restart_below", "1.5")])
+@pytest.mark.parametrize("key, value", [("optim.restart", "-1"), ("optim.restart_below", "1.5"),
+                                        ("optim.restarts", "-2")])
 def test_a_bad_value_is_one_line_naming_the_key(tmp_path, capfd, key, value):
     with pytest.raises(SystemExit) as stopped:
         run_in(tmp_path / "run", *FIRST, f"{key}={value}")
