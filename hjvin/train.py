@@ -78,6 +78,7 @@ def run(cfg: DictConfig) -> float:
         if cfg.trainer.num_threads:
             torch.set_num_threads(cfg.trainer.num_threads)
         vi_loop.set_threads(cfg.trainer.vi_threads)
+        vi_loop.set_segment(cfg.trainer.get("vi_segment", 0))
         extra = dict.fromkeys((*cfg.eval.splits, *C.monitor_splits(cfg)))  # ordered, no repeats
         dm = GridDataModule(cfg, splits=("train", "val", *extra))
         dm.setup()

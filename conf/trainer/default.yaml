@@ -11,6 +11,9 @@ num_threads: 1           # not a Trainer argument: torch threads per job (0: tor
                          # 100x: run jobs in parallel instead
 vi_threads: 0            # not a Trainer argument: threads of the compiled VI loop (0: num_threads). A job
                          # alone on 2 cores: trainer.vi_threads=2 (1.5-1.8x a 64x64 step, docs/benchmarks.md)
+vi_segment: 0            # not a Trainer argument: gradient checkpointing of the VI loop, segments of this
+                         # many iterations (0: none). The same numbers in less memory at large K, about
+                         # one more forward in time (docs/benchmarks.md#training-at-large-k)
 deterministic: true
 log_every_n_steps: 50
 enable_progress_bar: auto    # auto: a bar on a terminal, one log line per epoch otherwise

@@ -138,7 +138,7 @@ def evaluated_run(cfg: DictConfig) -> tuple[TrainedRun, list[str]]:
 # the command line asks for, and model.* / planner.*, which the checkpoints decide (ran_config).
 OWN_KEYS = ("eval.run", "eval.checkpoint", "eval.npz", "eval.npz_part", "eval.allow_unfinished",
             "hydra", "paths", "launcher", "export", "model", "planner", "trainer.num_threads",
-            "trainer.vi_threads")
+            "trainer.vi_threads", "trainer.vi_segment")
 ASKABLE = ("eval", "data", "name")  # what the command line may change about what is evaluated
 
 

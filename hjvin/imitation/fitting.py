@@ -37,7 +37,7 @@ from hjvin import config as C
 from hjvin.core.atomic import atomic_path
 from hjvin.core.errors import ConfigError
 
-OWN_TRAINER_KEYS = ("num_threads", "vi_threads")  # trainer.* keys hjvin reads itself, not Trainer arguments
+OWN_TRAINER_KEYS = ("num_threads", "vi_threads", "vi_segment")  # trainer.* keys hjvin reads itself, not Trainer arguments
 LOGGER_PER_PLANNER = ("save_dir", "version")  # what a logger node may leave ??? (filled here)
 CALLBACK_PER_PLANNER = ("dirpath",)  # ... and a callback node
 BEST = "best_checkpoint"  # the callback whose checkpoint a planner is evaluated from
@@ -53,6 +53,8 @@ def check_trainer(cfg: DictConfig) -> None:
     C.check_int(cfg, "trainer.max_epochs", 1)
     C.check_int(cfg, "trainer.num_threads", 0)
     C.check_int(cfg, "trainer.vi_threads", 0)
+    if OmegaConf.select(cfg, "trainer.vi_segment") is not None:  # runs from before it had none
+        C.check_int(cfg, "trainer.vi_segment", 0)
     C.check_int(cfg, "trainer.log_every_n_steps", 1)
     C.check_batches(cfg, "trainer.limit_train_batches")
     C.check_batches(cfg, "trainer.limit_val_batches")

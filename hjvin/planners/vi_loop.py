@@ -97,6 +97,22 @@ def set_threads(n: int) -> None:
     _THREADS[0] = int(n)
 
 
+_SEGMENT = [0]  # set_segment's length; 0: no checkpointing
+
+
+def set_segment(n: int) -> None:
+    """Train through the compiled loop with gradient checkpointing in segments of ``n``
+    iterations (``trainer.vi_segment``; 0: none): :func:`fused_loop`'s ``segment``."""
+    if n < 0:
+        raise ValueError(f"trainer.vi_segment={n!r}: must be an integer >= 0")
+    _SEGMENT[0] = int(n)
+
+
+def segment() -> int:
+    """The checkpointing segment :func:`set_segment` set (0: none)."""
+    return _SEGMENT[0]
+
+
 def threads() -> int:
     """The number of threads the compiled loop splits a batch over."""
     return _THREADS[0] or torch.get_num_threads()
@@ -227,8 +243,8 @@ def _conv(q, kern, padded, h, w):
 
 
 @_jit
-def _forward(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out,
-             save):
+def _forward(reward, qw, kern, l, g, pad, v0, from_v0, lam, kind, h, w, k, ms, vs, firsts, q_out,
+             v_out, save):
     """conv(R, q), the K iterations and the last Q, map by map (shapes in
     :class:`FusedValueIteration`).
 
@@ -237,7 +253,9 @@ def _forward(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_
     the channel max is a select over the whole row, not a branch per cell, so it vectorises.
     The taps are added in :func:`_conv`'s order, so the floats are the same. The loops stay in
     this one function: the scratch rows are its own arrays, so the compiler knows they alias
-    nothing and vectorises them (the same loops as helper functions ran 1.3x slower)."""
+    nothing and vectorises them (the same loops as helper functions ran 1.3x slower).
+    ``from_v0``: the loop continues from ``v0`` (V_{-1} = v0, a segment of a longer loop)
+    instead of starting at V_{-1} = 0."""
     n_maps, hw = reward.shape
     n_ch = kern.shape[0]
     padded = np.empty((h + 2, w + 2), reward.dtype)
@@ -250,13 +268,15 @@ def _forward(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_
         rq[:, :] = 0.0
         _fill_padded(padded, reward[b], 0.0, h, w)
         _conv(rq, qw, padded, h, w)
+        if from_v0:
+            v[:] = v0[b]
         for i in range(k + 1):
-            if i:  # V_{i-1} is read through the padded copy: v itself is overwritten below
+            if i or from_v0:  # V_{i-1} is read through the padded copy: v is overwritten below
                 _fill_padded(padded, v, pad[b], h, w)
             for r in range(h):
                 base = r * w
                 for ch in range(n_ch):  # Q_i[c, s] = rq[c, s] + sum_t w[c, t] V_{i-1}[s + t]
-                    if i == 0:  # Q_0 = rq (V_{-1} = 0)
+                    if i == 0 and not from_v0:  # Q_0 = rq (V_{-1} = 0)
                         for c in range(w):
                             row[ch, c] = rq[ch, base + c]
                         continue
@@ -301,8 +321,8 @@ def _forward(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_
 
 
 @_jit
-def _forward_cells(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firsts, q_out, v_out,
-             save):
+def _forward_cells(reward, qw, kern, l, g, pad, v0, from_v0, lam, kind, h, w, k, ms, vs, firsts,
+                   q_out, v_out, save):
     """:func:`_forward` cell by cell: the whole map's Q is built, then maxed. Faster on maps
     narrower than :data:`ROW_WIDTH`, whose rows are too short for the row loops to vectorise."""
     n_maps, hw = reward.shape
@@ -315,9 +335,11 @@ def _forward_cells(reward, qw, kern, l, g, pad, lam, kind, h, w, k, ms, vs, firs
         rq[:, :] = 0.0
         _fill_padded(padded, reward[b], 0.0, h, w)
         _conv(rq, qw, padded, h, w)
+        if from_v0:
+            v[:] = v0[b]
         for i in range(k + 1):
             q[:, :] = rq
-            if i:
+            if i or from_v0:
                 _fill_padded(padded, v, pad[b], h, w)
                 _conv(q, kern, padded, h, w)
             if i == k:
@@ -366,12 +388,13 @@ def _through_max_taps(d_padded, d_kern, padded, kern, first, d_m, h, w):
 
 
 @_jit
-def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, firsts,
-              d_reward, d_qw, d_kern, d_l, d_g, d_pad, pad_grad=True):
+def _backward(d_q, d_v, reward, qw, kern, l, g, pad, v0, from_v0, lam, kind, h, w, ms, vs, firsts,
+              d_reward, d_qw, d_kern, d_l, d_g, d_pad, d_v0, pad_grad=True):
     """The K iterations in reverse, map by map. ``pad_grad`` False: d pad is not wanted (VIN's
     zero padding and HJ-VIN's failure padding are constants to autograd) and its sum, a chain
     of additions that does not vectorise, is skipped (about 15 % of a 64x64 backward); every
-    other gradient is the same either way."""
+    other gradient is the same either way. ``from_v0``: the loop began at V_{-1} = v0, whose
+    gradient goes to ``d_v0``."""
     k, n_maps, hw = ms.shape
     padded = np.empty((h + 2, w + 2), d_q.dtype)
     d_padded = np.empty((h + 2, w + 2), d_q.dtype)
@@ -410,6 +433,19 @@ def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, fi
             if i:
                 _fill_padded(padded, vs[i - 1, b], pad[b], h, w)
                 _through_max_taps(d_padded, d_kern, padded, kern, firsts[i, b], dm, h, w)
+            elif from_v0:  # Q_0 read V_{-1} = v0 through the taps
+                _fill_padded(padded, v0[b], pad[b], h, w)
+                _through_max_taps(d_padded, d_kern, padded, kern, firsts[i, b], dm, h, w)
+                total = 0.0
+                for r in range(h + 2):
+                    for c in range(w + 2):
+                        total += d_padded[r, c]
+                for r in range(h):
+                    for c in range(w):
+                        d_v0[b, r * w + c] = d_padded[r + 1, c + 1]
+                        total -= d_padded[r + 1, c + 1]
+                if pad_grad:
+                    d_pad[b] += total
         _fill_padded(padded, reward[b], 0.0, h, w)  # conv(R, q), zero padding
         _through_taps(d_padded, d_qw, padded, qw, d_rq, h, w)
         for r in range(h):
@@ -418,20 +454,21 @@ def _backward(d_q, d_v, reward, qw, kern, l, g, pad, lam, kind, h, w, ms, vs, fi
 
 
 class FusedValueIteration(torch.autograd.Function):
-    """``(R, q, w, l, g, pad) -> (Q_K, V_{K-1})`` of ``ValueIteration`` (conv(R, q) and
+    """``(R, q, w, l, g, pad, v0) -> (Q_K, V_{K-1})`` of ``ValueIteration`` (conv(R, q) and
     ``loop``), one node.
 
     R ``B x HW`` (the reward), q and w ``C x 9`` (the two 3x3 kernels), l and g ``B x HW``
-    (margins; zeros for VIN), pad ``B`` (the off-grid value; zeros: zero padding), lam a float,
+    (margins; zeros for VIN), pad ``B`` (the off-grid value; zeros: zero padding), v0 ``B x HW``
+    or None (the V the loop continues from; None: V_{-1} = 0, the loop's start), lam a float,
     kind a backup code. Q is ``B x C x HW``, V ``B x 1 x HW``."""
 
     @staticmethod
-    def forward(ctx, reward, qw, kernel, l, g, pad, lam: float, kind: int,
+    def forward(ctx, reward, qw, kernel, l, g, pad, v0, lam: float, kind: int,
                 shape: tuple[int, int], k: int):
-        arrays = _numpy(reward, qw, kernel, l, g, pad)
-        save = any(ctx.needs_input_grad[:6])
-        q, v, saved = _run(arrays, lam, kind, shape, k, save)
-        ctx.arrays, ctx.saved = arrays, saved
+        arrays = _numpy(reward, qw, kernel, l, g, pad, reward if v0 is None else v0)
+        save = any(ctx.needs_input_grad[:7])
+        q, v, saved = _run(arrays, v0 is not None, lam, kind, shape, k, save)
+        ctx.arrays, ctx.saved, ctx.from_v0 = arrays, saved, v0 is not None
         ctx.lam, ctx.kind, ctx.shape = lam, kind, shape
         return q, v
 
@@ -441,8 +478,8 @@ class FusedValueIteration(torch.autograd.Function):
         (d_q,) = _numpy(d_q)
         d_v = np.zeros((b, hw), d_q.dtype) if d_v is None else _numpy(d_v.reshape(b, hw))[0]
         grads = [np.zeros_like(x) for x in ctx.arrays]
-        reward, qw, kern, l, g, pad = ctx.arrays
-        d_reward, d_qw, d_kern, d_l, d_g, d_pad = grads
+        reward, qw, kern, l, g, pad, v0 = ctx.arrays
+        d_reward, d_qw, d_kern, d_l, d_g, d_pad, d_v0 = grads
         saved = dict(ctx.saved)  # the forward's chunks -> their (m, V, first)
         first_span = ctx.saved[0][0]
 
@@ -451,23 +488,27 @@ class FusedValueIteration(torch.autograd.Function):
             dw = (d_qw, d_kern) if (a, z) == first_span else (np.zeros_like(qw),
                                                                np.zeros_like(kern))
             _backward(d_q[a:z], d_v[a:z], reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z],
-                      ctx.lam, ctx.kind, *ctx.shape, *saved[a, z], d_reward[a:z], *dw,
-                      d_l[a:z], d_g[a:z], d_pad[a:z], ctx.needs_input_grad[5])
+                      v0[a:z], ctx.from_v0, ctx.lam, ctx.kind, *ctx.shape, *saved[a, z],
+                      d_reward[a:z], *dw, d_l[a:z], d_g[a:z], d_pad[a:z], d_v0[a:z],
+                      ctx.needs_input_grad[5])
             return dw
 
         for dw in _over_chunks(chunk, list(saved))[1:]:
             d_qw += dw[0]
             d_kern += dw[1]
-        return (*(torch.from_numpy(x) for x in grads), None, None, None, None)
+        out = [torch.from_numpy(x) for x in grads]
+        if not ctx.from_v0:
+            out[6] = None
+        return (*out, None, None, None, None)
 
 
 ROW_WIDTH = 20  # maps at least this wide run _forward, narrower ones _forward_cells (measured:
                 # 8 maps of 16x16 0.7 vs 0.9 ms, 20x20 1.8 vs 1.8, 28x28 4.4 vs 3.6, 64x64 44 vs 28)
 
 
-def _run(arrays, lam, kind, shape, k, save):
+def _run(arrays, from_v0, lam, kind, shape, k, save):
     """Q, V and, per chunk of maps, ``((start, stop), (m, V, first))`` saved for the backward."""
-    reward, qw, kern, l, g, pad = arrays
+    reward, qw, kern, l, g, pad, v0 = arrays
     (b, hw), c = reward.shape, qw.shape[0]
     n = k if save else 0
     q = np.empty((b, c, hw), reward.dtype)
@@ -477,8 +518,8 @@ def _run(arrays, lam, kind, shape, k, save):
         saved = (np.empty((n, z - a, hw), reward.dtype), np.empty((n, z - a, hw), reward.dtype),
                  np.empty((n, z - a, hw), np.uint8))  # m, V and the first maximal channel
         forward = _forward if shape[1] >= ROW_WIDTH else _forward_cells
-        forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], lam, kind, *shape, k, *saved,
-                q[a:z], v[a:z], save)
+        forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], v0[a:z], from_v0, lam, kind,
+                *shape, k, *saved, q[a:z], v[a:z], save)
         return (a, z), saved
 
     saved = _over_chunks(chunk, chunks(b))
@@ -486,12 +527,36 @@ def _run(arrays, lam, kind, shape, k, save):
 
 
 def fused_loop(reward, qw, kernel, l, g, pad, lam: float, kind: int, shape: tuple[int, int],
-               k: int):
-    """:class:`FusedValueIteration`; without autograd (evaluation) nothing is saved."""
-    if torch.is_grad_enabled():
-        return FusedValueIteration.apply(reward, qw, kernel, l, g, pad, lam, kind, shape, k)
-    arrays = _numpy(reward, qw, kernel, l, g, pad)
-    return _run(arrays, lam, kind, shape, k, False)[:2]
+               k: int, v0: torch.Tensor | None = None, segment: int | None = None):
+    """:class:`FusedValueIteration`; without autograd (evaluation) nothing is saved.
+
+    ``segment`` > 0 (``trainer.vi_segment``, training at large K; None: :func:`segment`'s):
+    gradient checkpointing. The K
+    iterations run as segments of ``segment`` iterations, each continuing from the last one's
+    V; the forward keeps only the V between segments, and the backward runs each segment's
+    forward again, keeping its per-iteration values for that segment alone. Peak memory is then
+    about (K / segment + segment) value maps instead of K; the time, about one more forward.
+    The numbers are those of the unsegmented loop (tests/planners/test_vi_checkpoint.py)."""
+    if not torch.is_grad_enabled():
+        arrays = _numpy(reward, qw, kernel, l, g, pad, reward if v0 is None else v0)
+        return _run(arrays, v0 is not None, lam, kind, shape, k, False)[:2]
+    segment = _SEGMENT[0] if segment is None else segment
+    if segment <= 0 or segment >= k:
+        return FusedValueIteration.apply(reward, qw, kernel, l, g, pad, v0, lam, kind, shape, k)
+    from torch.utils.checkpoint import checkpoint
+
+    def part(steps):
+        def run(reward, qw, kernel, l, g, pad, *v):  # without autograd on the way forward
+            return fused_loop(reward, qw, kernel, l, g, pad, lam, kind, shape, steps,
+                              v[0] if v else None, segment=0)[1].view(reward.shape)
+        return run
+
+    v, done = v0, 0
+    while k - done > segment:  # each segment's V_{n-1} is the next one's V_{-1}
+        v = checkpoint(part(segment), reward, qw, kernel, l, g, pad, *([] if v is None else [v]),
+                       use_reentrant=True, preserve_rng_state=False)
+        done += segment
+    return FusedValueIteration.apply(reward, qw, kernel, l, g, pad, v, lam, kind, shape, k - done)
 
 
 @_jit

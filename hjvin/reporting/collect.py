@@ -49,6 +49,7 @@ from hjvin.reporting.provenance import (
 IGNORED_PREFIXES = (
     "seed", "data.seed", "data.dir", "hydra", "paths", "launcher", "trainer.devices",
     "trainer.accelerator", "trainer.strategy", "trainer.num_threads", "trainer.vi_threads",
+    "trainer.vi_segment",
     "resume", "eval.splits",
     "eval.plan_sizes", "eval.slips", "eval.checkpoint", "eval.run", "eval.allow_unfinished",
     "stage2.vin_checkpoint", "stage2.reuse_vin", "stage2.vin_cache",

@@ -98,7 +98,7 @@ def overrides() -> list[str]:
 # evaluation is redone on every rerun). Every other key must match for a run folder to resume.
 NOT_TRAINING_KEYS = ("hydra", "paths", "launcher", "name", "eval", "export", "data.dir",
                      "data.n_test", "data.n_detour", "data.detour", "trainer.num_threads",
-                     "trainer.vi_threads",
+                     "trainer.vi_threads", "trainer.vi_segment",
                      "trainer.enable_progress_bar", "trainer.log_every_n_steps", "logger",
                      "callbacks", "stage2.reuse_vin", "stage2.vin_cache")
 RUN_CONFIG = "run_config.json"

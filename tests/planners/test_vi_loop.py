@@ -106,7 +106,7 @@ def test_compiled_loop_gradients_against_finite_differences(kind):
     code = vi_loop.BACKUPS[kind]
 
     def f(r, qw, kernel, l, g, pad):
-        return vi_loop.FusedValueIteration.apply(r, qw, kernel, l, g, pad, 0.9, code, (h, w), k)
+        return vi_loop.FusedValueIteration.apply(r, qw, kernel, l, g, pad, None, 0.9, code, (h, w), k)
 
     assert torch.autograd.gradcheck(f, (r, qw, kernel, l, g, pad), eps=1e-6, atol=1e-6)
 
@@ -160,7 +160,7 @@ def test_row_and_cell_forwards_agree_bitwise(dtype):
             out = (np.zeros((k, b, h * w), dtype), np.zeros((k, b, h * w), dtype),
                    np.zeros((k, b, h * w), np.uint8), np.zeros((b, c, h * w), dtype),
                    np.zeros((b, h * w), dtype))
-            forward(reward, qw, kern, l, g, pad, 0.7, kind, h, w, k, *out, True)
+            forward(reward, qw, kern, l, g, pad, l, False, 0.7, kind, h, w, k, *out, True)
             outs.append(out)
         for x, y in zip(*outs, strict=True):
             np.testing.assert_array_equal(x, y)
@@ -173,14 +173,14 @@ def test_skipping_the_pad_gradient_changes_no_other_gradient():
     b, c, h, w, k = 2, 5, 6, 7, 6
     r, qw, kernel, l, g, pad = (t.detach().numpy() for t in loop_inputs(2, b, c, h, w, [-1.0, 0.5]))
     code = vi_loop.BACKUPS["safety"]
-    _, _, saved = vi_loop._run([r, qw, kernel, l, g, pad], 0.8, code, (h, w), k, True)
+    _, _, saved = vi_loop._run([r, qw, kernel, l, g, pad, r], False, 0.8, code, (h, w), k, True)
     (_, (ms, vs, firsts)), = saved
     d_q = np.random.default_rng(0).normal(size=(b, c, h * w))
     out = []
     for pad_grad in (True, False):
-        grads = [np.zeros_like(x) for x in (r, qw, kernel, l, g, pad)]
-        vi_loop._backward(d_q, np.zeros((b, h * w)), r, qw, kernel, l, g, pad, 0.8, code, h, w,
-                          ms, vs, firsts, *grads, pad_grad)
+        grads = [np.zeros_like(x) for x in (r, qw, kernel, l, g, pad, r)]
+        vi_loop._backward(d_q, np.zeros((b, h * w)), r, qw, kernel, l, g, pad, r, False, 0.8, code,
+                          h, w, ms, vs, firsts, *grads, pad_grad)
         out.append(grads)
     for with_pad, without in zip(out[0][:5], out[1][:5], strict=True):
         np.testing.assert_array_equal(with_pad, without)

@@ -104,7 +104,7 @@ def test_gradcheck_on_three_uneven_chunks():
     code = vi_loop.BACKUPS["reach_avoid"]
 
     def f(r, qw, kernel, l, g, pad):
-        return vi_loop.FusedValueIteration.apply(r, qw, kernel, l, g, pad, 0.9, code, (h, w), k)
+        return vi_loop.FusedValueIteration.apply(r, qw, kernel, l, g, pad, None, 0.9, code, (h, w), k)
 
     with threads(3):
         assert [z - a for a, z in vi_loop.chunks(b)] == [1, 1, 2]
@@ -143,7 +143,7 @@ def test_chunks_run_at_the_same_time_on_different_threads():
                  np.empty((k, z - a, h * w), np.uint8))
         out = np.empty((z - a, c, h * w)), np.empty((z - a, h * w))
         start = time.perf_counter()
-        vi_loop._forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], 0.9, 1, h, w, k,
+        vi_loop._forward(reward[a:z], qw, kern, l[a:z], g[a:z], pad[a:z], l[a:z], False, 0.9, 1, h, w, k,
                          *saved, *out, True)
         return start, time.perf_counter(), threading.get_ident()
 
