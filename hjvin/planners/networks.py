@@ -109,16 +109,63 @@ class ValueIteration(nn.Module):
         if iterates is not None:
             q, v = self.loop(self.q(reward).flatten(2), k, (h, w), flat, iterates)
         elif self.fused and code is not None and available(reward):
-            zeros = reward.new_zeros(b, h * w)
-            l, g = (flat[key].reshape(b, -1) if key in flat else zeros for key in ("l", "g"))
-            pad = self.off_grid(flat)
-            pad = reward.new_zeros(b) if pad is None else pad.reshape(b)
-            lam = float(getattr(self, "lam", 0.0))
-            q, v = fused_loop(reward.reshape(b, -1), self.q.weight.view(-1, 9), self.kernel().view(-1, 9),
-                              l, g, pad, lam, code, (h, w), k)
+            q, v = fused_loop(*self.fused_inputs(reward, flat), k)
         else:
             q, v = self.loop(self.q(reward).flatten(2), k, (h, w), flat)  # conv(R, q) first
         return q.view(b, -1, h, w), v.view(b, 1, h, w)
+
+    def fused_inputs(self, reward: torch.Tensor, flat: dict) -> tuple:
+        """The compiled loop's arguments but K (:func:`hjvin.planners.vi_loop.fused_loop`)."""
+        b, _, h, w = reward.shape
+        zeros = reward.new_zeros(b, h * w)
+        l, g = (flat[key].reshape(b, -1) if key in flat else zeros for key in ("l", "g"))
+        pad = self.off_grid(flat)
+        pad = reward.new_zeros(b) if pad is None else pad.reshape(b)
+        lam = float(getattr(self, "lam", 0.0))
+        return (reward.reshape(b, -1), self.q.weight.view(-1, 9), self.kernel().view(-1, 9),
+                l, g, pad, lam, self.backup_code(), (h, w))
+
+    @torch.no_grad()
+    def until_stable(self, reward: torch.Tensor, cap: int, margins: dict, every: int,
+                     head: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """K per map by the planner's own convergence (``eval.plan_sizes``' ``converge``): the
+        loop runs ``every`` iterations at a time, continuing from its last V, and a map stops at
+        the first check where the greedy move of the head ``head`` (``A x l_q``) is the same at
+        every cell as ``every`` iterations before; at most ``cap`` iterations. Returns Q
+        ``B x l_q x H x W``, V ``B x 1 x H x W`` of each map where it stopped, and its K (``B``).
+        The values themselves need not settle (VIN's grow without bound at a goal it can loop
+        on); the policy read from them does. ``every`` is even: the undiscounted values carry a
+        term of period 2 (a move alternates the parity of a cell's distance to the goal), and at
+        a few cells the greedy move alternates with K's parity for ever (seen on a serpentine
+        12x12 map: 6 cells, tests/planners/test_converge.py). Compiled loop only."""
+        if every < 2 or every % 2:
+            raise ValueError(f"converge={every!r}: must be an even number of iterations >= 2")
+        b, _, h, w = reward.shape
+        flat = {key: m.flatten(2) for key, m in (margins or {}).items()}
+        inputs = self.fused_inputs(reward, flat)
+        q_out = reward.new_empty(b, head.shape[1], h * w)
+        v_out = reward.new_empty(b, 1, h * w)
+        ks = torch.full((b,), cap, dtype=torch.long)
+        stopped = torch.zeros(b, dtype=torch.bool)
+        v, done, before = None, 0, None
+        while done < cap and not stopped.all():
+            steps = min(every, cap - done)
+            q, v_next = fused_loop(*inputs, steps, v0=v)
+            done += steps
+            logits = torch.einsum("bcs,ac->bas", q, head)
+            best = logits.max(1).values
+            if before is None:
+                now = torch.zeros_like(stopped)
+            else:  # the move chosen before is still a best one (ties within rounding)
+                kept = logits.gather(1, before.unsqueeze(1)).squeeze(1)
+                now = ~stopped & (kept >= best - STABLE_TOL * (1 + best.abs())).all(1)
+            greedy = logits.argmax(1)
+            q_out[now], v_out[now], ks[now] = q[now], v_next[now], done
+            stopped |= now
+            before, v = greedy, v_next.view(b, -1)
+        rest = ~stopped
+        q_out[rest], v_out[rest] = q[rest], v_next[rest]
+        return q_out.view(b, -1, h, w), v_out.view(b, 1, h, w), ks
 
     def loop(self, rq: torch.Tensor, k: int, shape: tuple[int, int], flat: dict,
              iterates: list | None = None):
@@ -147,6 +194,7 @@ class ValueIteration(nn.Module):
         return q, v
 
 
+STABLE_TOL = 1e-5  # until_stable: a move within this (relative) of the best logit counts as best
 W_FORMS = ("free", "simplex")
 FIT = 5  # the side of the kernel a fitted margin reads R through (model.calibration.source=fitted)
 HJ_BACKUPS = ("safety", "reach_avoid", "robust", "expected")
@@ -235,6 +283,10 @@ def without_goal(images: torch.Tensor) -> torch.Tensor:
 
 class Planner(nn.Module):
     """Shared body of VIN and HJ-VIN: h, r -> reward image R; VI module; fc on Q at a state."""
+
+    # > 0: at evaluation, K per map by convergence, checked every this many iterations, with
+    # self.k the cap (ValueIteration.until_stable; set on a copy by contracts.at_k)
+    converge = 0
 
     def __init__(self, vi: ValueIteration, k: int, l_h: int = 150, l_q: int = 10,
                  reward_init: str = "obstacle",
@@ -329,7 +381,11 @@ class Planner(nn.Module):
         reward = self.reward(images)
         margins = self.margins(images, reward)
         kept = [] if iterates else None
-        q, v = self.vi(reward, self.k, margins, kept)
+        if self.converge and not iterates and not torch.is_grad_enabled():
+            q, v, ks = self.vi.until_stable(reward, self.k, margins, self.converge, self.fc.weight)
+            self.planned_k = ks  # the K each map of the last plan stopped at
+        else:
+            q, v = self.vi(reward, self.k, margins, kept)
         out = {"q": q, "value": v, "reward": reward, **margins}
         if iterates:
             out["q_iterates"] = torch.stack(kept).view(len(kept), *q.shape)
