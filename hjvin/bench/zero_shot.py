@@ -51,10 +51,13 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("run", type=Path, help="a training run folder (its metrics.json)")
     p.add_argument("--size", type=int, default=100)
     p.add_argument("--maps", type=int, default=50)
+    p.add_argument("--world", default=None,
+                   help="another map kind than the run's (e.g. maze: perfect mazes, no wall removed)")
     p.add_argument("--k", default="auto", help="K, or auto: 2 x the longest shortest path")
     p.add_argument("--converge", type=int, default=0,
                    help="also K per map by convergence, checked every this many iterations")
     p.add_argument("--out", type=Path, default=None, help="JSON file for the rows")
+    p.add_argument("--batch", type=int, default=1, help="maps planned at a time")
     args = p.parse_args(argv)
     if args.converge and (args.converge < 2 or args.converge % 2):
         p.error(f"--converge={args.converge}: must be an even number >= 2 (0: off)")
@@ -76,7 +79,7 @@ def main(argv: list[str] | None = None) -> int:
     metrics = json.loads((args.run / "metrics.json").read_text())
     cfg = OmegaConf.create(metrics["config"])
     params = dataclasses.replace(C.data_params(cfg), grid_size=args.size, n_train=1, n_val=1,
-                                 n_test=args.maps)
+                                 n_test=args.maps, **({"world_kind": args.world} if args.world else {}))
     start = time.perf_counter()
     data = load_splits(params, ("test",), cfg.data.dir)["test"]
     cells = every_cell(data)
@@ -98,7 +101,7 @@ def main(argv: list[str] | None = None) -> int:
                     continue  # GPPN has no value loop to converge
                 planned.converge = args.converge
             began = time.perf_counter()
-            policy, ks = plan_maps(planned, data)
+            policy, ks = plan_maps(planned, data, args.batch)
             seconds = time.perf_counter() - began
             row, = [r for r in evaluate_planners({name: planned}, {"test": data}, horizon)
                     if r["model"] == name]
@@ -122,9 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def plan_maps(net, data) -> tuple[np.ndarray, np.ndarray]:
-    """The greedy move at every cell of every map (``N x H x W``), one map at a time, and the
-    K each map stopped at (``net.planned_k`` where it converges, else its K)."""
+def plan_maps(net, data, batch: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """The greedy move at every cell of every map (``N x H x W``), ``batch`` maps at a time, and
+    the K each map stopped at (``net.planned_k`` where it converges, else its K)."""
     import torch
 
     from hjvin.planners.networks import Planner
@@ -132,10 +135,11 @@ def plan_maps(net, data) -> tuple[np.ndarray, np.ndarray]:
 
     moves, ks = [], []
     with torch.no_grad():
-        for i in range(data.n_maps):
-            x = torch.from_numpy(network_input(data.obstacles[i:i + 1], data.goals[i:i + 1]))
+        for i in range(0, data.n_maps, batch):
+            x = torch.from_numpy(network_input(data.obstacles[i:i + batch], data.goals[i:i + batch]))
             moves.append(net.policy_logits(x).argmax(1).numpy())
-            ks.append(int(net.planned_k[0]) if isinstance(net, Planner) and net.converge else net.k)
+            ks += (net.planned_k.tolist() if isinstance(net, Planner) and net.converge
+                   else [net.k] * len(x))
     return np.concatenate(moves), np.array(ks)
 
 
