@@ -35,10 +35,10 @@ from hjvin.metrics.schema import (
     ORACLE,
     REFERENCES,
     SHIELD_SUFFIX,
-    UNTRAINED_SUFFIX,
 )
 from hjvin.reporting import collect, under_slip
 from hjvin.reporting.pictures import GRID_ANCHORS, draw_map, draw_path, paths_of, plt, subset
+from hjvin.reporting.run_folder import planner_checkpoints, planner_names
 from hjvin.reporting.specs import spec_for, table_sweeps
 from hjvin.worlds.gridworld import DELTAS, network_input
 
@@ -85,18 +85,6 @@ def save(fig, path: Path, source: str | None = None) -> Path:
 
 # ---------------------------------------------------------------- the run behind figs. 3.1-4.2
 
-def planner_names(metrics: dict) -> list[str]:
-    """The trained planners with result rows in a run record, in its order: the expert, the
-    filtered rows (``+shield``) and the untrained ones (``@init``) left out, which have no
-    checkpoint of their own; none where its results are not a list of rows (null, a dict: a
-    record gone wrong)."""
-    rows = metrics.get("results")
-    rows = [r for r in rows if isinstance(r, dict)] if isinstance(rows, list) else []
-    return [m for m in dict.fromkeys(r.get("model") for r in rows)
-            if isinstance(m, str) and m != EXPERT and SHIELD_SUFFIX not in m
-            and UNTRAINED_SUFFIX not in m]
-
-
 def run_problem(run_dir: Path) -> str | None:
     """Why `run_dir` cannot provide figs. 3.1/4.1/4.2, or None if it can."""
     try:
@@ -129,24 +117,6 @@ def checkpoint_problems(roots: Sequence[str]) -> list[str]:
         if why and not why.startswith(("no readable", "not an ok run", "metrics.json is not")):
             out.append(f"{path.parent}: {why}")
     return out
-
-
-def planner_checkpoints(run_dir: Path, metrics: dict) -> dict[str, Path]:
-    """Each planner's checkpoint, as an evaluation of the run reads them
-    (:func:`hjvin.reporting.run_folder.run_checkpoints`): its own best ones, a reused stage-1 VIN, and the
-    source VIN of a stage-2-only run (``stage2.vin_checkpoint``), still the file it read."""
-    from hjvin.reporting.run_folder import run_checkpoints
-
-    paths = [Path(p) for p in run_checkpoints(run_dir, metrics)]
-    found = {p.parent.parent.name: p for p in paths if run_dir in p.parents}
-    for name, entry in (metrics.get("reused") or {}).items():  # reused from another run
-        if isinstance(entry, dict) and Path(entry.get("checkpoint", "")) in paths:
-            found.setdefault(name, Path(entry["checkpoint"]))
-    outside = [p for p in paths if p not in found.values()]
-    external = [n for n in (metrics.get("planners") or {}) if n not in found and n != EXPERT]
-    if len(outside) == 1 and len(external) == 1:  # a stage-2-only run's source VIN
-        found[external[0]] = outside[0]
-    return found
 
 
 def pick_run(roots: Sequence[str]) -> Path | None:

@@ -238,12 +238,13 @@ def keyword_defaults(fn) -> dict[str, object]:
 
 # planner files that are variants of another: the net arguments they set on purpose
 VARIANT_ARGS = {"rhjvin": {"backup": "robust"}, "ehjvin": {"backup": "expected"},
-                "hjvin_lit": {"margin": "thesis"}}
+                "hjvin_lit": {"margin": "thesis"}, "gppn_their": {"kernel": 9}}
+NODE = {"gppn_their": "gppn"}  # planner files that set another file's node (the planner's name)
 
 
 @pytest.mark.parametrize("planner", PLANNERS)
 def test_constructor_defaults_agree_with_the_config(planner):
-    net = resolved(f"planner=[{planner}]")["planner"][planner]["net"]
+    net = resolved(f"planner=[{planner}]")["planner"][NODE.get(planner, planner)]["net"]
     cls = hydra.utils.get_class(net["_target_"])
     params = inspect.signature(cls.__init__).parameters
     args = {k: v for k, v in net.items() if k != "_target_"}

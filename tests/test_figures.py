@@ -16,6 +16,7 @@ import pytest
 
 from hjvin import figures
 from hjvin.metrics.rollout import VIOLATION, rollout
+from hjvin.reporting.run_folder import planner_checkpoints
 from hjvin.worlds.gridworld import DELTAS, World
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -363,7 +364,7 @@ def test_a_stage2_only_run_is_drawn_with_its_source_vin(tmp_path):
     record["config"].setdefault("stage2", {})["vin_checkpoint"] = str(source)
     (run / "metrics.json").write_text(json.dumps(record))
     assert figures.run_problem(run) is None
-    found = figures.planner_checkpoints(run, record)
+    found = planner_checkpoints(run, record)
     assert found == {"vin": source, "hjvin": run / "hjvin" / "checkpoints" / "best.ckpt"}
     source.unlink()
     assert "is gone" in figures.run_problem(run)  # one line, naming the key

@@ -36,7 +36,7 @@ def bins(outcome: np.ndarray, steps: np.ndarray) -> list[dict]:
     from hjvin.metrics.rollout import SUCCESS, VIOLATION
 
     out = []
-    for lo, hi in zip(BINS, BINS[1:]):
+    for lo, hi in zip(BINS, BINS[1:], strict=False):
         at = (steps >= lo) & (steps < hi)
         if at.any():
             out.append({"from": lo, "to": hi, "starts": int(at.sum()),
@@ -69,12 +69,12 @@ def main(argv: list[str] | None = None) -> int:
     import hjvin.config as C
     from hjvin.core.atomic import write_json_atomic
     from hjvin.data.cache import load_splits
-    from hjvin.figures import planner_checkpoints, planner_names
     from hjvin.imitation.lit import load_module
     from hjvin.metrics.protocol import evaluate_planners, every_cell
     from hjvin.metrics.rollout import greedy_outcomes
     from hjvin.planners.contracts import at_k
     from hjvin.planners.networks import Planner
+    from hjvin.reporting.run_folder import planner_checkpoints, planner_names
 
     metrics = json.loads((args.run / "metrics.json").read_text())
     cfg = OmegaConf.create(metrics["config"])

@@ -37,7 +37,8 @@ from hjvin import config as C
 from hjvin.core.atomic import atomic_path
 from hjvin.core.errors import ConfigError
 
-OWN_TRAINER_KEYS = ("num_threads", "vi_threads", "vi_segment")  # trainer.* keys hjvin reads itself, not Trainer arguments
+# trainer.* keys hjvin reads itself, not Trainer arguments
+OWN_TRAINER_KEYS = ("num_threads", "vi_threads", "vi_segment")
 LOGGER_PER_PLANNER = ("save_dir", "version")  # what a logger node may leave ??? (filled here)
 CALLBACK_PER_PLANNER = ("dirpath",)  # ... and a callback node
 BEST = "best_checkpoint"  # the callback whose checkpoint a planner is evaluated from

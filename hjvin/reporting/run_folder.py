@@ -16,7 +16,7 @@ from omegaconf import OmegaConf
 from hjvin.core.digest import file_sha256
 from hjvin.core.errors import ConfigError, FolderRefused
 from hjvin.core.lock import FolderLock
-from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA
+from hjvin.metrics.schema import EXPERT, RECORD_SCHEMA, SHIELD_SUFFIX, UNTRAINED_SUFFIX
 from hjvin.reporting.collect import migrate, read_config
 from hjvin.reporting.run_record import RUN_CONFIG, best_checkpoint, training_config
 
@@ -266,7 +266,8 @@ def same_file(run, what: str, path: str, said) -> Path:
     return Path(path)
 
 
-RESTART = "restart"  # a further start's folder under <planner>/checkpoints/ (optim.restart): restart, restart2, ...
+# a further start's folder under <planner>/checkpoints/ (optim.restart): restart, restart2, ...
+RESTART = "restart"
 
 
 def checkpoint_run(checkpoint: str | Path) -> Path | None:
@@ -278,3 +279,31 @@ def checkpoint_run(checkpoint: str | Path) -> Path | None:
             and folder.parent.name == "checkpoints":
         folder = folder.parent
     return folder.parent.parent if folder.name == "checkpoints" else None
+
+
+def planner_names(metrics: dict) -> list[str]:
+    """The trained planners with result rows in a run record, in its order: the expert, the
+    filtered rows (``+shield``) and the untrained ones (``@init``) left out, which have no
+    checkpoint of their own; none where its results are not a list of rows (null, a dict: a
+    record gone wrong)."""
+    rows = metrics.get("results")
+    rows = [r for r in rows if isinstance(r, dict)] if isinstance(rows, list) else []
+    return [m for m in dict.fromkeys(r.get("model") for r in rows)
+            if isinstance(m, str) and m != EXPERT and SHIELD_SUFFIX not in m
+            and UNTRAINED_SUFFIX not in m]
+
+
+def planner_checkpoints(run_dir: Path, metrics: dict) -> dict[str, Path]:
+    """Each planner's checkpoint, as an evaluation of the run reads them
+    (:func:`hjvin.reporting.run_folder.run_checkpoints`): its own best ones, a reused stage-1 VIN, and the
+    source VIN of a stage-2-only run (``stage2.vin_checkpoint``), still the file it read."""
+    paths = [Path(p) for p in run_checkpoints(run_dir, metrics)]
+    found = {p.parent.parent.name: p for p in paths if run_dir in p.parents}
+    for name, entry in (metrics.get("reused") or {}).items():  # reused from another run
+        if isinstance(entry, dict) and Path(entry.get("checkpoint", "")) in paths:
+            found.setdefault(name, Path(entry["checkpoint"]))
+    outside = [p for p in paths if p not in found.values()]
+    external = [n for n in (metrics.get("planners") or {}) if n not in found and n != EXPERT]
+    if len(outside) == 1 and len(external) == 1:  # a stage-2-only run's source VIN
+        found[external[0]] = outside[0]
+    return found
