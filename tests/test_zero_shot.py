@@ -19,7 +19,9 @@ def test_rows_at_a_larger_size_fixed_and_converged(tmp_path, capsys):
     assert trained["status"] == "ok"
     out = tmp_path / "zero_shot.json"
     assert zero_shot.main([str(tmp_path / "run"), "--size", "21", "--maps", "3", "--k", "40",
-                           "--converge", "4", "--out", str(out)]) == 0
+                           "--converge", "4", "--out", str(out),
+                           "--figure", str(tmp_path / "bins.png")]) == 0
+    assert (tmp_path / "bins.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     report = json.loads(out.read_text())
     rows = {(r["mode"], r["model"]): r for r in report["rows"]}
     assert set(rows) == {(m, p) for m in ("fixed", "converge") for p in ("vin", "hjvin")}

@@ -58,6 +58,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="also K per map by convergence, checked every this many iterations")
     p.add_argument("--out", type=Path, default=None, help="JSON file for the rows")
     p.add_argument("--batch", type=int, default=1, help="maps planned at a time")
+    p.add_argument("--figure", type=Path, default=None,
+                   help="PNG: every-cell success against shortest-path length, one line a row")
     args = p.parse_args(argv)
     if args.converge and (args.converge < 2 or args.converge % 2):
         p.error(f"--converge={args.converge}: must be an even number >= 2 (0: off)")
@@ -119,10 +121,34 @@ def main(argv: list[str] | None = None) -> int:
                   + (f"  K per map {row['k_per_map_mean']:.0f} (max {row['k_per_map_max']})"
                      if mode == "converge" else "")
                   + f"  {seconds / data.n_maps:.2f} s a map", flush=True)
+    if args.figure:
+        draw_bins(rows, args.figure, f"{data.n_maps} maps of {args.size}x{args.size} "
+                  f"({params.world_kind}), K = {k}")
     if args.out:
         write_json_atomic(args.out, {"run": str(args.run), "size": args.size, "maps": data.n_maps,
                                      "k": k, "rows": rows})
     return 0
+
+
+def draw_bins(rows: list[dict], path: Path, title: str) -> None:
+    """Success against shortest-path length (the bins' lower edges), one line per row."""
+    from hjvin.core.atomic import atomic_path
+    from hjvin.reporting.pictures import plt
+
+    fig, ax = plt.subplots(figsize=(6, 4))
+    for row in rows:
+        edges = [b["from"] for b in row["bins"]]
+        ax.plot(range(len(edges)), [100 * b["success"] for b in row["bins"]], marker="o",
+                linestyle="-" if row["mode"] == "fixed" else ":",
+                label=f"{row.get('display', row['model'])} ({row['mode']} K)")
+    ax.set_xticks(range(len(edges)), [f">= {e}" for e in edges])
+    ax.set(xlabel="shortest path (moves)", ylabel="success over every free cell (%)", title=title,
+           ylim=(-2, 102))
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
 
 
 def plan_maps(net, data, batch: int = 1) -> tuple[np.ndarray, np.ndarray]:
