@@ -388,6 +388,28 @@ def _through_max_taps(d_padded, d_kern, padded, kern, first, d_m, h, w):
 
 
 @_jit
+def _unpad(d_padded, dv, h, w, pad_grad):
+    """Split a gradient on the padded map: its interior into ``dv`` (flat), and the sum of its
+    off-grid taps (what the pad value receives) returned; 0 without ``pad_grad``, whose sum, a
+    chain of additions that does not vectorise, is then skipped."""
+    if not pad_grad:
+        for r in range(h):
+            for c in range(w):
+                dv[r * w + c] = d_padded[r + 1, c + 1]
+        return 0.0
+    total = 0.0
+    for r in range(h + 2):
+        for c in range(w + 2):
+            total += d_padded[r, c]
+    for r in range(h):
+        for c in range(w):
+            s = r * w + c
+            dv[s] = d_padded[r + 1, c + 1]
+            total -= dv[s]
+    return total
+
+
+@_jit
 def _backward(d_q, d_v, reward, qw, kern, l, g, pad, v0, from_v0, lam, kind, h, w, ms, vs, firsts,
               d_reward, d_qw, d_kern, d_l, d_g, d_pad, d_v0, pad_grad=True):
     """The K iterations in reverse, map by map. ``pad_grad`` False: d pad is not wanted (VIN's
@@ -406,21 +428,7 @@ def _backward(d_q, d_v, reward, qw, kern, l, g, pad, v0, from_v0, lam, kind, h, 
         _fill_padded(padded, vs[k - 1, b], pad[b], h, w)
         _through_taps(d_padded, d_kern, padded, kern, d_q[b], h, w)
         for i in range(k - 1, -1, -1):
-            if pad_grad:
-                total = 0.0
-                for r in range(h + 2):
-                    for c in range(w + 2):
-                        total += d_padded[r, c]
-                for r in range(h):
-                    for c in range(w):
-                        s = r * w + c
-                        dv[s] = d_padded[r + 1, c + 1]
-                        total -= dv[s]
-                d_pad[b] += total  # the off-grid taps read the pad value
-            else:
-                for r in range(h):
-                    for c in range(w):
-                        dv[r * w + c] = d_padded[r + 1, c + 1]
+            d_pad[b] += _unpad(d_padded, dv, h, w, pad_grad)
             if i == k - 1:
                 for s in range(hw):
                     dv[s] += d_v[b, s]
@@ -436,16 +444,7 @@ def _backward(d_q, d_v, reward, qw, kern, l, g, pad, v0, from_v0, lam, kind, h, 
             elif from_v0:  # Q_0 read V_{-1} = v0 through the taps
                 _fill_padded(padded, v0[b], pad[b], h, w)
                 _through_max_taps(d_padded, d_kern, padded, kern, firsts[i, b], dm, h, w)
-                total = 0.0
-                for r in range(h + 2):
-                    for c in range(w + 2):
-                        total += d_padded[r, c]
-                for r in range(h):
-                    for c in range(w):
-                        d_v0[b, r * w + c] = d_padded[r + 1, c + 1]
-                        total -= d_padded[r + 1, c + 1]
-                if pad_grad:
-                    d_pad[b] += total
+                d_pad[b] += _unpad(d_padded, d_v0[b], h, w, pad_grad)
         _fill_padded(padded, reward[b], 0.0, h, w)  # conv(R, q), zero padding
         _through_taps(d_padded, d_qw, padded, qw, d_rq, h, w)
         for r in range(h):

@@ -6,7 +6,7 @@ tests/planners/test_networks.py checks against tabular value iteration), ties in
 
 import pytest
 import torch
-from test_vi_loop import CASES, images, loop_inputs, net_of, run
+from test_vi_loop import CASES, assert_same_plan, images, loop_inputs, net_of, run
 
 from hjvin.planners import vi_loop
 
@@ -53,14 +53,9 @@ def test_a_segment_from_a_given_value_against_finite_differences(kind):
 def test_checkpointed_loop_equals_plain_autograd(cls, kw, perturb, monkeypatch):
     net = net_of(cls, kw, k=11, perturb=perturb)
     x = images(3, 7, 10)
-    q0, v0, g0 = run(net, x, fused=False)
+    reference = run(net, x, fused=False)
     monkeypatch.setattr(vi_loop, "_SEGMENT", [3])
-    q1, v1, g1 = run(net, x, fused=True)
-    torch.testing.assert_close(q1, q0, rtol=1e-12, atol=1e-12)
-    torch.testing.assert_close(v1, v0, rtol=1e-12, atol=1e-12)
-    assert sorted(g1) == sorted(g0)
-    for name in g0:
-        torch.testing.assert_close(g1[name], g0[name], rtol=1e-9, atol=1e-11, msg=name)
+    assert_same_plan(run(net, x, fused=True), reference)
 
 
 def test_a_bad_segment_is_refused():

@@ -65,8 +65,13 @@ def run(net, x, fused: bool):
 def test_compiled_loop_equals_plain_loop(cls, kw, perturb):
     net = net_of(cls, kw, k=9, perturb=perturb)
     x = images(3, 7, 10)
-    q0, v0, g0 = run(net, x, fused=False)
-    q1, v1, g1 = run(net, x, fused=True)
+    reference = run(net, x, fused=False)
+    assert_same_plan(run(net, x, fused=True), reference)
+
+
+def assert_same_plan(ours, reference):
+    """Q and V to 1e-12, every parameter's gradient to 1e-9 (float64): ``run``'s outputs."""
+    (q1, v1, g1), (q0, v0, g0) = ours, reference
     torch.testing.assert_close(q1, q0, rtol=1e-12, atol=1e-12)
     torch.testing.assert_close(v1, v0, rtol=1e-12, atol=1e-12)
     assert sorted(g1) == sorted(g0)
